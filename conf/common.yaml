@@ -1,0 +1,21 @@
+# Settings shared by every command (included by the primary configs demo/track/build/evaluate).
+defaults:
+  - body: default
+  - build: default
+  - _self_
+
+# auto = cuda when available, else cpu.
+device: auto
+# Frames are processed in chunks of this many frames (memory does not grow with the video's length).
+chunk_size: 16
+# Seed of every random choice (candidate sampling, tree sampling).
+seed: 0
+# Processing scale: frames are resized so that the person is about this many pixels tall
+# (body.person_height is given at this scale). null = process at the input resolution.
+processing:
+  person_height: 120.0
+  # Largest processing frame side; larger inputs are downscaled further (with a notice).
+  max_side: 960
+  # Input person height in pixels if known (null = estimate from the frame height: input_height * person_fraction).
+  input_person_height: null
+  person_fraction: 0.55

@@ -1,0 +1,102 @@
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from torchpose.errors import InputError
+from torchpose.io.video import OverlayWriter, VideoSource, draw_pose, list_frames, write_overlay
+from torchpose.types import Rects, Track
+
+
+def _write_video(path, n=10, w=64, h=48, gray=False):
+    wr = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10, (w, h), not gray)
+    assert wr.isOpened()
+    for i in range(n):
+        img = np.full((h, w, 3), 20 * i % 255, np.uint8)
+        wr.write(img[..., 0] if gray else img)
+    wr.release()
+    return path
+
+
+def test_folder_natural_order_and_chunks(tmp_path):
+    for i in [10, 2, 1]:
+        img = np.zeros((20, 30, 3), np.uint8)
+        img[..., 2] = i  # red channel in BGR
+        cv2.imwrite(str(tmp_path / f"output_image-{i}.png"), img)
+    (tmp_path / "notes.txt").write_text("x")
+    assert [p.name for p in list_frames(tmp_path)] == ["output_image-1.png", "output_image-2.png", "output_image-10.png"]
+    src = VideoSource(tmp_path)
+    assert (src.width, src.height, src.num_frames) == (30, 20, 3)
+    chunks = list(src.chunks(chunk_size=2))
+    assert [c.frames.shape for c in chunks] == [(2, 3, 20, 30), (1, 3, 20, 30)]
+    assert chunks[0].frames.dtype == torch.uint8
+    # RGB order: the red channel carries the number
+    assert [int(c) for ch in chunks for c in ch.frames[:, 0, 0, 0]] == [1, 2, 10]
+    half = next(src.chunks(chunk_size=4, scale=0.5))
+    assert half.frames.shape == (3, 3, 10, 15)
+    assert src.read([2, 0]).index.tolist() == [0, 2]
+
+
+def test_video_file_and_grayscale(tmp_path):
+    src = VideoSource(_write_video(tmp_path / "a.mp4", n=7))
+    assert (src.width, src.height) == (64, 48) and src.fps == pytest.approx(10)
+    idx = torch.cat([c.index for c in src.chunks(chunk_size=3)])
+    assert idx.tolist() == list(range(7))
+    assert src.read([5]).index.tolist() == [5]
+    g = tmp_path / "g.png"
+    cv2.imwrite(str(g), np.full((12, 16), 100, np.uint8))
+    one = VideoSource(g)
+    c = next(one.chunks())
+    assert one.num_frames == 1 and c.frames.shape == (1, 3, 12, 16) and int(c.frames[0, :, 0, 0].sum()) == 300
+
+
+def test_bad_inputs(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        VideoSource(tmp_path / "missing.mp4")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no image files"):
+        VideoSource(tmp_path / "empty")
+    (tmp_path / "zero.mp4").write_bytes(b"")
+    with pytest.raises(InputError, match="empty"):
+        VideoSource(tmp_path / "zero.mp4")
+    (tmp_path / "text.mp4").write_text("this is not a video\n" * 50)
+    with pytest.raises(InputError, match="cannot decode"):
+        VideoSource(tmp_path / "text.mp4")
+    good = _write_video(tmp_path / "good.mp4", n=30).read_bytes()
+    (tmp_path / "trunc.mp4").write_bytes(good[: len(good) // 10])
+    with pytest.raises(InputError):
+        src = VideoSource(tmp_path / "trunc.mp4")
+        list(src.chunks())
+    (tmp_path / "bad.png").write_bytes(b"\x89PNG garbage")
+    with pytest.raises(InputError, match="cannot read image"):
+        VideoSource(tmp_path / "bad.png")
+
+
+def test_overlay_writer_atomic(tmp_path):
+    out = tmp_path / "o.mp4"
+    with pytest.raises(RuntimeError):
+        with OverlayWriter(out, 25, 32, 24) as w:
+            w.write(np.zeros((24, 32, 3), np.uint8))
+            raise RuntimeError("killed")
+    assert list(tmp_path.iterdir()) == []  # nothing half-written
+    with pytest.raises(InputError, match="expects"):
+        with OverlayWriter(out, 25, 32, 24) as w:
+            w.write(np.zeros((10, 10, 3), np.uint8))
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(InputError, match="cannot open"):
+        OverlayWriter(tmp_path / "o.unknownext", 25, 32, 24)
+
+
+def test_write_overlay_draws_parts(tmp_path):
+    src = VideoSource(_write_video(tmp_path / "in.mp4", n=4, w=96, h=64))
+    t = Track.empty(4)
+    t.present[:, 0] = True
+    rects = Rects(torch.tensor([[48.0, 32.0]]).expand(4, 10, 2).clone(), torch.full((4, 10), 1.57), torch.full((4, 10), 40.0), torch.full((4, 10), 20.0))
+    t = Track(rects, t.score, t.present, t.index)
+    path = write_overlay(src, t, tmp_path / "overlay.mp4")
+    back = VideoSource(path)
+    assert back.num_frames == 4 and (back.width, back.height) == (96, 64)
+    img = np.zeros((64, 96, 3), np.uint8)
+    draw_pose(img, t, 0)
+    # torso outline drawn in the torso colour around (48, 32): a vertical 20x40 rectangle
+    assert img[12:53, 36:61].any() and not img[:, :30].any()

@@ -1,0 +1,1 @@
+"""Input and output: video/frames reading, overlay writing, poses.json, atomic writes."""

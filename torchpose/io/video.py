@@ -1,0 +1,295 @@
+"""Video input as a stream of chunks, and the overlay video writer.
+
+A source is a video file (anything OpenCV decodes) or a folder of frames (jpg/png/bmp/tif/webp), sorted by
+the number in the file name (``output_image-2.jpg`` before ``output_image-10.jpg``). Frames come out as RGB
+``uint8`` tensors ``(T, 3, h, w)`` in chunks, optionally resized to a processing scale, so the whole video
+is never held in memory.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from ..body import PARTS, part_type
+from ..errors import InputError
+from ..types import Track
+
+log = logging.getLogger(__name__)
+
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".flv", ".ogv")
+
+
+def _natural_key(p: Path):
+    return [int(s) if s.isdigit() else s.lower() for s in re.split(r"(\d+)", p.name)]
+
+
+def list_frames(folder: str | os.PathLike) -> list[Path]:
+    """Image files of ``folder`` sorted by the numbers in their names (natural order)."""
+    folder = Path(folder)
+    return sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()), key=_natural_key)
+
+
+@dataclass
+class Chunk:
+    """Consecutive frames of a source: ``frames`` ``(T, 3, h, w)`` uint8 RGB, ``index`` ``(T,)`` int64."""
+
+    frames: Tensor
+    index: Tensor
+
+
+def _to_rgb(img: np.ndarray) -> np.ndarray:
+    if img.ndim == 2:
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    if img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+    if img.shape[2] == 1:
+        return cv2.cvtColor(img[..., 0], cv2.COLOR_GRAY2RGB)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+class VideoSource:
+    """An opened video file or frames folder.
+
+    Attributes:
+        path: the input path.
+        width, height: frame size in pixels of the input.
+        fps: frames per second (25 for a frames folder unless given).
+        num_frames: number of frames (for video files, OpenCV's count: may be approximate; iteration stops
+            at the real end).
+
+    Raises:
+        InputError: the path is missing, the folder holds no images, the file is empty, not a video, or its
+            first frame cannot be decoded.
+
+    Example:
+        >>> src = VideoSource("clip.mp4")                             # doctest: +SKIP
+        >>> for chunk in src.chunks(chunk_size=16, scale=0.5): ...   # doctest: +SKIP
+    """
+
+    def __init__(self, path: str | os.PathLike, fps: float | None = None):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise InputError(f"input not found: {self.path}")
+        self._files: list[Path] | None = None
+        if self.path.is_dir():
+            self._files = list_frames(self.path)
+            if not self._files:
+                raise InputError(f"no image files ({', '.join(IMAGE_EXTENSIONS)}) in folder {self.path}")
+            first = self._read_image(self._files[0])
+            self.height, self.width = first.shape[:2]
+            self.fps = float(fps or 25.0)
+            self.num_frames = len(self._files)
+        else:
+            if self.path.stat().st_size == 0:
+                raise InputError(f"input file is empty: {self.path}")
+            if self.path.suffix.lower() in IMAGE_EXTENSIONS:
+                # a single image is a one-frame clip
+                self._files = [self.path]
+                first = self._read_image(self.path)
+                self.height, self.width = first.shape[:2]
+                self.fps = float(fps or 25.0)
+                self.num_frames = 1
+                return
+            cap = cv2.VideoCapture(str(self.path))
+            try:
+                ok, frame = cap.read() if cap.isOpened() else (False, None)
+                if not ok or frame is None or frame.size == 0:
+                    raise InputError(f"cannot decode video {self.path} (not a video, or corrupt)")
+                self.height, self.width = frame.shape[:2]
+                f = cap.get(cv2.CAP_PROP_FPS)
+                self.fps = float(fps or (f if f and math.isfinite(f) and 0 < f < 1000 else 25.0))
+                n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+                self.num_frames = max(n, 1)
+            finally:
+                cap.release()
+
+    @property
+    def is_folder(self) -> bool:
+        return self._files is not None
+
+    def _read_image(self, p: Path) -> np.ndarray:
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if img is None or img.size == 0:
+            raise InputError(f"cannot read image {p} (corrupt or not an image)")
+        if img.dtype != np.uint8:
+            img = cv2.convertScaleAbs(img, alpha=255.0 / max(float(img.max()), 1.0)) if img.dtype != np.uint16 else (img >> 8).astype(np.uint8)
+        return _to_rgb(img)
+
+    def frames(self) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield ``(index, rgb (H, W, 3) uint8)`` for every frame, in order."""
+        if self._files is not None:
+            for i, p in enumerate(self._files):
+                img = self._read_image(p)
+                if img.shape[:2] != (self.height, self.width):
+                    log.warning("frame %s is %dx%d, resized to %dx%d", p.name, img.shape[1], img.shape[0], self.width, self.height)
+                    img = cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_AREA)
+                yield i, img
+            return
+        cap = cv2.VideoCapture(str(self.path))
+        try:
+            i = 0
+            while True:
+                ok, frame = cap.read()
+                if not ok or frame is None:
+                    break
+                if frame.shape[:2] != (self.height, self.width):
+                    frame = cv2.resize(frame, (self.width, self.height), interpolation=cv2.INTER_AREA)
+                yield i, _to_rgb(frame)
+                i += 1
+        finally:
+            cap.release()
+        if i == 0:
+            raise InputError(f"cannot decode any frame of {self.path}")
+
+    def chunks(self, chunk_size: int = 16, scale: float = 1.0, start: int = 0, stop: int | None = None,
+               step: int = 1) -> Iterator[Chunk]:
+        """Yield :class:`Chunk` s of at most ``chunk_size`` frames (frames ``start:stop:step``), resized by ``scale``."""
+        if chunk_size < 1 or step < 1:
+            raise ValueError("chunk_size and step must be >= 1")
+        buf, idx = [], []
+        for i, img in self.frames():
+            if stop is not None and i >= stop:
+                break
+            if i < start or (i - start) % step:
+                continue
+            buf.append(resize(img, scale))
+            idx.append(i)
+            if len(buf) == chunk_size:
+                yield _chunk(buf, idx)
+                buf, idx = [], []
+        if buf:
+            yield _chunk(buf, idx)
+
+    def read(self, indices: list[int], scale: float = 1.0) -> Chunk:
+        """The frames with the given indices (one pass over the source; for a folder, direct access)."""
+        want = sorted(set(int(i) for i in indices))
+        if not want:
+            raise ValueError("no frame indices given")
+        if self._files is not None:
+            bad = [i for i in want if not 0 <= i < len(self._files)]
+            if bad:
+                raise InputError(f"frame index {bad[0]} out of range for {self.path} ({len(self._files)} frames)")
+            return _chunk([resize(self._read_image(self._files[i]), scale) for i in want], want)
+        got: dict[int, np.ndarray] = {}
+        for i, img in self.frames():
+            if i in want:
+                got[i] = resize(img, scale)
+            if i >= want[-1]:
+                break
+        missing = [i for i in want if i not in got]
+        if missing:
+            raise InputError(f"frame {missing[0]} not found in {self.path}")
+        return _chunk([got[i] for i in want], want)
+
+
+def resize(img: np.ndarray, scale: float) -> np.ndarray:
+    """Resize an ``(H, W, 3)`` image by ``scale`` (area interpolation when shrinking)."""
+    if scale == 1.0:
+        return img
+    h, w = img.shape[:2]
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    return cv2.resize(img, size, interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+
+
+def _chunk(buf: list[np.ndarray], idx: list[int]) -> Chunk:
+    arr = np.ascontiguousarray(np.stack(buf).transpose(0, 3, 1, 2))
+    return Chunk(torch.from_numpy(arr), torch.tensor(idx, dtype=torch.int64))
+
+
+# -- overlay -----------------------------------------------------------------------------------------------
+
+#: One colour (RGB) per part type.
+PART_COLOURS: dict[str, tuple[int, int, int]] = {
+    "torso": (230, 25, 75), "head": (255, 225, 25), "upper_arm": (60, 180, 75), "lower_arm": (70, 240, 240),
+    "upper_leg": (0, 130, 200), "lower_leg": (245, 130, 48),
+}
+
+
+def draw_label(img: np.ndarray, text: str) -> np.ndarray:
+    """Write ``text`` in the top-left corner (white on a black outline)."""
+    cv2.putText(img, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(img, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
+    return img
+
+
+def draw_pose(img: np.ndarray, track: Track, f: int, thickness: int = 2) -> np.ndarray:
+    """Draw frame ``f`` of ``track`` (input-pixel coordinates) on ``img`` (RGB, modified in place)."""
+    corners = track.rects.corners()[f].detach().cpu().numpy()
+    present = track.present[f].cpu().numpy()
+    for p, name in enumerate(PARTS):
+        if not present[p] or not np.isfinite(corners[p]).all():
+            continue
+        pts = np.round(corners[p] * 16).astype(np.int32)  # 4 fractional bits
+        cv2.polylines(img, [pts], True, PART_COLOURS[part_type(name)], thickness, cv2.LINE_AA, shift=4)
+    return img
+
+
+class OverlayWriter:
+    """Writes an overlay video (mp4v, fps rounded) atomically: the file appears only when closed cleanly.
+
+    Raises:
+        InputError: when OpenCV cannot open a writer for the path, or a frame has the wrong size.
+    """
+
+    def __init__(self, path: str | os.PathLike, fps: float, width: int, height: int):
+        self.path = Path(path)
+        self.size = (int(width), int(height))
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = self.path.with_name(f".{self.path.stem}.{os.getpid()}.part{self.path.suffix}")
+        fps_r = max(1, int(round(fps or 25)))
+        self._writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps_r, self.size)
+        if not self._writer.isOpened():
+            self._writer = None
+            self._tmp.unlink(missing_ok=True)
+            raise InputError(f"cannot open a video writer (mp4v) for {self.path}")
+        self.count = 0
+
+    def write(self, rgb: np.ndarray) -> None:
+        if rgb.shape[1::-1] != self.size:
+            raise InputError(f"overlay frame is {rgb.shape[1]}x{rgb.shape[0]}, writer expects {self.size[0]}x{self.size[1]}")
+        self._writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        self.count += 1
+
+    def close(self, ok: bool = True) -> None:
+        """Finish the file; with ``ok=False`` (or no frame written) remove it instead."""
+        if self._writer is None:
+            return
+        self._writer.release()
+        self._writer = None
+        if ok and self.count > 0 and self._tmp.exists() and self._tmp.stat().st_size > 0:
+            os.replace(self._tmp, self.path)
+        else:
+            self._tmp.unlink(missing_ok=True)
+            if ok:
+                raise InputError(f"overlay video {self.path} came out empty")
+
+    def __enter__(self) -> "OverlayWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(ok=exc_type is None)
+
+
+def write_overlay(source: VideoSource, track: Track, path: str | os.PathLike) -> Path:
+    """Draw ``track`` (input-pixel coordinates, one entry per frame index) over ``source`` into ``path``."""
+    rows = {int(i): r for r, i in enumerate(track.index.tolist())}
+    with OverlayWriter(path, source.fps, source.width, source.height) as w:
+        for i, img in source.frames():
+            img = img.copy()
+            if i in rows:
+                draw_pose(img, track, rows[i], thickness=max(1, round(source.height / 240)))
+            draw_label(img, f"frame {i}")
+            w.write(img)
+    return Path(path)
