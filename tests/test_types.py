@@ -70,3 +70,11 @@ def test_candidates_indexing():
     r = Rects(torch.zeros(2, 4, 2), torch.zeros(2, 4), torch.ones(2, 4), torch.ones(2, 4))
     c = Candidates(r, torch.zeros(2, 4), torch.ones(2, 4, dtype=torch.bool))
     assert c.shape == (2, 4) and c[0].shape == (4,) and c[0].rects.shape == (4,)
+
+
+def test_rects_index_with_ellipsis():
+    r = Rects(torch.arange(24.0).reshape(3, 4, 2), torch.zeros(3, 4), torch.ones(3, 4), torch.ones(3, 4))
+    assert r[..., 1].shape == (3,) and r[..., 1].center.tolist() == [[2.0, 3.0], [10.0, 11.0], [18.0, 19.0]]
+    assert r[1].shape == (4,) and r[:, 2].center.tolist() == [[4.0, 5.0], [12.0, 13.0], [20.0, 21.0]]
+    m = torch.tensor([True, False, True])
+    assert r[m].shape == (2, 4)

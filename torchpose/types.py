@@ -46,7 +46,12 @@ class _TensorData:
         return _map_tensors(self, move)
 
     def __getitem__(self, idx):
-        return _map_tensors(self, lambda t: t[idx])
+        changes = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, (Tensor, _TensorData)):
+                changes[f.name] = v[idx]
+        return dataclasses.replace(self, **changes)
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,12 @@ class Rects(_TensorData):
     @property
     def shape(self) -> torch.Size:
         return self.center.shape[:-1]
+
+    def __getitem__(self, idx) -> "Rects":
+        """Index the batch dimensions (``r[..., p]`` works: the coordinate axis of ``center`` is kept)."""
+        idx_t = idx if isinstance(idx, tuple) else (idx,)
+        center = self.center.movedim(-1, 0)[(slice(None),) + idx_t].movedim(0, -1)
+        return Rects(center, self.angle[idx], self.length[idx], self.width[idx])
 
     @property
     def direction(self) -> Tensor:
@@ -200,7 +211,7 @@ class Track(_TensorData):
         """Index over frames (``track[a:b]``); returns a Track (or a Pose for an integer index)."""
         if isinstance(idx, int):
             return Pose(self.rects[idx], self.score[idx], self.present[idx], int(self.index[idx]))
-        return _map_tensors(self, lambda t: t[idx])
+        return _TensorData.__getitem__(self, idx)
 
     def __len__(self) -> int:
         return int(self.present.shape[0])
