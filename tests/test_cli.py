@@ -1,0 +1,110 @@
+"""End-to-end tests of the ``torchpose`` console script (subprocesses, as a user runs it)."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchpose.io.poses import PosesFile, read_poses, write_poses
+from torchpose.types import Rects, Track
+
+ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
+
+
+def run(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "torchpose.cli", *args], capture_output=True, text=True, cwd=cwd, env=ENV, timeout=300)
+
+
+def _one_error_line(p):
+    assert p.returncode != 0
+    lines = [l for l in p.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("torchpose: error:"), p.stderr
+    assert "Traceback" not in p.stdout + p.stderr
+
+
+def test_help_and_unknown_command():
+    p = run("--help")
+    assert p.returncode == 0 and "torchpose track" in p.stdout
+    _one_error_line(run("frobnicate"))
+
+
+def test_track_missing_input(tmp_path):
+    p = run("track", f"video={tmp_path / 'nope.mp4'}", f"output_dir={tmp_path / 'out'}")
+    _one_error_line(p)
+    assert "not found" in p.stderr and not (tmp_path / "out" / "poses.json").exists()
+
+
+def test_track_missing_video_value(tmp_path):
+    p = run("track", f"output_dir={tmp_path / 'out'}")
+    _one_error_line(p)
+    assert "video" in p.stderr
+
+
+def test_track_text_file_named_mp4(tmp_path):
+    bad = tmp_path / "x.mp4"
+    bad.write_text("hello\n" * 100)
+    p = run("track", f"video={bad}", f"output_dir={tmp_path / 'out'}")
+    _one_error_line(p)
+    assert "cannot decode" in p.stderr
+
+
+def test_demo_writes_its_files(tmp_path):
+    out = tmp_path / "demo"
+    p = run("demo", f"output_dir={out}", "synth.num_frames=6", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    for name in ("clip.mp4", "truth.json", "poses.json", "overlay.mp4", "metrics.json"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["frames"] == 6 and "overall" in m["strict"]
+    assert len(read_poses(out / "poses.json").track) == 6
+
+
+def _truth(tmp_path):
+    from torchpose.synth import SynthConfig, render_clip
+
+    clip = render_clip(SynthConfig(num_frames=5))
+    path = tmp_path / "truth.json"
+    write_poses(path, PosesFile(clip.truth, "synthetic", 320, 240, 25.0, truth=True))
+    return path, clip.truth
+
+
+def _evaluate(tmp_path, pred_track, truth_path, name):
+    pred = tmp_path / f"{name}.json"
+    write_poses(pred, PosesFile(pred_track, "x", 320, 240, 25.0))
+    out = tmp_path / f"eval_{name}"
+    p = run("evaluate", f"prediction={pred}", f"truth={truth_path}", f"output_dir={out}")
+    assert p.returncode == 0, p.stderr
+    assert "overall" in p.stdout
+    return json.loads((out / "metrics.json").read_text())
+
+
+def test_evaluate_self_shifted_swapped(tmp_path):
+    truth_path, t = _truth(tmp_path)
+    assert _evaluate(tmp_path, t, truth_path, "self")["strict"]["overall"] == 1.0
+    shift = t.rects.length.max() * 1.0
+    moved = Track(Rects(t.rects.center + shift, t.rects.angle, t.rects.length, t.rects.width), t.score, t.present, t.index)
+    assert _evaluate(tmp_path, moved, truth_path, "shifted")["strict"]["overall"] == 0.0
+    perm = [0, 1, 4, 5, 2, 3, 8, 9, 6, 7]
+    swapped = Track(t.rects[:, perm], t.score[:, perm], t.present[:, perm], t.index)
+    assert _evaluate(tmp_path, swapped, truth_path, "swapped")["strict"]["overall"] == 1.0
+
+
+def test_evaluate_mediapipe_reference(tmp_path, data_dir):
+    from torchpose.datasets import load_mediapipe
+
+    ref_path = data_dir / "reference" / "mediapipe" / "haggui_walk3.json"
+    if not ref_path.is_file():
+        pytest.skip(f"{ref_path} missing")
+    ref = load_mediapipe(ref_path)
+    t = ref.to_track()
+    m = _evaluate(tmp_path, t, ref_path, "mp_self")
+    assert m["strict"]["overall"] == 1.0 and m["frames"] == len(t)
+    perm = [0, 1, 4, 5, 2, 3, 8, 9, 6, 7]
+    sw = Track(t.rects[:, perm], t.score[:, perm], t.present[:, perm], t.index)
+    assert _evaluate(tmp_path, sw, ref_path, "mp_swapped")["strict"]["overall"] == 1.0
+    moved = Track(Rects(t.rects.center + 300.0, t.rects.angle, t.rects.length, t.rects.width), t.score, t.present, t.index)
+    assert _evaluate(tmp_path, moved, ref_path, "mp_shift")["strict"]["overall"] == 0.0
