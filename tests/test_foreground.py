@@ -1,0 +1,141 @@
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from torchpose.foreground import Background, background_model, foreground_probability
+
+H, W = 96, 128
+
+
+def data_root() -> Path:
+    env = os.environ.get("TORCHPOSE_DATA")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def texture(seed=0, h=H, w=W):
+    rng = np.random.default_rng(seed)
+    img = cv2.resize(rng.uniform(0.1, 0.9, (h // 6, w // 6, 3)).astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
+    return np.clip(img, 0, 1)
+
+
+def static_sequence(n=12, seed=0):
+    """Static textured background, sensor noise, a red rectangle moving 9 px per frame."""
+    rng = np.random.default_rng(seed + 1)
+    bg = texture(seed)
+    frames, boxes = [], []
+    for t in range(n):
+        f = bg + rng.normal(0, 0.01, bg.shape).astype(np.float32)
+        x0 = 5 + 9 * t
+        cv2.rectangle(f, (x0, 30), (x0 + 12, 70), (0.95, 0.05, 0.05), -1)
+        frames.append(np.clip(f, 0, 1))
+        boxes.append((x0, 30, x0 + 12, 70))
+    x = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).contiguous()
+    return x, torch.from_numpy(bg).permute(2, 0, 1), boxes
+
+
+def test_static_background_and_foreground():
+    frames, bg_true, boxes = static_sequence()
+    bg = background_model(frames)
+    assert isinstance(bg, Background)
+    assert bg.median.shape == (3, H, W) and bg.mad.shape == (3, H, W)
+    assert not bg.camera_moving and bg.motion_score < 0.1
+    assert (bg.median - bg_true).abs().max() < 0.05  # the moving rectangle is not in the median
+    assert bg.mad.median() < 0.03
+    p = foreground_probability(frames, bg)
+    assert p.shape == (12, H, W) and p.min() >= 0 and p.max() <= 1
+    inside = torch.zeros(12, H, W, dtype=torch.bool)
+    for t, (x0, y0, x1, y1) in enumerate(boxes):
+        inside[t, y0:y1 + 1, x0:x1 + 1] = True
+    assert p[inside].mean() > 0.9
+    assert p[~inside].mean() < 0.1
+    assert (p[~inside] > 0.5).float().mean() < 0.01
+
+
+def test_panning_is_detected_and_switches_off():
+    tex = texture(3, H, W + 80)
+    frames = np.stack([np.roll(tex, 5 * t, axis=1)[:, :W] for t in range(12)])
+    x = torch.from_numpy(frames).permute(0, 3, 1, 2).contiguous()
+    bg = background_model(x)
+    assert bg.camera_moving and bg.motion_score > 0.5
+    p = foreground_probability(x[:3], bg)
+    assert p.shape == (3, H, W) and torch.all(p == 1)
+
+
+def test_motion_threshold_is_an_argument():
+    frames, _, _ = static_sequence()
+    bg = background_model(frames, moving_threshold=0.0)  # the moving rectangle alone exceeds a zero threshold
+    assert bg.camera_moving and bg.motion_score > 0
+    assert not background_model(frames, change_threshold=10.0).camera_moving
+
+
+def test_mad_and_probability_known_values():
+    vals = torch.tensor([0.2, 0.3, 0.5, 0.9, 0.4])
+    frames = vals[:, None, None, None].expand(5, 3, 2, 2).contiguous()
+    bg = background_model(frames, moving_threshold=1.0)  # every pixel changes here: keep the model on
+    med = np.median(vals.numpy())
+    mad = 1.4826 * np.median(np.abs(vals.numpy() - med))
+    assert torch.allclose(bg.median, torch.full((3, 2, 2), float(med)))
+    assert torch.allclose(bg.mad, torch.full((3, 2, 2), float(mad)), atol=1e-6)
+    # p = 1 - exp(-d^2 / (2 k^2)), d^2 summed over the 3 channels in units of max(mad, floor)
+    test = (bg.median + 0.1)[None]
+    p = foreground_probability(test, bg, sigma_scale=2.0, floor=0.01)
+    d2 = 3 * (0.1 / mad) ** 2
+    assert torch.allclose(p, torch.full((1, 2, 2), float(1 - np.exp(-d2 / 8))), atol=1e-5)
+    # the floor acts where the spread is tiny
+    flat = background_model(torch.full((4, 3, 2, 2), 0.5))
+    assert torch.all(flat.mad == 0)
+    p = foreground_probability(torch.full((1, 3, 2, 2), 0.52), flat, sigma_scale=1.0, floor=0.02)
+    assert torch.allclose(p, torch.full((1, 2, 2), float(1 - np.exp(-1.5))), atol=1e-5)
+
+
+def test_bad_input():
+    frames, _, _ = static_sequence(4)
+    with pytest.raises(ValueError):
+        background_model(frames[:2])
+    with pytest.raises(ValueError):
+        background_model(frames[:, :2])
+    bg = background_model(frames)
+    with pytest.raises(ValueError):
+        foreground_probability(frames[:, :, :10], bg)
+    with pytest.raises(ValueError):
+        foreground_probability(frames, bg, sigma_scale=0)
+
+
+def _read_video(path: Path, n: int, width: int = 320):
+    cap = cv2.VideoCapture(str(path))
+    total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    want = set(np.linspace(0, total - 1, n).round().astype(int).tolist())
+    out, i = [], 0
+    while len(out) < len(want):
+        ok, im = cap.read()
+        if not ok:
+            break
+        if i in want:
+            out.append(cv2.resize(im, (width, round(im.shape[0] * width / im.shape[1])), interpolation=cv2.INTER_AREA))
+        i += 1
+    cap.release()
+    return out
+
+
+def _to_tensor(ims):
+    return torch.from_numpy(np.stack([im[:, :, ::-1] for im in ims]).copy()).permute(0, 3, 1, 2).float() / 255
+
+
+def test_real_clips_static_and_moving():
+    root = data_root() / "clips"
+    wall, parkour = root / "sports2d_walk_wall.mp4", root / "davis_parkour" / "frames"
+    if not wall.is_file() or not parkour.is_dir():
+        pytest.skip(f"real clips not found under {root} (set TORCHPOSE_DATA)")
+    static = _to_tensor(_read_video(wall, 10))
+    files = sorted(parkour.iterdir())
+    pick = [files[i] for i in np.linspace(0, len(files) - 1, 10).round().astype(int)]
+    moving = _to_tensor([cv2.resize(cv2.imread(str(f)), (320, 180), interpolation=cv2.INTER_AREA) for f in pick])
+    b_static, b_moving = background_model(static), background_model(moving)
+    assert not b_static.camera_moving, b_static.motion_score
+    assert b_moving.camera_moving, b_moving.motion_score
+    p = foreground_probability(static[3:4], b_static)
+    assert p.mean() < 0.2  # a plain wall and one person

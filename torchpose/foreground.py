@@ -1,0 +1,136 @@
+"""A per-pixel background model of a static-camera clip, and a soft foreground probability.
+
+Not in the thesis: an optional cue for the detection stage (e.g. to weight the part probability maps of
+:mod:`torchpose.appearance`, which separate the person from the background far better than one part from
+another, see ``notes/appearance-upper-bound.md``). The background is the per-pixel median of frames sampled
+across the clip, its spread the per-pixel median absolute deviation (MAD). A moving camera breaks the per-pixel
+model, so :func:`background_model` tests for camera motion and :func:`foreground_probability` then returns all
+ones (the cue switches itself off instead of lying).
+
+Camera-motion criterion ("changed fraction"): on the sampled frames, downsampled (area) so their longer side is
+about ``motion_size`` pixels, the fraction of pixels whose RGB distance ``|I - median|_2`` exceeds
+``change_threshold``; ``motion_score`` is the median of that fraction over the samples and the camera is
+declared moving when it exceeds ``moving_threshold``. With a still camera only the person (and noise) differs
+from the median, typically under 10% of the frame; after a pan or a hand-held drift most of the textured
+background does. Measured on the clips of ``/work/shared/data`` (15 samples each, defaults): static
+sports2d_walk_wall 0.03, sports2d_run 0.03; hand-held nearly still haggui_walk1 0.11, haggui_walk2 0.10;
+moving: jhmdb_goalkeeper 0.18, haggui_walk3 0.27 (the hand-held camera drifts by ~25 px), davis_dance_twirl
+0.39, davis_parkour 0.63. A person filling more than ~15% of the frame at a static camera would also switch the
+model off: the safe side.
+
+References:
+    A. Elgammal, D. Harwood, L. Davis. Non-parametric Model for Background Subtraction. ECCV 2000.
+    P. J. Rousseeuw, C. Croux. Alternatives to the Median Absolute Deviation. JASA 88(424), 1993.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+__all__ = ["Background", "background_model", "foreground_probability"]
+
+_MAD_TO_SIGMA = 1.4826  # MAD of a Gaussian times this is its standard deviation
+
+
+@dataclass(frozen=True)
+class Background:
+    """A per-pixel background model.
+
+    Attributes:
+        median: ``(3, H, W)`` per-pixel median colour of the sampled frames (per channel; the lower middle value
+            for an even number of frames, as :meth:`torch.Tensor.median`).
+        mad: ``(3, H, W)`` robust spread per pixel and channel: ``1.4826 * median(|I - median|)`` (a standard
+            deviation for Gaussian noise).
+        camera_moving: True when the camera-motion test fired (then :func:`foreground_probability` is all ones).
+        motion_score: the test's statistic (median changed fraction of the sampled frames, in ``[0, 1]``).
+    """
+
+    median: Tensor
+    mad: Tensor
+    camera_moving: bool
+    motion_score: float
+
+    def to(self, device=None, dtype=None) -> "Background":
+        return Background(self.median.to(device=device, dtype=dtype), self.mad.to(device=device, dtype=dtype),
+                          self.camera_moving, self.motion_score)
+
+
+def _check_frames(frames: Tensor, name: str = "frames") -> None:
+    if not isinstance(frames, Tensor) or frames.dim() != 4 or frames.shape[1] != 3 or not frames.is_floating_point():
+        raise ValueError(f"{name} must be a float tensor (T, 3, H, W) in [0, 1], got {getattr(frames, 'shape', type(frames))}")
+
+
+def background_model(
+    frames: Tensor,
+    change_threshold: float = 0.15,
+    moving_threshold: float = 0.15,
+    motion_size: int = 320,
+) -> Background:
+    """Per-pixel median background of frames sampled across a clip, with a camera-motion test.
+
+    Args:
+        frames: ``(S, 3, H, W)`` float RGB in ``[0, 1]``, sampled across the clip (e.g. 10-30 frames spread
+            evenly, so that a walking person covers each pixel in fewer than half of them). ``S >= 3``.
+        change_threshold: RGB distance (``[0, 1]`` units, L2 over the channels) above which a pixel has changed.
+        moving_threshold: the camera is moving when the median changed fraction exceeds this.
+        motion_size: the motion test runs on frames area-downsampled to about this longer side (speed, and
+            independence of the resolution); 0 keeps full resolution.
+
+    Returns:
+        :class:`Background`.
+    """
+    _check_frames(frames)
+    S, _, H, W = frames.shape
+    if S < 3:
+        raise ValueError(f"background_model needs at least 3 frames, got {S}")
+    median = frames.median(0).values
+    mad = (frames - median).abs().median(0).values * _MAD_TO_SIGMA
+    small = frames
+    if motion_size and max(H, W) > motion_size:
+        s = motion_size / max(H, W)
+        small = F.interpolate(frames, size=(max(round(H * s), 1), max(round(W * s), 1)), mode="area")
+    small_median = small.median(0).values
+    changed = (torch.linalg.vector_norm(small - small_median, dim=1) > change_threshold).float().mean((1, 2))  # (S,)
+    score = float(changed.median())
+    return Background(median, mad, score > moving_threshold, score)
+
+
+def foreground_probability(
+    frames: Tensor,
+    bg: Background,
+    sigma_scale: float = 3.0,
+    floor: float = 0.02,
+) -> Tensor:
+    """Soft probability that each pixel is foreground: a saturating robust z-score of its colour difference.
+
+    ``d^2 = sum_c ((I_c - median_c) / max(mad_c, floor))^2`` and ``p = 1 - exp(-d^2 / (2 sigma_scale^2))``, so
+    ``p = 0.5`` at ``d = 1.18 sigma_scale`` robust standard deviations (about 0.04 per channel with the defaults
+    on a low-noise pixel), ``p -> 1`` for clear differences, ``p ~ 0.15`` for a background pixel whose three channels
+    each deviate by one spread.
+
+    Args:
+        frames: ``(T, 3, H, W)`` float RGB in ``[0, 1]``, the size of ``bg``.
+        bg: from :func:`background_model`.
+        sigma_scale: how many robust standard deviations make a soft "changed".
+        floor: smallest per-channel spread (``[0, 1]`` units; ~5 grey levels), for pixels that never changed in
+            the samples (MAD 0, e.g. a saturated sky).
+
+    Returns:
+        ``(T, H, W)`` in ``[0, 1]``; all ones when ``bg.camera_moving``.
+    """
+    _check_frames(frames)
+    if tuple(frames.shape[1:]) != tuple(bg.median.shape):
+        raise ValueError(f"frames are {tuple(frames.shape[1:])} but the background is {tuple(bg.median.shape)}")
+    if sigma_scale <= 0 or floor <= 0:
+        raise ValueError(f"sigma_scale and floor must be > 0, got {sigma_scale}, {floor}")
+    T, _, H, W = frames.shape
+    if bg.camera_moving:
+        return torch.ones(T, H, W, dtype=frames.dtype, device=frames.device)
+    med = bg.median.to(device=frames.device, dtype=frames.dtype)
+    sig = bg.mad.to(device=frames.device, dtype=frames.dtype).clamp_min(floor)
+    d2 = (((frames - med) / sig) ** 2).sum(1)
+    return -torch.expm1(-d2 / (2.0 * sigma_scale**2))
