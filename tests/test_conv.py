@@ -1,0 +1,152 @@
+"""torchpose.conv: 'same' correlation by FFT and directly, against a loop of cv2.filter2D."""
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from torchpose.conv import AUTO_FFT_MIN_TAPS, FilterBank, correlate, fft_size
+
+METHODS = ["fft", "direct"]
+
+
+def filter2d_reference(images: torch.Tensor, kernels: torch.Tensor) -> np.ndarray:
+    """Loop of cv2.filter2D (zero border, anchor ((kw-1)//2, (kh-1)//2)) over frames, filters and group channels."""
+    imgs = images.double().numpy()
+    T, C, H, W = imgs.shape
+    k = kernels.double().numpy()
+    if k.ndim == 3:
+        k = k[:, None]
+        G = C
+    else:
+        G = C // k.shape[1]
+    Fn, Cg, kh, kw = k.shape
+    Fg = Fn // G
+    out = np.zeros((T, Fn, H, W))
+    anchor = ((kw - 1) // 2, (kh - 1) // 2)
+    for t in range(T):
+        for f in range(Fn):
+            g = f // Fg
+            for c in range(Cg):
+                out[t, f] += cv2.filter2D(imgs[t, g * Cg + c], -1, k[f, c], anchor=anchor, borderType=cv2.BORDER_CONSTANT)
+    return out
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("ksize", [(5, 5), (3, 7), (4, 6), (1, 1), (21, 21)])
+def test_depthwise_matches_filter2d(method, ksize):
+    g = torch.Generator().manual_seed(0)
+    images = torch.rand(2, 3, 23, 29, generator=g)
+    kernels = torch.randn(6, *ksize, generator=g)  # 2 kernels per channel
+    out = correlate(images, kernels, method=method)
+    assert out.shape == (2, 6, 23, 29)
+    np.testing.assert_allclose(out.numpy(), filter2d_reference(images, kernels), atol=2e-5, rtol=1e-4)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_full_and_grouped_layouts(method):
+    g = torch.Generator().manual_seed(1)
+    images = torch.rand(2, 4, 19, 17, generator=g)
+    full = torch.randn(3, 4, 5, 7, generator=g)  # every filter reads all 4 channels
+    np.testing.assert_allclose(correlate(images, full, method=method).numpy(), filter2d_reference(images, full), atol=3e-5)
+    grouped = torch.randn(6, 2, 5, 5, generator=g)  # 2 groups of 2 channels, 3 filters each
+    np.testing.assert_allclose(correlate(images, grouped, method=method).numpy(), filter2d_reference(images, grouped), atol=3e-5)
+
+
+def test_single_channel_many_filters_and_large_kernel():
+    g = torch.Generator().manual_seed(2)
+    images = torch.rand(1, 1, 40, 50, generator=g)
+    kernels = torch.rand(5, 31, 31, generator=g)
+    ref = filter2d_reference(images, kernels)
+    for method in METHODS:
+        np.testing.assert_allclose(correlate(images, kernels, method=method).numpy(), ref, rtol=1e-4, atol=1e-3)
+
+
+def test_delta_gives_flipped_kernel_anchored_at_centre():
+    img = torch.zeros(1, 1, 9, 9)
+    img[0, 0, 4, 4] = 1.0
+    k = torch.arange(15.0).reshape(1, 3, 5)
+    for method in METHODS:
+        out = correlate(img, k, method=method)[0, 0]
+        # out[y, x] = k[4 - y + 1, 4 - x + 2]: the kernel flipped, centred at (4, 4)
+        np.testing.assert_allclose(out[3:6, 2:7].numpy(), np.flip(k[0].numpy(), (0, 1)), atol=1e-5)
+        assert float(out.abs().sum()) == pytest.approx(float(k.sum()), rel=1e-5)
+
+
+def test_zero_padding_at_corner():
+    img = torch.ones(1, 1, 10, 12)
+    k = torch.ones(1, 5, 5)
+    for method in METHODS:
+        out = correlate(img, k, method=method)[0, 0]
+        assert float(out[0, 0]) == pytest.approx(9.0, abs=1e-4)  # 3x3 of the 5x5 window inside
+        assert float(out[5, 6]) == pytest.approx(25.0, abs=1e-4)
+
+
+def test_float64_precision():
+    g = torch.Generator().manual_seed(3)
+    images = torch.rand(1, 2, 16, 21, generator=g, dtype=torch.float64)
+    kernels = torch.randn(4, 7, 7, generator=g, dtype=torch.float64)
+    out = correlate(images, kernels, method="fft")
+    assert out.dtype == torch.float64
+    np.testing.assert_allclose(out.numpy(), filter2d_reference(images, kernels), atol=1e-10)
+
+
+def test_filter_bank_reuse_chunking_and_out():
+    g = torch.Generator().manual_seed(4)
+    kernels = torch.randn(12, 2, 9, 9, generator=g)  # groups of 2 channels out of 6
+    a, b = torch.rand(3, 6, 30, 33, generator=g), torch.rand(3, 6, 30, 33, generator=g)
+    bank = FilterBank(kernels, (30, 33), channels=6, method="fft")
+    tiny = FilterBank(kernels, (30, 33), channels=6, method="fft", max_elements=1)  # one map per chunk
+    ref_a, ref_b = filter2d_reference(a, kernels), filter2d_reference(b, kernels)
+    np.testing.assert_allclose(bank(a).numpy(), ref_a, atol=5e-5)
+    np.testing.assert_allclose(bank(b).numpy(), ref_b, atol=5e-5)
+    np.testing.assert_allclose(tiny(a).numpy(), ref_a, atol=5e-5)
+    out = torch.full((3, 12, 30, 33), float("nan"))
+    assert bank(a, out=out) is out
+    np.testing.assert_allclose(out.numpy(), ref_a, atol=5e-5)
+
+
+def test_auto_method_and_fft_size():
+    small = FilterBank(torch.rand(2, 5, 5), (20, 20))
+    big = FilterBank(torch.rand(2, 31, 31), (20, 20))
+    assert small.method == "direct" and big.method == "fft" and 31 * 31 >= AUTO_FFT_MIN_TAPS > 25
+    P, Q = fft_size((240, 320), (45, 45))
+    assert P >= 240 + 22 and Q >= 320 + 22
+    for n in (P, Q):
+        for p in (2, 3, 5):
+            while n % p == 0:
+                n //= p
+        assert n == 1
+
+
+def test_filter_bank_default_channels():
+    full = torch.rand(2, 3, 5, 5)
+    images = torch.rand(1, 3, 12, 12)
+    np.testing.assert_allclose(FilterBank(full, (12, 12), method="fft")(images).numpy(), filter2d_reference(images, full), atol=2e-5)
+    assert FilterBank(torch.rand(2, 5, 5), (12, 12)).channels == 1
+
+
+def test_empty_batch():
+    out = correlate(torch.rand(0, 1, 8, 8), torch.rand(3, 5, 5), method="fft")
+    assert out.shape == (0, 3, 8, 8)
+
+
+def test_bad_inputs():
+    img = torch.rand(1, 3, 10, 10)
+    with pytest.raises(ValueError):
+        correlate(img[0], torch.rand(3, 3, 3))  # not 4-D
+    with pytest.raises(ValueError):
+        correlate(img, torch.rand(4, 3, 3))  # F not a multiple of C
+    with pytest.raises(ValueError):
+        correlate(img, torch.rand(4, 2, 3, 3))  # C not divisible by 2
+    with pytest.raises(ValueError):
+        correlate(img, torch.rand(3, 3))  # 2-D kernels
+    with pytest.raises(ValueError):
+        correlate(img, torch.rand(3, 3, 3), method="winograd")
+    with pytest.raises(TypeError):
+        correlate(img.to(torch.uint8), torch.rand(3, 3, 3))
+    bank = FilterBank(torch.rand(3, 5, 5), (10, 10), channels=3)
+    with pytest.raises(ValueError):
+        bank(torch.rand(1, 3, 11, 10))  # other image size
+    with pytest.raises(ValueError):
+        bank(torch.rand(1, 1, 10, 10))  # other channel count

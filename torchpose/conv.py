@@ -1,0 +1,242 @@
+"""'Same'-size 2-D correlation of image batches with filter banks, by FFT (cached spectra) or directly.
+
+Alignment (both methods, zero padding outside the image)::
+
+    out[t, f, y, x] = sum_{c in group(f)} sum_{i, j} image[t, c, y + i - ch, x + j - cw] * kernel[f, c, i, j]
+    ch = (kh - 1) // 2,  cw = (kw - 1) // 2
+
+i.e. correlation (no kernel flip) anchored at the kernel's centre pixel, the same as
+``cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_CONSTANT)`` for odd kernels and as
+``torch.nn.functional.conv2d`` with zero padding ``(ch, kh - 1 - ch)`` / ``(cw, kw - 1 - cw)``. Odd kernels are
+recommended: for even ones the anchor is the upper-left of the central pixels, which is NOT cv2's default
+anchor (``kh // 2``); pass ``anchor=(cw, ch)`` to ``cv2.filter2D`` to compare.
+
+Kernel layouts (``images`` is ``(T, C, H, W)``):
+
+* ``(F, C / G, kh, kw)``: grouped like ``conv2d(groups=G)`` with ``G = C / kernels.shape[1]``; output ``f``
+  reads the input channels of group ``g = f // (F / G)``, i.e. channels ``[g C/G, (g + 1) C/G)``.
+  ``(F, C, kh, kw)`` is the ordinary full correlation (``G = 1``).
+* ``(F, kh, kw)``: every kernel reads ONE channel, ``c = f // (F / C)`` (``F`` a multiple of ``C``; for
+  ``C = 1`` all kernels read the one channel). This is the chamfer layout: ``F = C x N`` with ``f = c N + n``.
+
+The FFT path computes each input channel's spectrum once, multiplies by the kernel spectra (computed once per
+:class:`FilterBank`) and inverts in chunks of filters (one huge call page-faults on the temporaries). The direct
+path calls ``conv2d`` once per group (grouped ``conv2d`` with large kernels is pathologically slow on CPUs).
+"""
+
+from __future__ import annotations
+
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+__all__ = ["correlate", "FilterBank", "fft_size", "AUTO_FFT_MIN_TAPS"]
+
+#: ``method="auto"`` uses the FFT when a kernel has at least this many taps (``kh * kw``); measured crossover
+#: on a 2-core CPU at 240x320 (direct ``conv2d`` wins for small kernels, FFT for large ones).
+AUTO_FFT_MIN_TAPS = 13 * 13
+
+_METHODS = ("auto", "fft", "direct")
+
+
+def _good_size(n: int) -> int:
+    """Smallest integer >= n whose prime factors are 2, 3, 5 (fast FFT lengths)."""
+    n = max(int(n), 1)
+    while True:
+        m = n
+        for p in (2, 3, 5):
+            while m % p == 0:
+                m //= p
+        if m == 1:
+            return n
+        n += 1
+
+
+def fft_size(image_size: tuple[int, int], kernel_size: tuple[int, int]) -> tuple[int, int]:
+    """Padded FFT size ``(P, Q)`` with no wrap-around in the 'same' output: ``P >= H + max(ch, kh - 1 - ch)``."""
+    (H, W), (kh, kw) = image_size, kernel_size
+    ch, cw = (kh - 1) // 2, (kw - 1) // 2
+    return _good_size(H + max(ch, kh - 1 - ch)), _good_size(W + max(cw, kw - 1 - cw))
+
+
+def _layout(kernels: Tensor, C: int) -> tuple[Tensor, int, int]:
+    """Normalise kernels to ``(F, Cg, kh, kw)`` and return ``(kernels4, groups, filters_per_group)``."""
+    if kernels.dim() == 3:
+        Fn = kernels.shape[0]
+        if C < 1 or Fn % C != 0:
+            raise ValueError(f"correlate: (F, kh, kw) kernels need F a multiple of C; got F={Fn}, C={C}")
+        return kernels[:, None], C, Fn // C
+    if kernels.dim() == 4:
+        Fn, Cg = kernels.shape[:2]
+        if Cg < 1 or C % Cg != 0:
+            raise ValueError(f"correlate: kernels (F, {Cg}, kh, kw) need C divisible by {Cg}, got C={C}")
+        G = C // Cg
+        if Fn % G != 0:
+            raise ValueError(f"correlate: {G} channel groups need F divisible by {G}, got F={Fn}")
+        return kernels, G, Fn // G
+    raise ValueError(f"correlate: kernels must be (F, kh, kw) or (F, C/G, kh, kw), got {tuple(kernels.shape)}")
+
+
+def _check_images(images: Tensor) -> None:
+    if not isinstance(images, Tensor) or images.dim() != 4:
+        raise ValueError(f"correlate: images must be a (T, C, H, W) tensor, got {getattr(images, 'shape', type(images))}")
+    if not images.is_floating_point():
+        raise TypeError(f"correlate: images must be floating point, got {images.dtype}")
+
+
+class FilterBank:
+    """A bank of ``F`` kernels ready to correlate with ``(T, C, H, W)`` images of one size.
+
+    For the FFT method the kernel spectra are computed once here (``(F, C/G, P, Q/2 + 1)`` complex; ~8 bytes per
+    entry) and reused by every call.
+
+    Args:
+        kernels: ``(F, kh, kw)`` or ``(F, C/G, kh, kw)`` (see the module docstring for the channel groups).
+        image_size: ``(H, W)`` of the images this bank will see.
+        channels: ``C`` of the images; default: ``kernels.shape[1]`` for 4-D kernels (full correlation), 1 for
+            3-D kernels.
+        method: ``"auto"`` (FFT when ``kh * kw >= AUTO_FFT_MIN_TAPS``), ``"fft"`` or ``"direct"``.
+        max_elements: FFT chunking budget: at most about this many complex entries per temporary
+            (``T_chunk * F_chunk * P * (Q/2 + 1)``).
+
+    Example:
+        >>> bank = FilterBank(torch.ones(4, 5, 5), (32, 40), channels=2)
+        >>> bank(torch.rand(3, 2, 32, 40)).shape
+        torch.Size([3, 4, 32, 40])
+    """
+
+    def __init__(
+        self,
+        kernels: Tensor,
+        image_size: tuple[int, int],
+        channels: int | None = None,
+        method: str = "auto",
+        max_elements: int = 1 << 19,
+    ):
+        if method not in _METHODS:
+            raise ValueError(f"correlate: method must be one of {_METHODS}, got {method!r}")
+        if not isinstance(kernels, Tensor) or not kernels.is_floating_point():
+            raise TypeError("correlate: kernels must be a floating-point tensor")
+        if channels is None:
+            channels = kernels.shape[1] if kernels.dim() == 4 else 1
+        H, W = (int(v) for v in image_size)
+        if H < 1 or W < 1:
+            raise ValueError(f"correlate: bad image size {image_size}")
+        self.kernels, self.groups, self.per_group = _layout(kernels, int(channels))
+        self.channels = int(channels)
+        self.image_size = (H, W)
+        self.num_filters = self.kernels.shape[0]
+        kh, kw = self.kernels.shape[-2:]
+        self.kernel_size = (int(kh), int(kw))
+        if method == "auto":
+            method = "fft" if kh * kw >= AUTO_FFT_MIN_TAPS else "direct"
+        self.method = method
+        self.max_elements = int(max_elements)
+        self.spectra: Tensor | None = None
+        if method == "fft":
+            P, Q = fft_size(self.image_size, self.kernel_size)
+            self.fft_shape = (P, Q)
+            ch, cw = (kh - 1) // 2, (kw - 1) // 2
+            k = self.kernels
+            padded = k.new_zeros(k.shape[:2] + (P, Q))
+            padded[..., :kh, :kw] = k
+            # Kernel anchor (ch, cw) to the origin; correlation = IFFT(X * conj(K)).
+            padded = torch.roll(padded, shifts=(-ch, -cw), dims=(-2, -1))
+            self.spectra = torch.fft.rfft2(padded).conj_physical()
+
+    def __call__(self, images: Tensor, out: Tensor | None = None) -> Tensor:
+        """Correlate ``images`` ``(T, C, H, W)`` with the bank: ``(T, F, H, W)`` (written into ``out`` if given)."""
+        _check_images(images)
+        T, C, H, W = images.shape
+        if C != self.channels or (H, W) != self.image_size:
+            raise ValueError(
+                f"correlate: bank built for (T, {self.channels}, {self.image_size[0]}, {self.image_size[1]}) images, "
+                f"got {tuple(images.shape)}"
+            )
+        if out is None:
+            out = images.new_empty(T, self.num_filters, H, W)
+        elif out.shape != (T, self.num_filters, H, W) or not out.is_contiguous():
+            raise ValueError(f"correlate: out must be contiguous {(T, self.num_filters, H, W)}, got {tuple(out.shape)}")
+        if T == 0 or self.num_filters == 0:
+            return out
+        kernels = self.kernels.to(device=images.device, dtype=images.dtype)
+        if self.method == "direct":
+            return self._direct(images, kernels, out)
+        return self._fft(images, out)
+
+    def _direct(self, images: Tensor, kernels: Tensor, out: Tensor) -> Tensor:
+        kh, kw = self.kernel_size
+        ch, cw = (kh - 1) // 2, (kw - 1) // 2
+        x = F.pad(images, (cw, kw - 1 - cw, ch, kh - 1 - ch))
+        Cg, Fg = kernels.shape[1], self.per_group
+        for g in range(self.groups):  # one plain conv2d per channel group (never groups=G with large kernels)
+            out[:, g * Fg:(g + 1) * Fg] = F.conv2d(x[:, g * Cg:(g + 1) * Cg], kernels[g * Fg:(g + 1) * Fg])
+        return out
+
+    def _fft(self, images: Tensor, out: Tensor) -> Tensor:
+        T, C, H, W = images.shape
+        P, Q = self.fft_shape
+        Q2 = Q // 2 + 1
+        spectra = self.spectra
+        ctype = torch.complex128 if images.dtype == torch.float64 else torch.complex64
+        if spectra.device != images.device or spectra.dtype != ctype:
+            spectra = self.spectra = spectra.to(device=images.device, dtype=ctype)
+        G, Fg, Cg = self.groups, self.per_group, self.kernels.shape[1]
+        S = spectra.view(G, Fg, Cg, P, Q2)
+        per_map = P * Q2
+        budget = self.max_elements
+        t_chunk = max(1, min(T, budget // (per_map * max(1, C))))
+        for t0 in range(0, T, t_chunk):
+            t1 = min(T, t0 + t_chunk)
+            nt = t1 - t0
+            X = torch.fft.rfft2(images[t0:t1], s=(P, Q)).view(nt, G, Cg, P, Q2)  # each channel once
+            # Chunks of (groups x filters) within the budget; buffers reused across chunks.
+            if Fg * nt * per_map <= budget:
+                g_chunk, f_chunk = max(1, min(G, budget // (Fg * nt * per_map))), Fg
+            else:
+                g_chunk, f_chunk = 1, max(1, budget // (nt * per_map))
+            ybuf = X.new_empty(nt * g_chunk * f_chunk * per_map)
+            rbuf = images.new_empty(nt * g_chunk * f_chunk * P * Q)
+            dst = out[t0:t1].view(nt, G, Fg, H, W)
+            for g0 in range(0, G, g_chunk):
+                g1 = min(G, g0 + g_chunk)
+                for f0 in range(0, Fg, f_chunk):
+                    f1 = min(Fg, f0 + f_chunk)
+                    shape = (nt, g1 - g0, f1 - f0)
+                    n = nt * (g1 - g0) * (f1 - f0)
+                    y = ybuf[: n * per_map].view(*shape, P, Q2)
+                    torch.mul(X[:, g0:g1, None, 0], S[None, g0:g1, f0:f1, 0], out=y)
+                    for c in range(1, Cg):  # members of the channel group (small: e.g. 3 colours)
+                        y.addcmul_(X[:, g0:g1, None, c], S[None, g0:g1, f0:f1, c])
+                    r = rbuf[: n * P * Q].view(*shape, P, Q)
+                    torch.fft.irfft2(y, s=(P, Q), out=r)
+                    dst[:, g0:g1, f0:f1] = r[..., :H, :W]
+        return out
+
+
+def correlate(images: Tensor, kernels: Tensor, method: str = "auto", max_elements: int = 1 << 19) -> Tensor:
+    """'Same'-size zero-padded correlation of ``images`` with a filter bank (see the module docstring).
+
+    Args:
+        images: ``(T, C, H, W)`` floating point.
+        kernels: ``(F, kh, kw)`` (kernel ``f`` reads channel ``f // (F / C)``) or ``(F, C/G, kh, kw)``
+            (grouped; ``(F, C, kh, kw)`` = full). Odd sizes recommended.
+        method: ``"auto"`` | ``"fft"`` | ``"direct"``.
+        max_elements: chunking budget of the FFT path.
+
+    Returns:
+        ``(T, F, H, W)`` responses, ``out[t, f, y, x] = sum image[t, c, y + i - ch, x + j - cw] * k[f, c, i, j]``.
+
+    Example:
+        >>> img = torch.zeros(1, 1, 5, 5); img[0, 0, 2, 2] = 1
+        >>> k = torch.arange(9.0).reshape(1, 3, 3)
+        >>> correlate(img, k, method="fft")[0, 0, 1:4, 1:4].round().tolist()  # flipped kernel (correlation)
+        [[8.0, 7.0, 6.0], [5.0, 4.0, 3.0], [2.0, 1.0, 0.0]]
+    """
+    _check_images(images)
+    if not isinstance(kernels, Tensor):
+        raise TypeError("correlate: kernels must be a tensor")
+    kernels = kernels.to(device=images.device, dtype=images.dtype)
+    bank = FilterBank(kernels, images.shape[-2:], channels=images.shape[1], method=method, max_elements=max_elements)
+    return bank(images)
