@@ -482,3 +482,28 @@ def test_sticks_from_track_roundtrip():
     ends, vis = figure(2)
     e, p = sticks_from_track(_track(ends, vis, [0, 1]))
     assert torch.allclose(e, ends, atol=1e-4) and torch.equal(p, vis)
+
+
+def test_pcp_one_arm_matches_either_arm_and_ignores_the_other():
+    from torchpose.metrics import pcp_one_arm
+
+    g = torch.Generator().manual_seed(3)
+    ref = torch.rand(4, 10, 2, 2, generator=g) * 100
+    vis = torch.ones(4, 10, dtype=torch.bool)
+    pred = ref.clone()
+    present = torch.ones(4, 10, dtype=torch.bool)
+    present[:, 4:6] = False  # the stylised pose has one arm
+    pred[1, 2:4] = ref[1, 4:6]  # frame 1: the predicted arm is the reference's right arm
+    pred[2, 2:4] = ref[2, 2:4] + 500  # frame 2: the arm is wrong
+    r = pcp_one_arm(pred, present, ref, vis)
+    assert r.counted.sum().item() == 4 * 8  # torso, head, one arm, two legs per frame
+    assert r.correct[:, [0, 1, 6, 7, 8, 9]].all()
+    assert r.correct[[0, 1, 3]][:, 2:4].all() and not r.correct[2, 2:4].any()
+    assert r.overall == pytest.approx(30 / 32)
+    # plain PCP counts the missing second arm as wrong
+    assert pcp(pred, present, ref, vis).overall < r.overall
+    # a hidden left arm is not preferred when the prediction matches neither arm
+    vis2 = vis.clone()
+    vis2[2, 2:4] = False
+    r2 = pcp_one_arm(pred, present, ref, vis2)
+    assert r2.counted[2, 2:4].all() and not r2.correct[2, 2:4].any()

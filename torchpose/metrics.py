@@ -243,6 +243,10 @@ def pcp(
             correct[:, g] = torch.where(use[:, None], swapped[:, g], direct[:, g])
             swaps[k] = use
 
+    return _pcp_result(correct, counted, swaps[0], swaps[1], strict, thresh, side_agnostic)
+
+
+def _pcp_result(correct, counted, swapped_arms, swapped_legs, strict, thresh, side_agnostic) -> PCPResult:
     per_part_correct = correct.sum(0).tolist()
     per_part_counted = counted.sum(0).tolist()
     num_correct = {t: int(sum(per_part_correct[i] for i in idx)) for t, idx in TYPE_PARTS.items()}
@@ -251,10 +255,41 @@ def pcp(
     num_counted["overall"] = int(sum(per_part_counted))
     rates = {t: _ratio(num_correct[t], num_counted[t]) for t in PART_TYPES}
     return PCPResult(
-        correct=correct, counted=counted, swapped_arms=swaps[0], swapped_legs=swaps[1], rates=rates,
+        correct=correct, counted=counted, swapped_arms=swapped_arms, swapped_legs=swapped_legs, rates=rates,
         overall=_ratio(num_correct["overall"], num_counted["overall"]), num_correct=num_correct,
         num_counted=num_counted, strict=bool(strict), thresh=float(thresh), side_agnostic=bool(side_agnostic),
     )
+
+
+def pcp_one_arm(
+    pred_ends: Tensor,
+    pred_present: Tensor,
+    ref_ends: Tensor,
+    ref_visible: Tensor,
+    strict: bool = True,
+    thresh: float = 0.5,
+) -> PCPResult:
+    """PCP of a pose that models ONE arm (the stylised walking pose of model building, thesis 4.2).
+
+    The prediction's arm ``_1`` (upper and lower) is scored against whichever reference arm gives more
+    correct parts in each frame; the other reference arm is not counted. Legs are side-agnostic as in
+    :func:`pcp`. Returned ``correct``/``counted`` are in the prediction's slots (reference arm in slot ``_1``).
+    """
+    a1, a2 = list(ARMS[:2]), list(ARMS[2:])
+    variants = []
+    for side in (a1, a2):
+        e, v = ref_ends.clone(), ref_visible.clone().bool()
+        e[:, a1], v[:, a1] = ref_ends[:, side], ref_visible[:, side].bool()
+        v[:, a2] = False
+        variants.append(pcp(pred_ends, pred_present, e, v, strict, thresh, side_agnostic=True))
+    r0, r1 = variants
+    c0, c1 = r0.correct[:, a1].sum(1), r1.correct[:, a1].sum(1)
+    n0, n1 = r0.counted[:, a1].sum(1), r1.counted[:, a1].sum(1)
+    # more correct wins; on a tie, the reference arm with more visible parts (never favour a hidden arm)
+    pick = ((c1 > c0) | ((c1 == c0) & (n1 > n0)))[:, None]
+    correct = torch.where(pick, r1.correct, r0.correct)
+    counted = torch.where(pick, r1.counted, r0.counted)
+    return _pcp_result(correct, counted, pick[:, 0], r0.swapped_legs, strict, thresh, True)
 
 
 # -- PCK -----------------------------------------------------------------------------------------------------
