@@ -543,6 +543,7 @@ def frame_score(
     balanced: bool = False,
     ridge: float = 1e-5,
     max_iter: int = 25,
+    return_tested: bool = False,
 ):
     """How well a pose's parts stand out from their surroundings (thesis 4.3.3); lower is better.
 
@@ -566,6 +567,7 @@ def frame_score(
     Returns:
         ``(score, per_part)``: ``score`` an ``int`` (total misclassified pixels) or, when ``normalised``, a ``float``
         (misclassified fraction over all tested pixels); ``per_part`` ``(10,)`` int64 counts or float fractions.
+        With ``return_tested``, a third item: the number of pixels tested (so both scores come from one fit).
     """
     _check_frame(frame)
     _check_pose(pose, present)
@@ -577,7 +579,7 @@ def frame_score(
     idx = present.nonzero(as_tuple=True)[0]
     per_part = torch.zeros(P, dtype=frame.dtype if normalised else torch.long, device=device)
     if idx.numel() == 0:
-        return (0.0 if normalised else 0), per_part
+        return ((0.0 if normalised else 0), per_part, 0) if return_tested else ((0.0 if normalised else 0), per_part)
     parts = pose[idx]
     flanks = flank_rects(parts)  # (B, 2)
     all_rects = Rects.cat([Rects(parts.center[:, None], parts.angle[:, None], parts.length[:, None], parts.width[:, None]), flanks], 1)
@@ -589,11 +591,14 @@ def frame_score(
     w = fit_logistic_batched(X, y, mask, ridge=ridge, max_iter=max_iter, balanced=balanced)
     pred = torch.bmm(X, w[..., None])[..., 0] > 0
     wrong = ((pred != (y > 0.5)) & mask).sum(1)
+    tested = int(mask.sum())
     if normalised:
         per_part[idx] = wrong.to(frame.dtype) / mask.sum(1).clamp_min(1).to(frame.dtype)
-        return float(wrong.sum()) / max(int(mask.sum()), 1), per_part
-    per_part[idx] = wrong
-    return int(wrong.sum()), per_part
+        out = (float(wrong.sum()) / max(tested, 1), per_part)
+    else:
+        per_part[idx] = wrong
+        out = (int(wrong.sum()), per_part)
+    return out + (tested,) if return_tested else out
 
 
 def _auc(score: Tensor, label: Tensor) -> float:

@@ -38,9 +38,13 @@ JOINTS: dict[str, tuple[str, str]] = {
     "upper_arm": ("shoulder", "elbow"), "lower_arm": ("elbow", "wrist"),
     "upper_leg": ("hip", "knee"), "lower_leg": ("knee", "ankle"),
 }
+#: (length as a fraction of person height, width as a fraction of length) per part type. Lengths follow
+#: the median 2-D stick lengths of the MediaPipe references of ../shared/data relative to the torso
+#: (head 0.6, upper arm 0.55, lower arm 0.48, upper and lower leg 0.73 torso lengths, over 8 clips), with
+#: the torso at 0.30 of the height; widths follow the appearance study.
 DEFAULT_PROPORTIONS: dict[str, tuple[float, float]] = {
-    "torso": (0.30, 0.50), "head": (0.17, 0.65), "upper_arm": (0.175, 0.30),
-    "lower_arm": (0.155, 0.28), "upper_leg": (0.245, 0.35), "lower_leg": (0.245, 0.30),
+    "torso": (0.30, 0.50), "head": (0.18, 0.65), "upper_arm": (0.165, 0.32),
+    "lower_arm": (0.145, 0.30), "upper_leg": (0.22, 0.38), "lower_leg": (0.22, 0.32),
 }
 DEFAULT_HINGES: dict[str, float] = {"head": 0.0, "upper_arm": 0.05, "lower_arm": 1.0, "upper_leg": 1.0, "lower_leg": 1.0}
 

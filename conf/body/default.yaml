@@ -4,14 +4,16 @@
 person_height: 120.0
 # Fraction of person_height of each part type's long axis, and its width as a fraction of that length.
 # Lengths follow the stick convention of ../shared/data/README.md (neck->pelvis, shoulder->elbow, ...),
-# so that a puppet drawn at these sizes matches the reference sticks; widths follow the appearance study.
+# so that a puppet drawn at these sizes matches the reference sticks: the lengths are the median 2-D stick
+# lengths of the MediaPipe references of ../shared/data relative to the torso (8 clips); widths follow the
+# appearance study (../shared/notes/appearance-upper-bound.md).
 proportions:
   torso:     {length: 0.30,  width: 0.50}
-  head:      {length: 0.17,  width: 0.65}
-  upper_arm: {length: 0.175, width: 0.30}
-  lower_arm: {length: 0.155, width: 0.28}
-  upper_leg: {length: 0.245, width: 0.35}
-  lower_leg: {length: 0.245, width: 0.30}
+  head:      {length: 0.18,  width: 0.65}
+  upper_arm: {length: 0.165, width: 0.32}
+  lower_arm: {length: 0.145, width: 0.30}
+  upper_leg: {length: 0.22,  width: 0.38}
+  lower_leg: {length: 0.22,  width: 0.32}
 # Explicit sizes in pixels (at the processing scale) override the proportions: {part_type: {length, width}}.
 sizes: {}
 # Where a child's proximal end attaches to its parent: a fraction along the parent's long axis,

@@ -1,2 +1,55 @@
-# Stage 1, model building (thesis chapter 4). Values filled in by the model-building issue.
+# Stage 1, model building (thesis chapter 4): find the stylised (lateral walking) pose, pick the best
+# frame, learn the appearance. Every value here can be swept with --multirun.
 enabled: true
+# Frames searched: every `frame_stride`-th frame; null = automatic, so that at most `max_frames` are searched.
+frame_stride: null
+max_frames: 32
+# Automatic scale (future-work item 4): person heights tried, as factors of body.person_height; the
+# best-scoring one is kept. [1.0] = use body.person_height as given.
+scale_factors: [0.8, 0.9, 1.0, 1.12, 1.25]
+edges:
+  sigma: 1.0          # Gaussian derivative scale (pixels)
+  elongation: 3.0     # along-edge / across-edge sigma ratio of the elongated derivative filters
+  threshold: 0.08     # gradient magnitude threshold after NMS, in contrast units (a step of contrast c reads c)
+  num_bins: 24        # orientation bins over 360 degrees
+chamfer:
+  num_orient: 12      # template orientations over a half turn (15 degrees apart)
+  tolerance_bins: 1   # neighbouring orientation bins kept on each side
+  max_distance: 16.0  # distance transform truncation (pixels)
+  short_sides: true   # also match the rectangles' short sides (localises parts along their axis)
+  # Candidate threshold per part class: largest mean chamfer distance (pixels) of a candidate.
+  thresholds: {torso: 4.0, head: 4.0, arm: 4.0, leg: 4.0}
+  max_candidates: 200 # per part and frame, sampled with replacement from the score distribution
+# Annealing constant k of eq. 4.2.1 (pixels of chamfer distance): P(I|x) ~ exp(-cost / k).
+k: 1.0
+num_samples: 2000
+# Strict kinematic constraints of the walking pose (degrees; fractions of part lengths).
+constraints:
+  joint_tol: 0.35
+  torso_tol: 20.0
+  head_tol: 30.0
+  elbow_tol: 45.0
+  # Left/right split of the upper legs: absolute (each on its side of the vertical, within side_margin
+  # degrees) as the thesis's step 5, and relative (upper_leg_1 at least leg_order degrees further left).
+  side_margin: 60.0
+  leg_order: 10.0
+  upper_leg_max: 60.0
+  lower_leg_max: 75.0
+  same_side_tol: 30.0
+  knee_sep: 0.25
+  ankle_sep: 0.5
+# Ramanan et al.'s colour-similarity constraint between the two legs (off, as the thesis mostly ran it).
+leg_colour_similarity: false
+leg_colour_max_distance: 0.25   # largest RGB distance (0..sqrt 3) between the mean colours of the two legs
+# Frame choice (4.3.3): misclassified pixels of each part against its flanks; normalised = fraction.
+score_normalised: true
+# Appearance models (4.3.1-4.3.2).
+appearance:
+  space: rgb                 # rgb (thesis), lab or chroma
+  negatives: background      # background (thesis) or background+parts
+  max_negatives: 50000
+# Background model (beyond the thesis): edges weighted by the foreground probability where the camera is still.
+foreground:
+  enabled: true
+  num_frames: 15
+  moving_threshold: 0.15

@@ -1,0 +1,340 @@
+"""Stage 1, model building (thesis chapter 4): find a lateral walking pose, pick the best frame, learn the
+appearance of each part.
+
+Pipeline, every step batched over the frames of a chunk and over orientations::
+
+    frames (T,3,H,W) --oriented_edges--> Edges (T,H,W) [weighted by the foreground probability]
+      --ChamferMatcher--> costs (T,6,H,W) + best orientation --extract_candidates--> Candidates per part type
+      --stylised_pairwise + sample_posterior--> 2000 samples (T,S,8) --best_sample--> pose per frame
+      --frame_score--> the best frame (and person height) --fit_appearance--> AppearanceModel
+
+References:
+    D. Ramanan, D. A. Forsyth, A. Zisserman. Tracking People by Learning Their Appearance. PAMI 29(1), 2007.
+    H. G. Barrow et al. Parametric correspondence and chamfer matching. IJCAI 1977.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from .appearance import AppearanceModel, fit_appearance, frame_score
+from .body import PART_CLASS, PART_TYPES, PARTS, Body, part_type
+from .candidates import expand_directions, extract_candidates
+from .chamfer import ChamferMatcher
+from .edges import oriented_edges
+from .errors import ConfigError, NotFoundError
+from .foreground import Background, background_model, foreground_probability
+from .inference import best_sample, sample_posterior
+from .potentials import StylisedParams, stylised_pairwise, stylised_sibling
+from .types import Candidates, Pose, Rects, Track
+
+log = logging.getLogger(__name__)
+
+#: index in PARTS of the first part of each part type (sizes are per type)
+TYPE_PART = {t: PARTS.index(t if t in ("torso", "head") else f"{t}_1") for t in PART_TYPES}
+
+
+@dataclass(frozen=True)
+class StylisedDetection:
+    """The best stylised pose of each frame of a chunk (processing pixels).
+
+    Attributes:
+        track: :class:`Track` ``(T, 10)``; parts of the stylised tree present where a pose was found.
+        found: ``(T,)`` bool, a pose satisfying the strict constraints exists.
+        loglik: ``(T,)`` summed image log-likelihood of the chosen sample (``-inf`` where not found).
+        candidates: ``{part_type: Candidates (T, K)}`` (both directions) for experiments and figures.
+        cost: ``(T, 6, H, W)`` best chamfer cost per part type (lower is better).
+    """
+
+    track: Track
+    found: Tensor
+    loglik: Tensor
+    candidates: dict[str, Candidates] = field(default_factory=dict)
+    cost: Tensor | None = None
+
+
+def stylised_params(cfg: Any) -> StylisedParams:
+    c = cfg.get("constraints", {}) or {}
+    deg = lambda k, d: math.radians(float(c.get(k, d)))
+    return StylisedParams(
+        joint_tol=float(c.get("joint_tol", 0.25)), torso_tol=deg("torso_tol", 20), head_tol=deg("head_tol", 30),
+        elbow_tol=deg("elbow_tol", 30), upper_leg_max=deg("upper_leg_max", 60), lower_leg_max=deg("lower_leg_max", 75),
+        same_side_tol=deg("same_side_tol", 15), knee_sep=float(c.get("knee_sep", 0.25)), ankle_sep=float(c.get("ankle_sep", 0.5)),
+        side_margin=deg("side_margin", 0),
+    )
+
+
+def check_build_config(cfg: Any) -> None:
+    """Raise :class:`ConfigError` naming the first out-of-range value of the ``build`` config."""
+    def need(cond, what):
+        if not cond:
+            raise ConfigError(f"build.{what}")
+    need(float(cfg.k) > 0, f"k must be > 0, got {cfg.k}")
+    need(int(cfg.num_samples) >= 1, f"num_samples must be >= 1, got {cfg.num_samples}")
+    need(int(cfg.chamfer.max_candidates) >= 1, f"chamfer.max_candidates must be >= 1, got {cfg.chamfer.max_candidates}")
+    need(int(cfg.chamfer.num_orient) >= 2, f"chamfer.num_orient must be >= 2, got {cfg.chamfer.num_orient}")
+    need(float(cfg.edges.threshold) >= 0, f"edges.threshold must be >= 0, got {cfg.edges.threshold}")
+    for k, v in cfg.chamfer.thresholds.items():
+        need(float(v) > 0, f"chamfer.thresholds.{k} must be > 0 (pixels), got {v}")
+    need(len(cfg.scale_factors) >= 1 and all(float(s) > 0 for s in cfg.scale_factors), "scale_factors must be positive numbers")
+    need(cfg.frame_stride is None or int(cfg.frame_stride) >= 1, f"frame_stride must be >= 1 or null, got {cfg.frame_stride}")
+    need(int(cfg.max_frames) >= 1, f"max_frames must be >= 1, got {cfg.max_frames}")
+
+
+class StylisedDetector:
+    """Finds the stylised pose on chunks of frames of one size, for one or more bodies (person heights).
+
+    Edges and orientation-selected distance transforms do not depend on the part sizes, so they are
+    computed once per chunk; the rectangle templates of every body are one filter bank (built once), so
+    the automatic scale search costs one batched correlation, not one pass per height.
+
+    Args:
+        bodies: part sizes (processing pixels), one :class:`Body` per person height tried.
+        image_size: ``(H, W)`` of the frames.
+        cfg: the ``build`` config.
+        device: where templates and spectra live.
+    """
+
+    def __init__(self, bodies: Body | list[Body], image_size: tuple[int, int], cfg: Any,
+                 device: torch.device | str = "cpu"):
+        self.bodies = [bodies] if isinstance(bodies, Body) else list(bodies)
+        self.cfg, self.device = cfg, torch.device(device)
+        nt = len(PART_TYPES)
+        self.lengths = torch.stack([b.length[TYPE_PART[t]] for b in self.bodies for t in PART_TYPES])
+        self.widths = torch.stack([b.width[TYPE_PART[t]] for b in self.bodies for t in PART_TYPES])
+        self.num_types = nt
+        ch = cfg.chamfer
+        self.matcher = ChamferMatcher(
+            self.lengths, self.widths, image_size, num_orient=int(ch.num_orient), tolerance_bins=int(ch.tolerance_bins),
+            max_distance=float(ch.max_distance), short_sides=bool(ch.short_sides), device=self.device,
+        )
+        self.params = stylised_params(cfg)
+
+    def __call__(self, frames: Tensor, weight: Tensor | None = None, generator: torch.Generator | None = None,
+                 keep_cost: bool = False) -> list[StylisedDetection]:
+        """``frames`` ``(T, 3, H, W)`` float in [0, 1] (on the detector's device); ``weight`` ``(T, H, W)``.
+
+        Returns one :class:`StylisedDetection` per body.
+        """
+        e = self.cfg.edges
+        edges = oriented_edges(frames, sigma=float(e.sigma), elongation=float(e.elongation), threshold=float(e.threshold),
+                               num_bins=int(e.num_bins), weight=weight)
+        res = self.matcher(edges)  # cost (T, B*6, H, W)
+        out = []
+        for bi, body in enumerate(self.bodies):
+            sl = slice(bi * self.num_types, (bi + 1) * self.num_types)
+            out.append(self._detect(frames, body, res.cost[:, sl], res.angle[:, sl], self.lengths[sl], self.widths[sl],
+                                    generator, keep_cost))
+        return out
+
+    def _detect(self, frames, body, cost, angle, lengths, widths, generator, keep_cost) -> StylisedDetection:
+        cfg = self.cfg
+        k = float(cfg.k)
+        tree = body.trees["stylised"]
+        cands: dict[str, Candidates] = {}
+        for n, t in enumerate(PART_TYPES):
+            thresh = float(cfg.chamfer.thresholds[PART_CLASS[t]])
+            c = extract_candidates(-cost[:, n] / k, angle[:, n], lengths[n], widths[n],
+                                   threshold=-thresh / k, max_candidates=int(cfg.chamfer.max_candidates),
+                                   sample=True, generator=generator)
+            cands[t] = expand_directions(c)
+        node_rects = {p: cands[part_type(PARTS[p])].rects for p in tree.nodes}
+        # eq. 4.2.1: P(I | x) = exp(-cost / k) / sum exp(-cost / k), over each frame's candidates
+        unary = {p: torch.log_softmax(cands[part_type(PARTS[p])].logscore, dim=1) for p in tree.nodes}
+        unary = {p: torch.nan_to_num(u, nan=-math.inf) for p, u in unary.items()}
+        pairwise = stylised_pairwise(body, node_rects, self.params, tree)
+        sibling = stylised_sibling(body, node_rects, self.params)
+        sibling = self._add_leg_order(node_rects, sibling)
+        if cfg.get("leg_colour_similarity", False):
+            sibling = self._add_colour_similarity(frames, node_rects, sibling, float(widths[PART_TYPES.index("upper_leg")]))
+        samples, root, _ = sample_posterior(tree, unary, pairwise, int(cfg.num_samples),
+                                            sibling_pairwise=sibling, generator=generator)
+        # a stylised pose has every part: samples missing one (nothing survived the leg coupling) never win
+        idx, score = best_sample(tree, samples, unary, absent_score=-math.inf)
+        found = torch.isfinite(root.logp).any(dim=1) & torch.isfinite(score)
+        track = self._to_track(tree, node_rects, unary, idx, found)
+        loglik = torch.where(found, score, torch.full_like(score, -math.inf))
+        return StylisedDetection(track, found, loglik, cands, cost if keep_cost else None)
+
+    @staticmethod
+    def _to_track(tree, node_rects, unary, idx: Tensor, found: Tensor) -> Track:
+        T = idx.shape[0]
+        dev = idx.device
+        centre = torch.zeros(T, 10, 2, device=dev)
+        angle, length, width, score = (torch.zeros(T, 10, device=dev) for _ in range(4))
+        present = torch.zeros(T, 10, dtype=torch.bool, device=dev)
+        for i, p in enumerate(tree.nodes):
+            j = idx[:, i].clamp(min=0)
+            r = node_rects[p]
+            g = lambda x: x.gather(1, j[:, None]).squeeze(1)
+            centre[:, p] = r.center.gather(1, j[:, None, None].expand(-1, 1, 2)).squeeze(1)
+            angle[:, p], length[:, p], width[:, p] = g(r.angle), g(r.length), g(r.width)
+            score[:, p] = g(unary[p])
+            present[:, p] = found & (idx[:, i] >= 0)
+        score = torch.where(present, score, torch.zeros_like(score))
+        return Track(Rects(centre, angle, length, width), score, present, torch.arange(T, device=dev))
+
+    def _add_leg_order(self, node_rects, sibling):
+        """The two upper legs are told apart by orientation (thesis 4.2, step 5): ``upper_leg_1`` points at
+        least ``constraints.leg_order`` degrees further to the image left than ``upper_leg_2``. Relative, so a
+        stride with both thighs behind the hip (both pointing the same way) still splits."""
+        margin = math.radians(float(self.cfg.constraints.get("leg_order", 0.0)))
+        if margin <= 0:
+            return sibling
+        a, b = PARTS.index("upper_leg_1"), PARTS.index("upper_leg_2")
+        wrap = lambda x: torch.remainder(x, 2 * math.pi)  # downward legs: (0, pi), no wrap-around issue
+        diff = wrap(node_rects[a].angle)[:, None, :] - wrap(node_rects[b].angle)[:, :, None]  # (T, Kb, Ka)
+        term = torch.where(diff >= margin, 0.0, -math.inf).to(diff)
+        sibling = dict(sibling)
+        sibling[(a, b)] = sibling[(a, b)] + term if (a, b) in sibling else term
+        return sibling
+
+    def _add_colour_similarity(self, frames, node_rects, sibling, leg_width: float):
+        """Ramanan et al.'s leg constraint: the two legs' mean colours (a box around each centre) are similar."""
+        a, b = PARTS.index("upper_leg_1"), PARTS.index("upper_leg_2")
+        w = max(3, int(leg_width) | 1)
+        mean = F.avg_pool2d(frames, w, stride=1, padding=w // 2, count_include_pad=False)  # (T,3,H,W)
+        def colours(r: Rects):
+            T, K = r.shape
+            xy = r.center.round().long()
+            xy[..., 0].clamp_(0, frames.shape[-1] - 1)
+            xy[..., 1].clamp_(0, frames.shape[-2] - 1)
+            flat = mean.flatten(2)  # (T,3,HW)
+            lin = xy[..., 1] * frames.shape[-1] + xy[..., 0]
+            return flat.gather(2, lin[:, None, :].expand(-1, 3, -1)).transpose(1, 2)  # (T,K,3)
+        ca, cb = colours(node_rects[a]), colours(node_rects[b])
+        d = torch.cdist(cb, ca)  # (T, Kb, Ka)
+        term = torch.where(d <= float(self.cfg.leg_colour_max_distance), 0.0, -math.inf).to(d)
+        key = (a, b)
+        sibling = dict(sibling)
+        sibling[key] = sibling[key] + term if key in sibling else term
+        return sibling
+
+
+@dataclass
+class BuildResult:
+    """The outcome of model building.
+
+    Attributes:
+        best_frame: input frame index of the chosen stylised pose.
+        person_height: chosen person height in processing pixels.
+        scale: input -> processing scale factor.
+        pose: :class:`Pose` ``(10,)`` of the best frame, processing pixels.
+        appearance: the learned :class:`AppearanceModel`.
+        body: the :class:`Body` at the chosen height.
+        frame_scores: ``[{"index", "person_height", "found", "misclassified", "fraction", "loglik"}]``.
+        background: the clip's :class:`Background` (or None).
+        detections: ``{person_height: (index (T,), StylisedDetection)}`` of the searched frames.
+    """
+
+    best_frame: int
+    person_height: float
+    scale: float
+    pose: Pose
+    appearance: AppearanceModel
+    body: Body
+    frame_scores: list[dict]
+    background: Background | None = None
+    detections: dict = field(default_factory=dict)
+
+
+def to_float(frames_u8: Tensor, device) -> Tensor:
+    return frames_u8.to(device=device, dtype=torch.float32).div_(255.0)
+
+
+def search_indices(num_frames: int, cfg: Any) -> list[int]:
+    stride = cfg.frame_stride or max(1, math.ceil(num_frames / int(cfg.max_frames)))
+    return list(range(0, num_frames, int(stride)))
+
+
+def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cpu", seed: int = 0) -> BuildResult:
+    """Run stage 1 on a :class:`~torchpose.io.video.VideoSource` at the processing ``scale``.
+
+    Args:
+        source: the opened video.
+        cfg: the full config (uses ``cfg.build``, ``cfg.body``, ``cfg.chunk_size``).
+        scale: input -> processing pixels.
+
+    Raises:
+        NotFoundError: no searched frame yields a pose that satisfies the strict constraints.
+    """
+    b = cfg.build
+    check_build_config(b)
+    device = torch.device(device)
+    gen = torch.Generator(device=device).manual_seed(int(seed))
+    idx_all = search_indices(source.num_frames, b)
+    chunk = source.read(idx_all, scale) if source.is_folder else None
+    frames_u8, index = _collect(source, idx_all, scale, chunk)
+    T, _, H, W = frames_u8.shape
+    background = None
+    weight = None
+    if b.foreground.enabled and T >= 3:
+        sample = frames_u8[torch.linspace(0, T - 1, min(T, int(b.foreground.num_frames))).round().long()]
+        background = background_model(to_float(sample, device), moving_threshold=float(b.foreground.moving_threshold))
+        log.info("background model: motion score %.3f, camera %s", background.motion_score,
+                 "moving (foreground off)" if background.camera_moving else "still (foreground on)")
+    base = float(cfg.body.person_height)
+    heights = [base * float(f) for f in b.scale_factors]
+    bodies = [Body.from_config(cfg.body, person_height=h) for h in heights]
+    detector = StylisedDetector(bodies, (H, W), b, device)
+    cs = max(1, int(cfg.get("chunk_size", 16)))
+    parts: list[list[StylisedDetection]] = []
+    for t0 in range(0, T, cs):
+        fr = to_float(frames_u8[t0:t0 + cs], device)
+        wgt = None
+        if background is not None and not background.camera_moving:
+            wgt = foreground_probability(fr, background)
+        parts.append(detector(fr, wgt, gen))
+    detections, rows = {}, []
+    best = None  # (key, height, row, t)
+    for hi, h in enumerate(heights):
+        det = _cat([p[hi] for p in parts])
+        detections[h] = (index, det)
+        for t in range(T):
+            row = {"index": int(index[t]), "person_height": h, "found": bool(det.found[t])}
+            if row["found"]:
+                fr = to_float(frames_u8[t], device)
+                pose = det.track[t]
+                n_mis, _, tested = frame_score(fr, pose.rects, pose.present, normalised=False, return_tested=True)
+                frac = n_mis / max(tested, 1)
+                row.update(misclassified=int(n_mis), fraction=float(frac), loglik=float(det.loglik[t]))
+                key = float(frac) if b.score_normalised else float(n_mis)
+                if best is None or key < best[0]:
+                    best = (key, h, row, t)
+            rows.append(row)
+        log.info("person height %.1f px: stylised pose found in %d of %d searched frames", h, int(det.found.sum()), T)
+    if best is None:
+        th = b.chamfer.thresholds
+        raise NotFoundError(
+            f"no stylised (lateral walking) pose found in {T} searched frames; relax build.chamfer.thresholds "
+            f"(torso={th.torso}, arm={th.arm}, leg={th.leg}, head={th.head}), build.constraints, or set "
+            f"body.person_height / processing.input_person_height to the person's real height")
+    _, h, row, t = best
+    body = bodies[heights.index(h)]
+    pose = detections[h][1].track[t]
+    pose = Pose(pose.rects, pose.score, pose.present, int(index[t]))
+    fr = to_float(frames_u8[t], device)
+    ap = b.appearance
+    model = fit_appearance(fr, pose.rects, pose.present, space=str(ap.space), negatives=str(ap.negatives),
+                           max_negatives=int(ap.max_negatives), generator=gen)
+    log.info("best frame %d (person height %.1f px, %.3f misclassified)", row["index"], h, row["fraction"])
+    return BuildResult(int(index[t]), h, scale, pose, model, body, rows, background, detections)
+
+
+def _collect(source, indices: list[int], scale: float, chunk=None) -> tuple[Tensor, Tensor]:
+    if chunk is None:
+        chunk = source.read(indices, scale)
+    return chunk.frames, chunk.index
+
+
+def _cat(parts: list[StylisedDetection]) -> StylisedDetection:
+    tr = Track.cat([p.track for p in parts])
+    tr = Track(tr.rects, tr.score, tr.present, torch.arange(len(tr), device=tr.index.device))
+    return StylisedDetection(tr, torch.cat([p.found for p in parts]), torch.cat([p.loglik for p in parts]))
