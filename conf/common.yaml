@@ -18,4 +18,4 @@ processing:
   max_side: 960
   # Input person height in pixels if known (null = estimate from the frame height: input_height * person_fraction).
   input_person_height: null
-  person_fraction: 0.55
+  person_fraction: 0.45

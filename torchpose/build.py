@@ -26,7 +26,7 @@ from torch import Tensor
 
 from .appearance import AppearanceModel, fit_appearance, frame_score
 from .body import PART_CLASS, PART_TYPES, PARTS, Body, part_type
-from .candidates import expand_directions, extract_candidates
+from .candidates import expand_directions, extract_candidates, local_maxima
 from .chamfer import ChamferMatcher
 from .edges import oriented_edges
 from .errors import ConfigError, NotFoundError
@@ -102,20 +102,24 @@ class StylisedDetector:
         device: where templates and spectra live.
     """
 
-    def __init__(self, bodies: Body | list[Body], image_size: tuple[int, int], cfg: Any,
+    def __init__(self, bodies: Body | list[Body], image_size: tuple[int, int] | None, cfg: Any,
                  device: torch.device | str = "cpu"):
         self.bodies = [bodies] if isinstance(bodies, Body) else list(bodies)
         self.cfg, self.device = cfg, torch.device(device)
-        nt = len(PART_TYPES)
         self.lengths = torch.stack([b.length[TYPE_PART[t]] for b in self.bodies for t in PART_TYPES])
         self.widths = torch.stack([b.width[TYPE_PART[t]] for b in self.bodies for t in PART_TYPES])
-        self.num_types = nt
-        ch = cfg.chamfer
+        self.num_types = len(PART_TYPES)
+        self.params = stylised_params(cfg)
+        self.matcher = None
+        if image_size is not None:
+            self._make_matcher(tuple(image_size))
+
+    def _make_matcher(self, image_size: tuple[int, int]) -> None:
+        ch = self.cfg.chamfer
         self.matcher = ChamferMatcher(
             self.lengths, self.widths, image_size, num_orient=int(ch.num_orient), tolerance_bins=int(ch.tolerance_bins),
             max_distance=float(ch.max_distance), short_sides=bool(ch.short_sides), device=self.device,
         )
-        self.params = stylised_params(cfg)
 
     def __call__(self, frames: Tensor, weight: Tensor | None = None, generator: torch.Generator | None = None,
                  keep_cost: bool = False) -> list[StylisedDetection]:
@@ -123,28 +127,53 @@ class StylisedDetector:
 
         Returns one :class:`StylisedDetection` per body.
         """
+        if self.matcher is None or self.matcher.image_size != tuple(frames.shape[-2:]):
+            self._make_matcher(tuple(frames.shape[-2:]))
         e = self.cfg.edges
         edges = oriented_edges(frames, sigma=float(e.sigma), elongation=float(e.elongation), threshold=float(e.threshold),
                                num_bins=int(e.num_bins), weight=weight)
-        res = self.matcher(edges)  # cost (T, B*6, H, W)
+        per_o = bool(self.cfg.chamfer.get("per_orientation", True))
+        T = frames.shape[0]
+        step = max(1, int(self.cfg.chamfer.get("frame_chunk", 4))) if per_o else T
+        cands_all: list[list[dict[str, Candidates]]] = [[] for _ in self.bodies]
+        costs = [[] for _ in self.bodies]
+        for t0 in range(0, T, step):
+            res = self.matcher(edges[t0:t0 + step], reduce=not per_o)  # cost (t, B*6, [O,] H, W)
+            for bi in range(len(self.bodies)):
+                sl = slice(bi * self.num_types, (bi + 1) * self.num_types)
+                cands_all[bi].append(self._candidates(res.cost[:, sl], res.angles if per_o else res.angle[:, sl],
+                                                      self.lengths[sl], self.widths[sl], generator, per_o))
+                if keep_cost:
+                    costs[bi].append(res.cost[:, sl] if not per_o else res.cost[:, sl].amin(2))
         out = []
         for bi, body in enumerate(self.bodies):
-            sl = slice(bi * self.num_types, (bi + 1) * self.num_types)
-            out.append(self._detect(frames, body, res.cost[:, sl], res.angle[:, sl], self.lengths[sl], self.widths[sl],
-                                    generator, keep_cost))
+            cands = {t: _cat_candidates([c[t] for c in cands_all[bi]]) for t in PART_TYPES}
+            cost = torch.cat(costs[bi]) if keep_cost else None
+            out.append(self._detect(frames, body, cands, self.widths[bi * self.num_types:(bi + 1) * self.num_types],
+                                    generator, cost))
         return out
 
-    def _detect(self, frames, body, cost, angle, lengths, widths, generator, keep_cost) -> StylisedDetection:
+    def _candidates(self, cost, angle, lengths, widths, generator, per_o: bool) -> dict[str, Candidates]:
+        """Candidates per part type from costs ``(t, 6, H, W)`` (best orientation, ``angle`` ``(t, 6, H, W)``)
+        or ``(t, 6, O, H, W)`` (every orientation, ``angle`` ``(O,)``: non-maximum suppression in position
+        within each orientation, so a part whose best orientation at its centre belongs to a neighbouring
+        structure is still found at its own)."""
         cfg = self.cfg
         k = float(cfg.k)
-        tree = body.trees["stylised"]
-        cands: dict[str, Candidates] = {}
+        thr = torch.tensor([float(cfg.chamfer.thresholds[PART_CLASS[t]]) for t in PART_TYPES], device=cost.device)
+        N = int(cfg.chamfer.max_candidates)
+        if per_o:
+            return sparse_candidates(-cost / k, angle, -thr / k, lengths, widths, N, generator)
+        out = {}
         for n, t in enumerate(PART_TYPES):
-            thresh = float(cfg.chamfer.thresholds[PART_CLASS[t]])
-            c = extract_candidates(-cost[:, n] / k, angle[:, n], lengths[n], widths[n],
-                                   threshold=-thresh / k, max_candidates=int(cfg.chamfer.max_candidates),
-                                   sample=True, generator=generator)
-            cands[t] = expand_directions(c)
+            c = extract_candidates(-cost[:, n] / k, angle[:, n], lengths[n], widths[n], threshold=float(-thr[n] / k),
+                                   max_candidates=N, sample=True, generator=generator)
+            out[t] = expand_directions(c)
+        return out
+
+    def _detect(self, frames, body, cands, widths, generator, cost) -> StylisedDetection:
+        cfg = self.cfg
+        tree = body.trees["stylised"]
         node_rects = {p: cands[part_type(PARTS[p])].rects for p in tree.nodes}
         # eq. 4.2.1: P(I | x) = exp(-cost / k) / sum exp(-cost / k), over each frame's candidates
         unary = {p: torch.log_softmax(cands[part_type(PARTS[p])].logscore, dim=1) for p in tree.nodes}
@@ -161,7 +190,7 @@ class StylisedDetector:
         found = torch.isfinite(root.logp).any(dim=1) & torch.isfinite(score)
         track = self._to_track(tree, node_rects, unary, idx, found)
         loglik = torch.where(found, score, torch.full_like(score, -math.inf))
-        return StylisedDetection(track, found, loglik, cands, cost if keep_cost else None)
+        return StylisedDetection(track, found, loglik, cands, cost)
 
     @staticmethod
     def _to_track(tree, node_rects, unary, idx: Tensor, found: Tensor) -> Track:
@@ -216,6 +245,78 @@ class StylisedDetector:
         sibling = dict(sibling)
         sibling[key] = sibling[key] + term if key in sibling else term
         return sibling
+
+
+def sparse_candidates(score: Tensor, angles: Tensor, threshold: Tensor, lengths: Tensor, widths: Tensor,
+                      max_candidates: int, generator: torch.Generator | None = None) -> dict[str, Candidates]:
+    """Candidates of every part type and orientation from scores ``(t, P, O, H, W)`` (higher is better).
+
+    A candidate is a local maximum in position (3x3, ties broken in raster order as
+    :func:`~torchpose.candidates.local_maxima`) within its orientation's map whose score passes the part's
+    ``threshold`` ``(P,)``; at most ``max_candidates`` per frame and part are drawn with replacement from
+    ``exp(score)`` (duplicates removed) as :func:`~torchpose.candidates.extract_candidates` does. Only the
+    pixels that pass the threshold (a few percent) are visited, so the cost grows with the number of
+    plausible placements, not with ``P x O x H x W``.
+
+    Returns:
+        ``{part_type: Candidates (t, K)}`` with both directions of every rectangle (``K`` = twice the count).
+    """
+    t, P, O, H, W = score.shape
+    ok = score >= threshold.to(score)[None, :, None, None, None]
+    flat = score.reshape(-1)
+    lin = ok.reshape(-1).nonzero().squeeze(1)  # flat indices into (t, P, O, H, W)
+    s = flat[lin]
+    yi = (lin // W) % H
+    xi = lin % W
+    peak = torch.ones_like(s, dtype=torch.bool)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dy == 0 and dx == 0:
+                continue
+            inside = ((yi + dy) >= 0) & ((yi + dy) < H) & ((xi + dx) >= 0) & ((xi + dx) < W)
+            ns = flat[(lin + (dy * W + dx)).clamp_(0, flat.numel() - 1)]
+            better = (s > ns) if (dy < 0 or (dy == 0 and dx < 0)) else (s >= ns)
+            peak &= better | ~inside
+    lin, s, yi, xi = lin[peak], s[peak], yi[peak], xi[peak]
+    oi = (lin // (H * W)) % O
+    rest = lin // (O * H * W)
+    pi, ti = rest % P, rest // P
+    # pad the peaks of each (frame, part) group into one row, then sample rows as extract_candidates does
+    g = ti * P + pi
+    G = t * P
+    order = torch.argsort(g, stable=True)
+    g, ti, pi, oi, yi, xi, s = g[order], ti[order], pi[order], oi[order], yi[order], xi[order], s[order]
+    counts = torch.bincount(g, minlength=G)
+    M = max(int(counts.max()) if counts.numel() else 0, 1)
+    start = torch.cumsum(counts, 0) - counts
+    pos = torch.arange(g.numel(), device=g.device) - start[g]
+    rows = torch.full((G, M), -math.inf, dtype=score.dtype, device=score.device)
+    rows[g, pos] = s
+    lin = torch.zeros((G, M), dtype=torch.long, device=score.device)
+    lin[g, pos] = (oi * H + yi) * W + xi
+    c = extract_candidates(rows[:, None, :], torch.zeros_like(rows)[:, None, :], 1.0, 1.0, max_candidates=max_candidates,
+                           sample=True, generator=generator, radius=0, trim=False)
+    K = c.shape[1]
+    j = c.rects.center[..., 0].long().clamp(0, M - 1)  # position within the row
+    li = lin.gather(1, j)
+    o = li // (H * W)
+    y = (li // W) % H
+    x = li % W
+    ang = angles.to(score)[o]
+    valid = c.valid.reshape(t, P, K)
+    out = {}
+    for n, tname in enumerate(PART_TYPES):
+        sl = slice(n, None, P)
+        v = valid[:, n]
+        z = torch.zeros((), dtype=score.dtype, device=score.device)
+        centre = torch.stack([x[sl], y[sl]], -1).to(score.dtype)
+        centre = torch.where(v[..., None], centre, z)
+        rects = Rects(centre, torch.where(v, ang[sl], z), torch.where(v, lengths[n].to(score), z),
+                      torch.where(v, widths[n].to(score), z))
+        kk = max(int(v.sum(1).max()) if v.numel() else 0, 1)
+        cand = Candidates(rects[:, :kk], c.logscore[sl][:, :kk], v[:, :kk])
+        out[tname] = expand_directions(cand)
+    return out
 
 
 @dataclass
@@ -332,6 +433,22 @@ def _collect(source, indices: list[int], scale: float, chunk=None) -> tuple[Tens
     if chunk is None:
         chunk = source.read(indices, scale)
     return chunk.frames, chunk.index
+
+
+def _cat_candidates(items: list[Candidates]) -> Candidates:
+    """Concatenate per-chunk candidates over frames, padding ``K`` to the largest."""
+    K = max(c.shape[1] for c in items)
+    padded = []
+    for c in items:
+        p = K - c.shape[1]
+        if p:
+            r = c.rects
+            pad2 = lambda x, v=0.0: F.pad(x, (0, p), value=v)
+            c = Candidates(Rects(F.pad(r.center, (0, 0, 0, p)), pad2(r.angle), pad2(r.length), pad2(r.width)),
+                           pad2(c.logscore, -math.inf), F.pad(c.valid, (0, p), value=False))
+        padded.append(c)
+    return Candidates(Rects.cat([c.rects for c in padded], 0), torch.cat([c.logscore for c in padded]),
+                      torch.cat([c.valid for c in padded]))
 
 
 def _cat(parts: list[StylisedDetection]) -> StylisedDetection:

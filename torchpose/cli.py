@@ -97,6 +97,17 @@ def cmd_track(cfg) -> float | None:
     return float(found) / max(len(result.track), 1)
 
 
+def cmd_build(cfg) -> float:
+    from .tracker import Tracker, write_build
+
+    tracker = Tracker(cfg)
+    source, build = tracker.build(cfg.video)
+    files = write_build(build, source, cfg.output_dir)
+    log.info("best frame %d, person height %.1f px (input); wrote %s", build.best_frame,
+             build.person_height / build.scale, ", ".join(str(p) for p in files.values()))
+    return float(min(r["fraction"] for r in build.frame_scores if r["found"]))
+
+
 def cmd_demo(cfg) -> float:
     from .metrics import evaluate
     from .io.poses import read_poses
@@ -110,9 +121,9 @@ def cmd_demo(cfg) -> float:
     video = write_clip(clip, out / "clip.mp4", truth_path=out / "truth.json")
     log.info("rendered a synthetic %s clip: %d frames of %dx%d -> %s", cfg.synth.motion, len(clip.frames),
              clip.frames.shape[2], clip.frames.shape[1], video)
-    tracker = Tracker(cfg)
     # the synthetic person's height is known exactly: no need to guess the processing scale
     cfg.processing.input_person_height = float(cfg.synth.person_height)
+    tracker = Tracker(cfg)
     result = tracker.track(video)
     tracker.write(result, out)
     metrics = evaluate(read_poses(out / "poses.json"), read_poses(out / "truth.json"))
@@ -149,7 +160,7 @@ def _print_metrics(m: dict) -> None:
     print("\n".join(lines))
 
 
-COMMANDS: dict[str, Callable] = {"demo": cmd_demo, "track": cmd_track, "evaluate": cmd_evaluate}
+COMMANDS: dict[str, Callable] = {"demo": cmd_demo, "track": cmd_track, "build": cmd_build, "evaluate": cmd_evaluate}
 
 
 def main(argv: list[str] | None = None) -> None:

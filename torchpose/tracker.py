@@ -16,7 +16,11 @@ from typing import Any
 
 import torch
 
+from tqdm.auto import tqdm
+
+from .build import BuildResult, StylisedDetector, build_model, to_float
 from .errors import ConfigError
+from .foreground import foreground_probability
 from .io.poses import PosesFile, write_poses
 from .io.video import VideoSource, write_overlay
 from .types import Track
@@ -43,7 +47,7 @@ def processing_scale(source: VideoSource, cfg: Any) -> float:
     if target is None:
         scale = 1.0
     else:
-        person = p.get("input_person_height") or source.height * float(p.get("person_fraction", 0.55))
+        person = p.get("input_person_height") or source.height * float(p.get("person_fraction", 0.45))
         if person <= 0 or target <= 0:
             raise ConfigError("processing.person_height and processing.input_person_height must be > 0")
         scale = float(target) / float(person)
@@ -87,28 +91,77 @@ class Tracker:
         self.cfg = cfg
         self.device = resolve_device(cfg.get("device", "auto"))
 
-    def track(self, video: str | os.PathLike) -> TrackResult:
+    def open(self, video: str | os.PathLike) -> tuple[VideoSource, float]:
         source = VideoSource(video)
         scale = processing_scale(source, self.cfg)
         log.info("input %s: %dx%d, %d frames, %.2f fps; processing scale %.3f on %s",
                  source.path, source.width, source.height, source.num_frames, source.fps, scale, self.device)
-        stages: dict[str, Any] = {}
-        n = 0
-        indices = []
-        for chunk in source.chunks(int(self.cfg.get("chunk_size", 16)), scale):
-            indices.append(chunk.index)
-            n += len(chunk.index)
-        index = torch.cat(indices) if indices else torch.zeros(0, dtype=torch.int64)
-        track = Track.empty(len(index))
-        track = Track(track.rects, track.score, track.present, index)
-        log.warning("no detection stage is available yet: every part of every frame is reported as null")
-        return TrackResult(track.scale(1.0 / scale), source, scale, stages)
+        return source, scale
+
+    def build(self, video: str | os.PathLike) -> tuple[VideoSource, BuildResult]:
+        """Stage 1 alone: the best stylised pose and the appearance model."""
+        source, scale = self.open(video)
+        return source, build_model(source, self.cfg, scale, self.device, int(self.cfg.get("seed", 0)))
+
+    def track(self, video: str | os.PathLike) -> TrackResult:
+        """Model building, then a pose for every frame of ``video``.
+
+        Until the detection stage (colour part filters, thesis chapter 5) lands, every frame gets the stylised
+        pose found by the model-building detector at the chosen person height (null where the strict walking
+        constraints admit none).
+        """
+        source, build = self.build(video)
+        scale = build.scale
+        detector = StylisedDetector([build.body], None, self.cfg.build, self.device)
+        gen = torch.Generator(device=self.device).manual_seed(int(self.cfg.get("seed", 0)) + 1)
+        parts = []
+        chunks = source.chunks(int(self.cfg.get("chunk_size", 16)), scale)
+        with tqdm(total=source.num_frames, desc="frames", unit="frame", disable=None, leave=False) as bar:
+            for chunk in chunks:
+                frames = to_float(chunk.frames, self.device)
+                weight = None
+                bg = build.background
+                if bg is not None and not bg.camera_moving:
+                    weight = foreground_probability(frames, bg)
+                det = detector(frames, weight, gen)[0]
+                t = det.track
+                parts.append(Track(t.rects, t.score, t.present, chunk.index.to(t.index.device)))
+                bar.update(len(chunk.index))
+        track = Track.cat(parts).to(device="cpu")
+        return TrackResult(track.scale(1.0 / scale), source, scale, {"build": build})
 
     def write(self, result: TrackResult, output_dir: str | os.PathLike, overlay: bool = True) -> dict[str, Path]:
         """Write ``poses.json`` (and ``overlay.mp4``) into ``output_dir`` atomically."""
         out = Path(output_dir)
         out.mkdir(parents=True, exist_ok=True)
         files = {"poses": write_poses(out / "poses.json", result.poses_file())}
+        if "build" in result.stages:
+            files.update(write_build(result.stages["build"], result.source, out))
         if overlay:
             files["overlay"] = write_overlay(result.source, result.track, out / "overlay.mp4")
         return files
+
+
+def write_build(build: BuildResult, source: VideoSource, output_dir: str | os.PathLike) -> dict[str, Path]:
+    """Write ``appearance.pt`` and ``model_building.json`` (pose in input-pixel coordinates) atomically."""
+    import json
+
+    from .io.atomic import write_text
+    from .io.poses import PosesFile, to_dict
+
+    out = Path(output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    build.appearance.save(out / "appearance.pt")
+    pose = Track.from_poses([build.pose]).to(device="cpu").scale(1.0 / build.scale)
+    frame = to_dict(PosesFile(pose, str(source.path), source.width, source.height, source.fps))["frames"][0]
+    doc = {
+        "best_frame": build.best_frame,
+        "person_height": round(build.person_height / build.scale, 2),
+        "person_height_processing": round(build.person_height, 2),
+        "processing_scale": round(build.scale, 5),
+        "source": str(source.path),
+        "frame_scores": build.frame_scores,
+        "pose": frame,
+    }
+    write_text(out / "model_building.json", json.dumps(doc, indent=1))
+    return {"appearance": out / "appearance.pt", "model_building": out / "model_building.json"}

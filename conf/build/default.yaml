@@ -3,10 +3,10 @@
 enabled: true
 # Frames searched: every `frame_stride`-th frame; null = automatic, so that at most `max_frames` are searched.
 frame_stride: null
-max_frames: 32
+max_frames: 48
 # Automatic scale (future-work item 4): person heights tried, as factors of body.person_height; the
 # best-scoring one is kept. [1.0] = use body.person_height as given.
-scale_factors: [0.8, 0.9, 1.0, 1.12, 1.25]
+scale_factors: [0.75, 0.87, 1.0, 1.15, 1.3]
 edges:
   sigma: 1.0          # Gaussian derivative scale (pixels)
   elongation: 3.0     # along-edge / across-edge sigma ratio of the elongated derivative filters
@@ -16,10 +16,14 @@ chamfer:
   num_orient: 12      # template orientations over a half turn (15 degrees apart)
   tolerance_bins: 1   # neighbouring orientation bins kept on each side
   max_distance: 16.0  # distance transform truncation (pixels)
-  short_sides: true   # also match the rectangles' short sides (localises parts along their axis)
+  short_sides: false  # also match the rectangles' short sides (helps on clean synthetic edges, hurts on real joints)
   # Candidate threshold per part class: largest mean chamfer distance (pixels) of a candidate.
   thresholds: {torso: 4.0, head: 4.0, arm: 4.0, leg: 4.0}
   max_candidates: 200 # per part and frame, sampled with replacement from the score distribution
+  # Candidates from every orientation's cost map (non-maximum suppression in position per orientation),
+  # rather than only the best orientation per pixel (the thesis's step 3).
+  per_orientation: true
+  frame_chunk: 4      # frames per correlation call when keeping every orientation (memory bound)
 # Annealing constant k of eq. 4.2.1 (pixels of chamfer distance): P(I|x) ~ exp(-cost / k).
 k: 1.0
 num_samples: 2000

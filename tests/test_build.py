@@ -1,0 +1,107 @@
+"""Stage 1 (model building) end to end on synthetic clips, and its pieces' contracts."""
+
+import json
+import math
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from torchpose.body import PARTS, Body
+from torchpose.build import StylisedDetector, build_model, check_build_config, search_indices, to_float
+from torchpose.cli import conf_dir
+from torchpose.errors import ConfigError, NotFoundError
+from torchpose.io.video import VideoSource
+from torchpose.metrics import pcp_one_arm, sticks_from_track
+from torchpose.synth import SynthConfig, render_clip, write_clip
+from torchpose.types import Track
+
+
+def _cfg(**build):
+    cfg = OmegaConf.create({
+        "body": OmegaConf.load(f"{conf_dir()}/body/default.yaml"),
+        "build": OmegaConf.load(f"{conf_dir()}/build/default.yaml"),
+        "chunk_size": 8,
+    })
+    for k, v in build.items():
+        OmegaConf.update(cfg, f"build.{k}", v)
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def walk_clip(tmp_path_factory):
+    clip = render_clip(SynthConfig(num_frames=24))
+    path = write_clip(clip, tmp_path_factory.mktemp("walk") / "walk.mp4")
+    return clip, path
+
+
+def test_detector_finds_walking_pose(walk_clip):
+    clip, _ = walk_clip
+    cfg = _cfg()
+    frames = to_float(torch.from_numpy(clip.frames[:6]).permute(0, 3, 1, 2), "cpu")
+    det = StylisedDetector([Body.from_config(cfg.body)], frames.shape[-2:], cfg.build)(frames, None, torch.Generator().manual_seed(0))[0]
+    assert det.track.rects.shape == (6, 10) and det.found.shape == (6,)
+    assert int(det.found.sum()) >= 4  # mid-stride frames
+    # found poses have exactly the stylised tree's 8 parts, finite scores
+    tree_parts = set(Body.from_config(cfg.body).trees["stylised"].nodes)
+    for t in range(6):
+        if det.found[t]:
+            assert set(det.track.present[t].nonzero().flatten().tolist()) == tree_parts
+            assert torch.isfinite(det.loglik[t])
+        else:
+            assert not det.track.present[t].any()
+    pe, pp = sticks_from_track(det.track)
+    te, tv = sticks_from_track(clip.truth[:6])
+    r = pcp_one_arm(pe[det.found], pp[det.found], te[det.found], tv[det.found])
+    assert r.overall >= 0.85
+
+
+def test_build_model_on_synthetic_walk(walk_clip):
+    clip, path = walk_clip
+    cfg = _cfg(max_frames=12, scale_factors=[0.87, 1.0, 1.15])
+    res = build_model(VideoSource(path), cfg, 1.0)
+    assert res.person_height == pytest.approx(120.0)  # the true height wins the scale search
+    t = res.best_frame
+    pose = Track.from_poses([res.pose])
+    pe, pp = sticks_from_track(pose)
+    te, tv = sticks_from_track(clip.truth[t:t + 1])
+    assert pcp_one_arm(pe, pp, te, tv).overall >= 0.9  # issue 3: chosen frame strict PCP >= 0.9
+    scores = [r for r in res.frame_scores if r["found"]]
+    assert scores and all(0.0 <= r["fraction"] <= 1.0 for r in scores)
+    assert min(r["fraction"] for r in scores if r["person_height"] == res.person_height) == pytest.approx(
+        next(r["fraction"] for r in scores if r["index"] == t and r["person_height"] == res.person_height))
+    # the appearance model separates the person from the background on another frame
+    from torchpose.appearance import classification_accuracy
+    from torchpose.raster import rect_masks
+
+    f = (t + 7) % len(clip.frames)
+    frame = torch.from_numpy(clip.frames[f]).permute(2, 0, 1).float() / 255
+    mask = rect_masks(clip.truth.rects[f], 240, 320).any(0)
+    assert classification_accuracy(res.appearance, frame, mask)["auc"] > 0.9
+
+
+def test_no_pose_is_a_clear_error(tmp_path):
+    # a clip of background only: no walking pose anywhere
+    clip = render_clip(SynthConfig(num_frames=4))
+    import numpy as np
+
+    frames = np.repeat(clip.frames[:1] * 0 + 128, 4, axis=0).astype("uint8")
+    empty = type(clip)(frames, clip.truth, clip.fps, clip.config)
+    path = write_clip(empty, tmp_path / "empty.mp4")
+    with pytest.raises(NotFoundError, match="relax build.chamfer.thresholds"):
+        build_model(VideoSource(path), _cfg(scale_factors=[1.0]), 1.0)
+
+
+@pytest.mark.parametrize("key,value", [("k", 0), ("num_samples", 0), ("chamfer.max_candidates", 0),
+                                       ("chamfer.thresholds.torso", -1), ("scale_factors", [0.0]), ("max_frames", 0)])
+def test_bad_config(key, value):
+    with pytest.raises(ConfigError, match=key.split(".")[0]):
+        check_build_config(_cfg(**{key: value}).build)
+
+
+def test_search_indices():
+    cfg = _cfg(max_frames=10).build
+    assert search_indices(100, cfg) == list(range(0, 100, 10))
+    assert search_indices(5, cfg) == list(range(5))
+    cfg.frame_stride = 3
+    assert search_indices(10, cfg) == [0, 3, 6, 9]
