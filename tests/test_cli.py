@@ -108,3 +108,44 @@ def test_evaluate_mediapipe_reference(tmp_path, data_dir):
     assert _evaluate(tmp_path, sw, ref_path, "mp_swapped")["strict"]["overall"] == 1.0
     moved = Track(Rects(t.rects.center + 300.0, t.rects.angle, t.rects.length, t.rects.width), t.score, t.present, t.index)
     assert _evaluate(tmp_path, moved, ref_path, "mp_shift")["strict"]["overall"] == 0.0
+
+
+def test_build_writes_model_and_json(tmp_path):
+    from torchpose.synth import SynthConfig, render_clip, write_clip
+
+    clip = write_clip(render_clip(SynthConfig(num_frames=6)), tmp_path / "walk.mp4")
+    out = tmp_path / "b"
+    p = run("build", f"video={clip}", f"output_dir={out}", "processing.input_person_height=120",
+            "build.scale_factors=[1.0]")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads((out / "model_building.json").read_text())
+    assert set(doc) >= {"best_frame", "person_height", "frame_scores", "pose"}
+    assert doc["person_height"] == pytest.approx(120.0) and 0 <= doc["best_frame"] < 6
+    assert doc["pose"]["parts"]["torso"] is not None and doc["pose"]["parts"]["upper_arm_2"] is None
+    from torchpose.appearance import AppearanceModel
+
+    assert AppearanceModel.load(out / "appearance.pt").weights.shape[0] == 6
+
+
+def test_build_no_person_one_line_exit_3(tmp_path):
+    import cv2
+    import numpy as np
+
+    path = tmp_path / "grey.mp4"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10, (96, 64))
+    for _ in range(4):
+        w.write(np.full((64, 96, 3), 128, np.uint8))
+    w.release()
+    p = run("build", f"video={path}", f"output_dir={tmp_path / 'b'}", "build.scale_factors=[1.0]")
+    _one_error_line(p)
+    assert p.returncode == 3 and "no stylised" in p.stderr and "relax" in p.stderr
+    assert not (tmp_path / "b" / "model_building.json").exists()
+
+
+def test_bad_build_config_one_line(tmp_path):
+    from torchpose.synth import SynthConfig, render_clip, write_clip
+
+    clip = write_clip(render_clip(SynthConfig(num_frames=2)), tmp_path / "w.mp4")
+    p = run("build", f"video={clip}", f"output_dir={tmp_path / 'b'}", "build.k=-1")
+    _one_error_line(p)
+    assert "build.k" in p.stderr

@@ -37,6 +37,16 @@ def test_folder_natural_order_and_chunks(tmp_path):
     assert src.read([2, 0]).index.tolist() == [0, 2]
 
 
+def test_clip_folder_with_frames_subfolder(tmp_path):
+    (tmp_path / "frames").mkdir()
+    (tmp_path / "masks").mkdir()
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / "frames" / f"{i:05d}.jpg"), np.zeros((8, 8, 3), np.uint8))
+        cv2.imwrite(str(tmp_path / "masks" / f"{i:05d}.png"), np.zeros((8, 8), np.uint8))
+    src = VideoSource(tmp_path)
+    assert src.num_frames == 3 and all(p.parent.name == "frames" for p in src._files)
+
+
 def test_video_file_and_grayscale(tmp_path):
     src = VideoSource(_write_video(tmp_path / "a.mp4", n=7))
     assert (src.width, src.height) == (64, 48) and src.fps == pytest.approx(10)

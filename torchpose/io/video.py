@@ -85,6 +85,9 @@ class VideoSource:
         self._files: list[Path] | None = None
         if self.path.is_dir():
             self._files = list_frames(self.path)
+            for sub in ("frames", "images", "img"):  # dataset layouts: clip/frames/*.jpg beside clip/masks/
+                if not self._files and (self.path / sub).is_dir():
+                    self._files = list_frames(self.path / sub)
             if not self._files:
                 raise InputError(f"no image files ({', '.join(IMAGE_EXTENSIONS)}) in folder {self.path}")
             first = self._read_image(self._files[0])
