@@ -403,10 +403,14 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
             if row["found"]:
                 fr = to_float(frames_u8[t], device)
                 pose = det.track[t]
-                n_mis, _, tested = frame_score(fr, pose.rects, pose.present, normalised=False, return_tested=True)
-                frac = n_mis / max(tested, 1)
-                row.update(misclassified=int(n_mis), fraction=float(frac), loglik=float(det.loglik[t]))
-                key = float(frac) if b.score_normalised else float(n_mis)
+                frac, per_part, tested = frame_score(fr, pose.rects, pose.present, normalised=True, return_tested=True)
+                n_mis = round(frac * tested)
+                part_mean = float(per_part[pose.present].mean())
+                row.update(misclassified=int(n_mis), fraction=float(frac), part_mean=part_mean, loglik=float(det.loglik[t]))
+                mode = str(b.score_normalised)
+                key = {"part_mean": part_mean, "True": float(frac), "False": float(n_mis)}.get(mode)
+                if key is None:
+                    raise ConfigError(f"build.score_normalised must be true, false or part_mean, got {b.score_normalised}")
                 if best is None or key < best[0]:
                     best = (key, h, row, t)
             rows.append(row)

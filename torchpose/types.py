@@ -143,24 +143,22 @@ class Rects(_TensorData):
         return Rects(center=(self.center + 0.5) * s - 0.5, angle=self.angle, length=self.length * s, width=self.width * s)
 
     @staticmethod
-    def cat(items: list["Rects"], dim: int = 0) -> "Rects":
-        d = dim if dim >= 0 else dim - 1
+    def _join(op, items: list["Rects"], dim: int) -> "Rects":
+        d = dim if dim >= 0 else dim - 1  # the batch dim of center, before its coordinate axis
         return Rects(
-            center=torch.cat([r.center for r in items], dim=d),
-            angle=torch.cat([r.angle for r in items], dim=dim),
-            length=torch.cat([r.length for r in items], dim=dim),
-            width=torch.cat([r.width for r in items], dim=dim),
+            center=op([r.center for r in items], dim=d),
+            **{k: op([getattr(r, k) for r in items], dim=dim) for k in ("angle", "length", "width")},
         )
 
     @staticmethod
+    def cat(items: list["Rects"], dim: int = 0) -> "Rects":
+        """Concatenate along batch dimension ``dim``."""
+        return Rects._join(torch.cat, items, dim)
+
+    @staticmethod
     def stack(items: list["Rects"], dim: int = 0) -> "Rects":
-        d = dim if dim >= 0 else dim - 1
-        return Rects(
-            center=torch.stack([r.center for r in items], dim=d),
-            angle=torch.stack([r.angle for r in items], dim=dim),
-            length=torch.stack([r.length for r in items], dim=dim),
-            width=torch.stack([r.width for r in items], dim=dim),
-        )
+        """Stack along a new batch dimension ``dim``."""
+        return Rects._join(torch.stack, items, dim)
 
 
 @dataclass(frozen=True)

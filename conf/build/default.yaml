@@ -45,7 +45,9 @@ constraints:
 # Ramanan et al.'s colour-similarity constraint between the two legs (off, as the thesis mostly ran it).
 leg_colour_similarity: false
 leg_colour_max_distance: 0.25   # largest RGB distance (0..sqrt 3) between the mean colours of the two legs
-# Frame choice (4.3.3): misclassified pixels of each part against its flanks; normalised = fraction.
+# Frame choice (4.3.3): misclassified pixels of each part against its flanks. true = the misclassified
+# fraction of all tested pixels; false = the raw count (the thesis; biased across person heights);
+# part_mean = the mean of the parts' fractions (measured worse: walk_wall 0.25, haggui_walk1 0.0).
 score_normalised: true
 # Appearance models (4.3.1-4.3.2).
 appearance:
