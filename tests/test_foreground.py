@@ -139,3 +139,26 @@ def test_real_clips_static_and_moving():
     assert b_moving.camera_moving, b_moving.motion_score
     p = foreground_probability(static[3:4], b_static)
     assert p.mean() < 0.2  # a plain wall and one person
+
+
+def test_frame_shifts_and_aligned_background():
+    from torchpose.foreground import background_model, foreground_probability, frame_shifts, shift_images
+
+    g = torch.Generator().manual_seed(0)
+    base = torch.nn.functional.avg_pool2d(torch.rand(1, 3, 80, 110, generator=g), 5, 1, 2)  # smooth texture
+    base = (base - base.min()) / (base.max() - base.min())
+    true = torch.tensor([[0, 0], [3, -2], [6, -4], [-4, 5], [9, 1], [-7, -3], [2, 7]], dtype=torch.float32)
+    frames, _ = shift_images(base.expand(len(true), -1, -1, -1), true)
+    est = frame_shifts(frames, frames[0])
+    assert torch.equal(est, true - true[0])
+    # a moving square on the drifting texture: aligned background finds it, the plain one calls the camera moving
+    frames = frames.clone()
+    for t in range(len(true)):
+        frames[t, :, 30:45, 10 + 12 * t:25 + 12 * t] = torch.tensor([1.0, 0.0, 0.0])[:, None, None]
+    plain = background_model(frames)
+    aligned = background_model(frames, align=True, max_shift=0.2)
+    assert plain.camera_moving and not aligned.camera_moving and 10 <= aligned.max_shift <= 14
+    p = foreground_probability(frames[3:4], aligned)[0]
+    assert p[32:43, 48:58].mean() > 0.9 and p[60:, 20:90].mean() < 0.3
+    # a pan larger than max_shift still counts as moving
+    assert background_model(frames, align=True, max_shift=0.05).camera_moving

@@ -378,7 +378,9 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
     weight = None
     if b.foreground.enabled and T >= 3:
         sample = frames_u8[torch.linspace(0, T - 1, min(T, int(b.foreground.num_frames))).round().long()]
-        background = background_model(to_float(sample, device), moving_threshold=float(b.foreground.moving_threshold))
+        background = background_model(to_float(sample, device), moving_threshold=float(b.foreground.moving_threshold),
+                                      align=bool(b.foreground.get("align", False)),
+                                      max_shift=float(b.foreground.get("max_shift", 0.1)))
         log.info("background model: motion score %.3f, camera %s", background.motion_score,
                  "moving (foreground off)" if background.camera_moving else "still (foreground on)")
     base = float(cfg.body.person_height)

@@ -18,6 +18,13 @@ moving: jhmdb_goalkeeper 0.18, haggui_walk3 0.27 (the hand-held camera drifts by
 0.39, davis_parkour 0.63. A person filling more than ~15% of the frame at a static camera would also switch the
 model off: the safe side.
 
+With ``align=True`` the frames are first registered to the middle sample by a translation (phase correlation,
+a shift kept only where it explains the frame better than none). Measured the same way (scores after
+alignment, largest shift at the processing scale): haggui_walk3 0.17 (34 px: the camera follows the walker),
+haggui_walk1 0.06, haggui_walk2 0.04, sports2d_walk_wall 0.03 (0 px), davis_dance_twirl 0.23, davis_parkour
+0.62, jhmdb_goalkeeper 0.18. It is off by default in model building: with it (and moving_threshold 0.2)
+haggui_walk3 gets a foreground and 83 stylised poses instead of 2, but none of them is right.
+
 References:
     A. Elgammal, D. Harwood, L. Davis. Non-parametric Model for Background Subtraction. ECCV 2000.
     P. J. Rousseeuw, C. Croux. Alternatives to the Median Absolute Deviation. JASA 88(424), 1993.
@@ -31,7 +38,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["Background", "background_model", "foreground_probability"]
+__all__ = ["Background", "background_model", "foreground_probability", "frame_shifts", "shift_images"]
 
 _MAD_TO_SIGMA = 1.4826  # MAD of a Gaussian times this is its standard deviation
 
@@ -53,10 +60,59 @@ class Background:
     mad: Tensor
     camera_moving: bool
     motion_score: float
+    aligned: bool = False
+    max_shift: float = 0.0
 
     def to(self, device=None, dtype=None) -> "Background":
         return Background(self.median.to(device=device, dtype=dtype), self.mad.to(device=device, dtype=dtype),
-                          self.camera_moving, self.motion_score)
+                          self.camera_moving, self.motion_score, self.aligned, self.max_shift)
+
+
+def frame_shifts(frames: Tensor, ref: Tensor) -> Tensor:
+    """Integer translation of each frame relative to ``ref`` by phase correlation (batched FFT).
+
+    Args:
+        frames: ``(T, 3, H, W)`` float; ref: ``(3, H, W)``.
+
+    Returns:
+        ``(T, 2)`` float ``(dx, dy)`` such that ``frames[t](x, y) ~ ref(x - dx, y - dy)``.
+
+    References:
+        C. D. Kuglin, D. C. Hines. The phase correlation image alignment method. 1975.
+    """
+    _check_frames(frames)
+    T, _, H, W = frames.shape
+    win = torch.outer(torch.hann_window(H, periodic=False, device=frames.device, dtype=frames.dtype),
+                      torch.hann_window(W, periodic=False, device=frames.device, dtype=frames.dtype))
+    g = lambda x: (x.mean(-3) - x.mean((-3, -2, -1), keepdim=True)[..., 0, :, :]) * win
+    fa = torch.fft.rfft2(g(frames))
+    fb = torch.fft.rfft2(g(ref[None]))
+    cross = fa * fb.conj()
+    r = torch.fft.irfft2(cross / cross.abs().clamp_min(1e-12), s=(H, W))  # (T, H, W)
+    idx = r.reshape(T, -1).argmax(1)
+    dy, dx = idx // W, idx % W
+    dy = torch.where(dy > H // 2, dy - H, dy)
+    dx = torch.where(dx > W // 2, dx - W, dx)
+    return torch.stack([dx, dy], 1).to(frames.dtype)
+
+
+def shift_images(images: Tensor, shifts: Tensor) -> tuple[Tensor, Tensor]:
+    """Translate ``images`` ``(T, C, H, W)`` by ``shifts`` ``(T, 2)`` ``(dx, dy)`` pixels (bilinear, batched).
+
+    Returns:
+        ``(shifted (T, C, H, W), valid (T, H, W) bool)``: ``shifted(x, y) = images(x - dx, y - dy)``; ``valid``
+        is False where that source lies outside the image.
+    """
+    T, C, H, W = images.shape
+    theta = torch.zeros(T, 2, 3, device=images.device, dtype=images.dtype)
+    theta[:, 0, 0] = 1.0
+    theta[:, 1, 1] = 1.0
+    theta[:, 0, 2] = -2.0 * shifts[:, 0].to(images.dtype) / W
+    theta[:, 1, 2] = -2.0 * shifts[:, 1].to(images.dtype) / H
+    grid = F.affine_grid(theta, (T, C, H, W), align_corners=False)
+    out = F.grid_sample(images, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    valid = (grid.abs() <= 1.0).all(-1)
+    return out, valid
 
 
 def _check_frames(frames: Tensor, name: str = "frames") -> None:
@@ -69,6 +125,8 @@ def background_model(
     change_threshold: float = 0.15,
     moving_threshold: float = 0.15,
     motion_size: int = 320,
+    align: bool = False,
+    max_shift: float = 0.1,
 ) -> Background:
     """Per-pixel median background of frames sampled across a clip, with a camera-motion test.
 
@@ -79,6 +137,11 @@ def background_model(
         moving_threshold: the camera is moving when the median changed fraction exceeds this.
         motion_size: the motion test runs on frames area-downsampled to about this longer side (speed, and
             independence of the resolution); 0 keeps full resolution.
+        align: first register every frame to the middle one by a translation (:func:`frame_shifts`), so a
+            hand-held camera that drifts (haggui_walk3: ~25 px) still gets a background; the motion test then
+            measures what the translation does not explain. Shifts beyond ``max_shift`` of the frame size
+            (a pan) count as a moving camera.
+        max_shift: largest translation, as a fraction of the larger frame side, that alignment may absorb.
 
     Returns:
         :class:`Background`.
@@ -87,8 +150,27 @@ def background_model(
     S, _, H, W = frames.shape
     if S < 3:
         raise ValueError(f"background_model needs at least 3 frames, got {S}")
-    median = frames.median(0).values
-    mad = (frames - median).abs().median(0).values * _MAD_TO_SIGMA
+    biggest = 0.0
+    if align:
+        ref = frames[S // 2]
+        shifts = frame_shifts(frames, ref)
+        # keep a shift only where it explains the frame better than no shift (phase correlation can lock onto
+        # repeated structure such as a row of pillars, or onto nothing on a plain wall)
+        moved, ok = shift_images(frames, -shifts)
+        err_moved = ((moved - ref).abs().mean(1) * ok).sum((1, 2)) / ok.sum((1, 2)).clamp_min(1)
+        err_still = (frames - ref).abs().mean((1, 2, 3))
+        shifts = torch.where((err_moved < 0.9 * err_still)[:, None], shifts, torch.zeros_like(shifts))
+        biggest = float(shifts.abs().max())
+        frames, valid = shift_images(frames, -shifts)
+        frames = torch.where(valid[:, None], frames, torch.full_like(frames, float("nan")))
+        median = frames.nanmedian(0).values
+        mad = (frames - median).abs().nanmedian(0).values * _MAD_TO_SIGMA
+        median = torch.nan_to_num(median, nan=0.0)
+        mad = torch.nan_to_num(mad, nan=1.0)
+        frames = torch.nan_to_num(frames, nan=0.0) + torch.where(valid[:, None], 0.0, 1.0) * median
+    else:
+        median = frames.median(0).values
+        mad = (frames - median).abs().median(0).values * _MAD_TO_SIGMA
     small = frames
     if motion_size and max(H, W) > motion_size:
         s = motion_size / max(H, W)
@@ -96,7 +178,8 @@ def background_model(
     small_median = small.median(0).values
     changed = (torch.linalg.vector_norm(small - small_median, dim=1) > change_threshold).float().mean((1, 2))  # (S,)
     score = float(changed.median())
-    return Background(median, mad, score > moving_threshold, score)
+    moving = score > moving_threshold or biggest > max_shift * max(H, W)
+    return Background(median, mad, moving, score, align, biggest)
 
 
 def foreground_probability(
@@ -132,5 +215,11 @@ def foreground_probability(
         return torch.ones(T, H, W, dtype=frames.dtype, device=frames.device)
     med = bg.median.to(device=frames.device, dtype=frames.dtype)
     sig = bg.mad.to(device=frames.device, dtype=frames.dtype).clamp_min(floor)
+    if bg.aligned:  # move the background to each frame's camera position; unknown borders count as foreground
+        s = frame_shifts(frames, med)
+        both, valid = shift_images(torch.cat([med, sig], 0)[None].expand(T, -1, -1, -1), s)
+        med, sig = both[:, :3], both[:, 3:].clamp_min(floor)
+        d2 = (((frames - med) / sig) ** 2).sum(1)
+        return torch.where(valid, -torch.expm1(-d2 / (2.0 * sigma_scale**2)), torch.ones_like(d2))
     d2 = (((frames - med) / sig) ** 2).sum(1)
     return -torch.expm1(-d2 / (2.0 * sigma_scale**2))

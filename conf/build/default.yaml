@@ -58,4 +58,6 @@ appearance:
 foreground:
   enabled: true
   num_frames: 15
-  moving_threshold: 0.15
+  moving_threshold: 0.15   # median fraction of changed pixels above which the camera counts as moving
+  align: false             # register frames by a translation first (hand-held drift), see foreground.py
+  max_shift: 0.1           # largest translation alignment absorbs, fraction of the frame side
