@@ -51,6 +51,7 @@ class StylisedDetection:
         loglik: ``(T,)`` summed image log-likelihood of the chosen sample (``-inf`` where not found).
         candidates: ``{part_type: Candidates (T, K)}`` (both directions) for experiments and figures.
         cost: ``(T, 6, H, W)`` best chamfer cost per part type (lower is better).
+        chamfer: ``(T,)`` mean chamfer distance (pixels) of the chosen pose's parts (``inf`` where not found).
     """
 
     track: Track
@@ -58,6 +59,7 @@ class StylisedDetection:
     loglik: Tensor
     candidates: dict[str, Candidates] = field(default_factory=dict)
     cost: Tensor | None = None
+    chamfer: Tensor | None = None
 
 
 def stylised_params(cfg: Any) -> StylisedParams:
@@ -190,7 +192,11 @@ class StylisedDetector:
         found = torch.isfinite(root.logp).any(dim=1) & torch.isfinite(score)
         track = self._to_track(tree, node_rects, unary, idx, found)
         loglik = torch.where(found, score, torch.full_like(score, -math.inf))
-        return StylisedDetection(track, found, loglik, cands, cost)
+        k = float(cfg.k)
+        raw = torch.stack([cands[part_type(PARTS[p])].logscore.gather(1, idx[:, i:i + 1].clamp(min=0)).squeeze(1)
+                           for i, p in enumerate(tree.nodes)], 1)  # (T, nodes) = -cost / k
+        chamfer = torch.where(found, -raw.mean(1) * k, torch.full_like(score, math.inf))
+        return StylisedDetection(track, found, loglik, cands, cost, chamfer)
 
     @staticmethod
     def _to_track(tree, node_rects, unary, idx: Tensor, found: Tensor) -> Track:
@@ -417,6 +423,21 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
                     best = (key, h, row, t)
             rows.append(row)
         log.info("person height %.1f px: stylised pose found in %d of %d searched frames", h, int(det.found.sum()), T)
+    if best is not None and str(b.get("scale_by", "frame_score")) == "chamfer":
+        # choose the height whose best poses fit the edges best (median chamfer distance of its found poses),
+        # then the frame by its score at that height
+        fits = {}
+        for h in heights:
+            ch = detections[h][1].chamfer
+            ch = ch[torch.isfinite(ch)]
+            if ch.numel():
+                fits[h] = float(ch.median())
+        h_best = min(fits, key=fits.get)
+        cand = [(r[key_name], r) for r in rows if r["found"] and r["person_height"] == h_best
+                for key_name in [{"part_mean": "part_mean", "True": "fraction", "False": "misclassified"}[str(b.score_normalised)]]]
+        key, row = min(cand, key=lambda kr: kr[0])
+        t = [i for i in range(T) if int(index[i]) == row["index"]][0]
+        best = (key, h_best, row, t)
     if best is None:
         th = b.chamfer.thresholds
         raise NotFoundError(
@@ -460,4 +481,5 @@ def _cat_candidates(items: list[Candidates]) -> Candidates:
 def _cat(parts: list[StylisedDetection]) -> StylisedDetection:
     tr = Track.cat([p.track for p in parts])
     tr = Track(tr.rects, tr.score, tr.present, torch.arange(len(tr), device=tr.index.device))
-    return StylisedDetection(tr, torch.cat([p.found for p in parts]), torch.cat([p.loglik for p in parts]))
+    return StylisedDetection(tr, torch.cat([p.found for p in parts]), torch.cat([p.loglik for p in parts]),
+                             chamfer=torch.cat([p.chamfer for p in parts]))

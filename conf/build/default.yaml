@@ -7,6 +7,10 @@ max_frames: 48
 # Automatic scale (future-work item 4): person heights tried, as factors of body.person_height; the
 # best-scoring one is kept. [1.0] = use body.person_height as given.
 scale_factors: [0.75, 0.87, 1.0, 1.15, 1.3]
+# How the height is chosen: frame_score (the best frame score over all heights) or chamfer (the height
+# whose found poses have the lowest median chamfer distance, then the best frame score at that height;
+# measured worse: small templates fit edges more easily, walk_wall 0.25, sports2d_run 0.125).
+scale_by: frame_score
 edges:
   sigma: 1.0          # Gaussian derivative scale (pixels)
   elongation: 3.0     # along-edge / across-edge sigma ratio of the elongated derivative filters
