@@ -93,7 +93,8 @@ def test_no_pose_is_a_clear_error(tmp_path):
 
 
 @pytest.mark.parametrize("key,value", [("k", 0), ("num_samples", 0), ("chamfer.max_candidates", 0),
-                                       ("chamfer.thresholds.torso", -1), ("scale_factors", [0.0]), ("max_frames", 0)])
+                                       ("chamfer.thresholds.torso", -1), ("scale_factors", [0.0]), ("max_frames", 0),
+                                       ("scale_by", "best"), ("score_normalised", "sometimes")])
 def test_bad_config(key, value):
     with pytest.raises(ConfigError, match=key.split(".")[0]):
         check_build_config(_cfg(**{key: value}).build)
@@ -105,3 +106,11 @@ def test_search_indices():
     assert search_indices(5, cfg) == list(range(5))
     cfg.frame_stride = 3
     assert search_indices(10, cfg) == [0, 3, 6, 9]
+
+
+@pytest.mark.parametrize("scale_by", ["consensus", "chamfer"])
+def test_scale_choice_options_run(walk_clip, scale_by):
+    _, path = walk_clip
+    res = build_model(VideoSource(path), _cfg(max_frames=6, scale_factors=[0.87, 1.0], scale_by=scale_by), 1.0)
+    assert res.person_height in (0.87 * 120.0, 120.0)
+    assert any(r["found"] and r["index"] == res.best_frame and r["person_height"] == res.person_height for r in res.frame_scores)

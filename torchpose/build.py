@@ -88,6 +88,10 @@ def check_build_config(cfg: Any) -> None:
     need(len(cfg.scale_factors) >= 1 and all(float(s) > 0 for s in cfg.scale_factors), "scale_factors must be positive numbers")
     need(cfg.frame_stride is None or int(cfg.frame_stride) >= 1, f"frame_stride must be >= 1 or null, got {cfg.frame_stride}")
     need(int(cfg.max_frames) >= 1, f"max_frames must be >= 1, got {cfg.max_frames}")
+    need(str(cfg.get("scale_by", "frame_score")) in ("frame_score", "chamfer", "consensus"),
+         f"scale_by must be frame_score, chamfer or consensus, got {cfg.get('scale_by')}")
+    need(str(cfg.score_normalised) in ("True", "False", "part_mean"),
+         f"score_normalised must be true, false or part_mean, got {cfg.score_normalised}")
 
 
 class StylisedDetector:
@@ -423,6 +427,15 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
                     best = (key, h, row, t)
             rows.append(row)
         log.info("person height %.1f px: stylised pose found in %d of %d searched frames", h, int(det.found.sum()), T)
+    if best is not None and str(b.get("scale_by", "frame_score")) == "consensus":
+        # the median height of the 5 best-scoring (frame, height) pairs, then the best frame at that height
+        keyname = {"part_mean": "part_mean", "True": "fraction", "False": "misclassified"}[str(b.score_normalised)]
+        top = sorted((r for r in rows if r["found"]), key=lambda r: r[keyname])[:5]
+        hs = sorted(r["person_height"] for r in top)
+        h_best = hs[len(hs) // 2]
+        row = min((r for r in rows if r["found"] and r["person_height"] == h_best), key=lambda r: r[keyname])
+        t = [i for i in range(T) if int(index[i]) == row["index"]][0]
+        best = (row[keyname], h_best, row, t)
     if best is not None and str(b.get("scale_by", "frame_score")) == "chamfer":
         # choose the height whose best poses fit the edges best (median chamfer distance of its found poses),
         # then the frame by its score at that height

@@ -7,7 +7,9 @@ max_frames: 48
 # Automatic scale (future-work item 4): person heights tried, as factors of body.person_height; the
 # best-scoring one is kept. [1.0] = use body.person_height as given.
 scale_factors: [0.75, 0.87, 1.0, 1.15, 1.3]
-# How the height is chosen: frame_score (the best frame score over all heights) or chamfer (the height
+# How the height is chosen: frame_score (the best frame score over all heights), consensus (the median
+# height of the 5 best-scoring frame-heights, then the best frame at it; measured: walk_wall 0.875,
+# sports2d_run 0.625, but haggui_walk1 0.0 instead of 0.625, so not the default) or chamfer (the height
 # whose found poses have the lowest median chamfer distance, then the best frame score at that height;
 # measured worse: small templates fit edges more easily, walk_wall 0.25, sports2d_run 0.125).
 scale_by: frame_score
