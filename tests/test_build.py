@@ -1,13 +1,11 @@
 """Stage 1 (model building) end to end on synthetic clips, and its pieces' contracts."""
 
-import json
-import math
 
 import pytest
 import torch
 from omegaconf import OmegaConf
 
-from torchpose.body import PARTS, Body
+from torchpose.body import Body
 from torchpose.build import StylisedDetector, build_model, check_build_config, search_indices, to_float
 from torchpose.cli import conf_dir
 from torchpose.errors import ConfigError, NotFoundError

@@ -4,10 +4,8 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-import torch
 
 from torchpose.io.poses import PosesFile, read_poses, write_poses
 from torchpose.types import Rects, Track

@@ -255,7 +255,7 @@ def test_find_modes_ignores_absent():
 
 
 def test_find_modes_batch_equals_separate_and_ids():
-    rows, masks, hs = [], [], [30.0, 36.0, 45.0, 36.0]
+    rows, hs = [], [30.0, 36.0, 45.0, 36.0]
     for b, (f, ab) in enumerate([((0.7, 0.3), 0), ((0.5, 0.5), 100), ((0.9, 0.1), 0), ((0.2, 0.8), 500)]):
         cands, cluster, idx = synthetic(fractions=f, seed=b, absent=ab)
         r, p = sample_rects(cands, idx)

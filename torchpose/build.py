@@ -26,7 +26,7 @@ from torch import Tensor
 
 from .appearance import AppearanceModel, fit_appearance, frame_score
 from .body import PART_CLASS, PART_TYPES, PARTS, Body, part_type
-from .candidates import expand_directions, extract_candidates, local_maxima
+from .candidates import expand_directions, extract_candidates
 from .chamfer import ChamferMatcher
 from .edges import oriented_edges
 from .errors import ConfigError, NotFoundError
@@ -381,11 +381,10 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
     device = torch.device(device)
     gen = torch.Generator(device=device).manual_seed(int(seed))
     idx_all = search_indices(source.num_frames, b)
-    chunk = source.read(idx_all, scale) if source.is_folder else None
-    frames_u8, index = _collect(source, idx_all, scale, chunk)
+    chunk = source.read(idx_all, scale)
+    frames_u8, index = chunk.frames, chunk.index
     T, _, H, W = frames_u8.shape
     background = None
-    weight = None
     if b.foreground.enabled and T >= 3:
         sample = frames_u8[torch.linspace(0, T - 1, min(T, int(b.foreground.num_frames))).round().long()]
         background = background_model(to_float(sample, device), moving_threshold=float(b.foreground.moving_threshold),
@@ -406,58 +405,28 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
             wgt = foreground_probability(fr, background)
         parts.append(detector(fr, wgt, gen))
     detections, rows = {}, []
-    best = None  # (key, height, row, t)
     for hi, h in enumerate(heights):
         det = _cat([p[hi] for p in parts])
         detections[h] = (index, det)
         for t in range(T):
             row = {"index": int(index[t]), "person_height": h, "found": bool(det.found[t])}
             if row["found"]:
-                fr = to_float(frames_u8[t], device)
                 pose = det.track[t]
-                frac, per_part, tested = frame_score(fr, pose.rects, pose.present, normalised=True, return_tested=True)
-                n_mis = round(frac * tested)
-                part_mean = float(per_part[pose.present].mean())
-                row.update(misclassified=int(n_mis), fraction=float(frac), part_mean=part_mean, loglik=float(det.loglik[t]))
-                mode = str(b.score_normalised)
-                key = {"part_mean": part_mean, "True": float(frac), "False": float(n_mis)}.get(mode)
-                if key is None:
-                    raise ConfigError(f"build.score_normalised must be true, false or part_mean, got {b.score_normalised}")
-                if best is None or key < best[0]:
-                    best = (key, h, row, t)
+                frac, per_part, tested = frame_score(to_float(frames_u8[t], device), pose.rects, pose.present,
+                                                     normalised=True, return_tested=True)
+                row.update(misclassified=round(frac * tested), fraction=float(frac),
+                           part_mean=float(per_part[pose.present].mean()), loglik=float(det.loglik[t]))
             rows.append(row)
         log.info("person height %.1f px: stylised pose found in %d of %d searched frames", h, int(det.found.sum()), T)
-    if best is not None and str(b.get("scale_by", "frame_score")) == "consensus":
-        # the median height of the 5 best-scoring (frame, height) pairs, then the best frame at that height
-        keyname = {"part_mean": "part_mean", "True": "fraction", "False": "misclassified"}[str(b.score_normalised)]
-        top = sorted((r for r in rows if r["found"]), key=lambda r: r[keyname])[:5]
-        hs = sorted(r["person_height"] for r in top)
-        h_best = hs[len(hs) // 2]
-        row = min((r for r in rows if r["found"] and r["person_height"] == h_best), key=lambda r: r[keyname])
-        t = [i for i in range(T) if int(index[i]) == row["index"]][0]
-        best = (row[keyname], h_best, row, t)
-    if best is not None and str(b.get("scale_by", "frame_score")) == "chamfer":
-        # choose the height whose best poses fit the edges best (median chamfer distance of its found poses),
-        # then the frame by its score at that height
-        fits = {}
-        for h in heights:
-            ch = detections[h][1].chamfer
-            ch = ch[torch.isfinite(ch)]
-            if ch.numel():
-                fits[h] = float(ch.median())
-        h_best = min(fits, key=fits.get)
-        cand = [(r[key_name], r) for r in rows if r["found"] and r["person_height"] == h_best
-                for key_name in [{"part_mean": "part_mean", "True": "fraction", "False": "misclassified"}[str(b.score_normalised)]]]
-        key, row = min(cand, key=lambda kr: kr[0])
-        t = [i for i in range(T) if int(index[i]) == row["index"]][0]
-        best = (key, h_best, row, t)
+    best = _choose(rows, detections, b)
     if best is None:
         th = b.chamfer.thresholds
         raise NotFoundError(
             f"no stylised (lateral walking) pose found in {T} searched frames; relax build.chamfer.thresholds "
             f"(torso={th.torso}, arm={th.arm}, leg={th.leg}, head={th.head}), build.constraints, or set "
             f"body.person_height / processing.input_person_height to the person's real height")
-    _, h, row, t = best
+    h, row = best
+    t = [i for i in range(T) if int(index[i]) == row["index"]][0]
     body = bodies[heights.index(h)]
     pose = detections[h][1].track[t]
     pose = Pose(pose.rects, pose.score, pose.present, int(index[t]))
@@ -469,10 +438,26 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
     return BuildResult(int(index[t]), h, scale, pose, model, body, rows, background, detections)
 
 
-def _collect(source, indices: list[int], scale: float, chunk=None) -> tuple[Tensor, Tensor]:
-    if chunk is None:
-        chunk = source.read(indices, scale)
-    return chunk.frames, chunk.index
+def _choose(rows: list[dict], detections: dict, b: Any) -> tuple[float, dict] | None:
+    """The (person height, frame row) that model building keeps, per ``build.scale_by`` (see the config)."""
+    key = {"True": "fraction", "False": "misclassified", "part_mean": "part_mean"}[str(b.score_normalised)]
+    found = [r for r in rows if r["found"]]
+    if not found:
+        return None
+    mode = str(b.get("scale_by", "frame_score"))
+    if mode == "frame_score":
+        h = min(found, key=lambda r: r[key])["person_height"]
+    elif mode == "consensus":  # the median height of the 5 best-scoring (frame, height) pairs
+        hs = sorted(r["person_height"] for r in sorted(found, key=lambda r: r[key])[:5])
+        h = hs[len(hs) // 2]
+    else:  # chamfer: the height whose found poses fit the edges best (median chamfer distance)
+        fits = {}
+        for hh, (_, det) in detections.items():
+            ch = det.chamfer[torch.isfinite(det.chamfer)]
+            if ch.numel():
+                fits[hh] = float(ch.median())
+        h = min(fits, key=fits.get)
+    return h, min((r for r in found if r["person_height"] == h), key=lambda r: r[key])
 
 
 def _cat_candidates(items: list[Candidates]) -> Candidates:
