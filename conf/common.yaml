@@ -2,6 +2,13 @@
 defaults:
   - body: default
   - build: default
+  - detect: default
+  # Temporal pictorial structures (thesis 5.2.2): motion=none|bounded_velocity|gaussian_von_mises,
+  # variant=single_frame|mode_parent|sample_marginal.
+  - motion: none
+  - variant: single_frame
+  # preset=thesis: the thesis's method and constants (conf/preset/thesis.yaml)
+  - preset: default
   - _self_
 
 # auto = cuda when available, else cpu.

@@ -13,6 +13,8 @@ synth:
   motion: walk
   seed: 0
   distractor: none
+  # Score only what a camera sees: a part hidden more than half by parts in front is not in the truth.
+  min_visible: 0.5
 hydra:
   job:
     name: demo

@@ -183,7 +183,7 @@ class StylisedDetector:
         node_rects = {p: cands[part_type(PARTS[p])].rects for p in tree.nodes}
         # eq. 4.2.1: P(I | x) = exp(-cost / k) / sum exp(-cost / k), over each frame's candidates
         unary = {p: torch.log_softmax(cands[part_type(PARTS[p])].logscore, dim=1) for p in tree.nodes}
-        unary = {p: torch.nan_to_num(u, nan=-math.inf) for p, u in unary.items()}
+        unary = {p: torch.nan_to_num(u, nan=-math.inf, neginf=-math.inf) for p, u in unary.items()}
         pairwise = stylised_pairwise(body, node_rects, self.params, tree)
         sibling = stylised_sibling(body, node_rects, self.params)
         sibling = self._add_leg_order(node_rects, sibling)

@@ -4,6 +4,7 @@
     torchpose track video=PATH output_dir=DIR [key=value]  track a video or a folder of frames
     torchpose build video=PATH output_dir=DIR              stage 1 (model building) alone
     torchpose evaluate prediction=PATH truth=PATH          per-part PCP table, metrics.json
+    torchpose export prediction=PATH format=coco|dlc_csv   COCO keypoint results / DeepLabCut CSV [output=PATH]
 
 Every command takes Hydra overrides and ``--multirun``; ``--help`` shows the composed config. Errors a user
 can act on (bad input, bad config, nothing found) end in one line on stderr and a non-zero exit status.
@@ -17,7 +18,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from .errors import TorchposeError
+from .errors import ConfigError, TorchposeError
 
 log = logging.getLogger("torchpose")
 
@@ -53,6 +54,7 @@ def _guard(fn: Callable) -> Callable:
 
             torch.set_num_threads(1)  # joblib jobs are separate processes: one torch thread each
         try:
+            _check_common(cfg)
             return fn(cfg)
         except TorchposeError as e:
             log.error("%s", e)
@@ -79,6 +81,13 @@ def _guard(fn: Callable) -> Callable:
 
     wrapped.__name__ = fn.__name__
     return wrapped
+
+
+def _check_common(cfg) -> None:
+    """Reject out-of-range top-level values before any work (the stages read them late)."""
+    n = cfg.get("chunk_size", 16)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ConfigError(f"chunk_size must be an integer >= 1, got {n!r}")
 
 
 # -- commands ------------------------------------------------------------------------------------------------
@@ -148,6 +157,15 @@ def cmd_evaluate(cfg) -> float:
     return float(metrics["strict"]["overall"])
 
 
+def cmd_export(cfg) -> None:
+    from .export import write_export
+
+    out = write_export(cfg.prediction, str(cfg.format), cfg.get("output"), image_id_offset=int(cfg.image_id_offset),
+                       category_id=int(cfg.category_id), scorer=str(cfg.scorer))
+    log.info("wrote %s", out)
+    print(out)
+
+
 def _print_metrics(m: dict) -> None:
     rows = ["torso", "head", "upper_arm", "lower_arm", "upper_leg", "lower_leg", "overall"]
     lines = [f"{'part':<10} {'strict PCP':>10} {'loose PCP':>10} {'n':>6}"]
@@ -160,6 +178,7 @@ def _print_metrics(m: dict) -> None:
 
 
 COMMANDS: dict[str, Callable] = {"demo": cmd_demo, "track": cmd_track, "build": cmd_build, "evaluate": cmd_evaluate}
+COMMANDS["export"] = cmd_export
 
 
 def main(argv: list[str] | None = None) -> None:

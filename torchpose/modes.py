@@ -661,7 +661,8 @@ def modes_from_samples(
             an absent part.
         cand_rects: ``{part: Rects (B, K_part)}`` the candidate rectangles of every tree node, keyed by
             :data:`~torchpose.body.PARTS` index or name.
-        bandwidth: ``h``, a float or ``(B,)`` per frame (the torso length in the thesis).
+        bandwidth: ``h``, a float or ``(B,)`` per frame (the torso length in the thesis), or a mapping
+            ``{part: float | (B,)}`` (PARTS index or name) with one bandwidth per tree node.
         second_mode_fractions: second-mode thresholds keyed by part type (``"upper_arm"``, ...) or class
             (``"arm"``, ``"leg"``, as the thesis's two thresholds); needed for every limb that gets a
             second mode.
@@ -693,7 +694,15 @@ def modes_from_samples(
         raise ValueError(f"index must have shape ({B},), got {tuple(index.shape)}")
     dt = rects_by[tree.nodes[0]].center.dtype
     dev = samples.device
-    h = _bandwidth(bandwidth, B, torch.empty(0, dtype=dt, device=dev))
+    like = torch.empty(0, dtype=dt, device=dev)
+    if isinstance(bandwidth, Mapping):  # one bandwidth per part (keyed by PARTS index or name)
+        by = {(PARTS.index(k) if isinstance(k, str) else int(k)): v for k, v in bandwidth.items()}
+        missing = [PARTS[n] for n in tree.nodes if n not in by]
+        if missing:
+            raise ValueError(f"bandwidth has no entry for {', '.join(missing)}")
+        h_rows = torch.cat([_bandwidth(by[n], B, like) for n in tree.nodes])
+    else:
+        h_rows = _bandwidth(bandwidth, B, like).repeat(N)
     in_tree = set(tree.nodes)
     second = {
         n: (part_type(PARTS[n]) in _LIMB_TYPES and PARTNER[n] != n and PARTNER[n] not in in_tree)
@@ -714,7 +723,7 @@ def modes_from_samples(
         f = _fraction_for(PARTS[n], second_mode_fractions) if second[n] else math.inf
         fr.append(torch.full((B,), f, dtype=dt, device=dev))
     res = find_modes(
-        Rects.cat(rs, 0), torch.cat(ps, 0), h.repeat(N),
+        Rects.cat(rs, 0), torch.cat(ps, 0), h_rows,
         torch.cat(fr, 0) if any(second.values()) else None,
         first_mode_fraction=first_mode_fraction, num_samples=torch.cat(tots, 0), ids=torch.cat(ids, 0),
         snap=snap, max_iter=max_iter, tol=tol,

@@ -110,6 +110,10 @@ class SynthConfig:
         distractor: ``"none"``, ``"puppet"`` (a second, differently dressed person walking the other way,
             behind the first) or ``"torso_arms"`` (sleeves and forearms the colour of the torso).
         colours: overrides of :data:`DEFAULT_COLOURS`, ``{part_type or "hair": (r, g, b)}``.
+        min_visible: a part counts as ``present`` in the truth only when at least this fraction of its
+            in-image area is not hidden by parts drawn in front of it (0 = every part in the image is present;
+            0.5 makes the truth, like the MediaPipe references, score only what a camera can see: the far
+            arm behind the torso is usually not).
     """
 
     height: int = 240
@@ -126,6 +130,7 @@ class SynthConfig:
     clutter: int = 12
     distractor: str = "none"
     colours: dict | None = field(default=None, hash=False)
+    min_visible: float = 0.0
 
     def validate(self) -> "SynthConfig":
         """Raise :class:`SynthConfigError` naming the first bad value; return ``self``."""
@@ -145,6 +150,8 @@ class SynthConfig:
             raise SynthConfigError(f"synth.direction must be +1 or -1, got {self.direction}")
         if not (math.isfinite(float(self.noise_std)) and float(self.noise_std) >= 0):
             raise SynthConfigError(f"synth.noise_std must be >= 0, got {self.noise_std}")
+        if not 0.0 <= float(self.min_visible) <= 1.0:
+            raise SynthConfigError(f"synth.min_visible must be in [0, 1], got {self.min_visible}")
         if int(self.clutter) < 0:
             raise SynthConfigError(f"synth.clutter must be >= 0, got {self.clutter}")
         _palette(self.colours)
@@ -561,6 +568,26 @@ def _background(cfg: SynthConfig, ground_y: float, rng: np.random.Generator) -> 
     return np.clip(img, 0, 255).astype(np.float32)
 
 
+def visible_fraction(rects: Rects, directions: Tensor, height: int, width: int) -> Tensor:
+    """``(T, 10)`` fraction of each part's in-image pixels not covered by the parts drawn in front of it
+    (:func:`_draw_order`; rectangles rasterised by :func:`torchpose.raster.rect_masks`). 0 for a part with no
+    pixel in the image."""
+    from .raster import rect_masks
+
+    masks = rect_masks(rects, height, width)  # (T, 10, H, W)
+    out = torch.zeros(masks.shape[:2])
+    for t in range(masks.shape[0]):
+        cover = torch.zeros(height, width, dtype=torch.bool)
+        for group in reversed(_draw_order(float(directions[t]))):  # front to back
+            for p in group:
+                m = masks[t, p]
+                n = int(m.sum())
+                out[t, p] = float((m & ~cover).sum()) / n if n else 0.0
+            for p in group:
+                cover |= masks[t, p]
+    return out
+
+
 def _draw_order(direction: float) -> list[tuple[int, ...]]:
     """Groups of PARTS indices back to front: far arm, far leg, near leg, torso, head, near arm."""
     near, far = (1, 2) if direction > 0 else (2, 1)
@@ -739,7 +766,10 @@ def render_clip(cfg: SynthConfig = SynthConfig()) -> SynthClip:
 
     present = torch.from_numpy(_inside(rows, H, W))
     r = torch.from_numpy(rows).float()
-    truth = Track(_rows_to_rects(r), present.float(), present, torch.arange(T, dtype=torch.int64))
+    rects = _rows_to_rects(r)
+    if float(cfg.min_visible) > 0:
+        present = present & (visible_fraction(rects, torch.from_numpy(np.asarray(dirs)), H, W) >= float(cfg.min_visible))
+    truth = Track(rects, present.float(), present, torch.arange(T, dtype=torch.int64))
     return SynthClip(frames=frames, truth=truth, fps=float(cfg.fps), config=cfg)
 
 

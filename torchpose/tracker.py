@@ -18,7 +18,8 @@ import torch
 
 from tqdm.auto import tqdm
 
-from .build import BuildResult, StylisedDetector, build_model, to_float
+from .build import BuildResult, build_model, to_float
+from .detect import Detection, Detector
 from .errors import ConfigError
 from .foreground import foreground_probability
 from .io.poses import PosesFile, write_poses
@@ -103,32 +104,51 @@ class Tracker:
         source, scale = self.open(video)
         return source, build_model(source, self.cfg, scale, self.device, int(self.cfg.get("seed", 0)))
 
-    def track(self, video: str | os.PathLike) -> TrackResult:
-        """Model building, then a pose for every frame of ``video``.
+    def detector(self, build: BuildResult, image_size: tuple[int, int]) -> Detector:
+        """The stage-2 :class:`~torchpose.detect.Detector` for a model-building result and a frame size."""
+        c = self.cfg
+        return Detector(build.body, build.appearance, image_size, c.detect, self.device, motion=c.get("motion"),
+                        variant=str((c.get("variant") or {}).get("name", "single_frame")))
 
-        Until the detection stage (colour part filters, thesis chapter 5) lands, every frame gets the stylised
-        pose found by the model-building detector at the chosen person height (null where the strict walking
-        constraints admit none).
+    def track(self, video: str | os.PathLike, keep_samples: bool = False, keep_potentials: bool = False,
+              build: BuildResult | None = None) -> TrackResult:
+        """Model building, then detection (colour part filters, single-arm single-leg tree, samples, modes) on
+        every frame of ``video``.
+
+        Args:
+            keep_samples: keep every chunk's :class:`~torchpose.detect.Detection` (samples, candidates, unary,
+                root posterior; on the CPU) in ``result.stages["detect"]``.
+            keep_potentials: also keep the ``(T, 6, O, H, W)`` potentials (large: ~3.5 MB per frame at 240x320).
+            build: a model-building result of this video to reuse (e.g. to compare detection settings).
         """
-        source, build = self.build(video)
+        if build is None:
+            source, build = self.build(video)
+        else:
+            source = VideoSource(video)
         scale = build.scale
-        detector = StylisedDetector([build.body], None, self.cfg.build, self.device)
         gen = torch.Generator(device=self.device).manual_seed(int(self.cfg.get("seed", 0)) + 1)
-        parts = []
+        parts, kept = [], []
+        detector, state = None, None
+        bg = build.background
         chunks = source.chunks(int(self.cfg.get("chunk_size", 16)), scale)
         with tqdm(total=source.num_frames, desc="frames", unit="frame", disable=None, leave=False) as bar:
             for chunk in chunks:
                 frames = to_float(chunk.frames, self.device)
-                weight = None
-                bg = build.background
-                if bg is not None and not bg.camera_moving:
-                    weight = foreground_probability(frames, bg)
-                det = detector(frames, weight, gen)[0]
+                if detector is None:
+                    detector = self.detector(build, tuple(frames.shape[-2:]))
+                fg = foreground_probability(frames, bg) if bg is not None and not bg.camera_moving else None
+                det = detector(frames, fg, gen, keep_potentials=keep_potentials, state=state)
+                state = det.state
                 t = det.track
                 parts.append(Track(t.rects, t.score, t.present, chunk.index.to(t.index.device)))
+                if keep_samples or keep_potentials:
+                    kept.append(_to_cpu(det))
                 bar.update(len(chunk.index))
         track = Track.cat(parts).to(device="cpu")
-        return TrackResult(track.scale(1.0 / scale), source, scale, {"build": build})
+        stages: dict[str, Any] = {"build": build}
+        if kept:
+            stages["detect"] = kept
+        return TrackResult(track.scale(1.0 / scale), source, scale, stages)
 
     def write(self, result: TrackResult, output_dir: str | os.PathLike, overlay: bool = True) -> dict[str, Path]:
         """Write ``poses.json`` (and ``overlay.mp4``) into ``output_dir`` atomically."""
@@ -140,6 +160,21 @@ class Tracker:
         if overlay:
             files["overlay"] = write_overlay(result.source, result.track, out / "overlay.mp4")
         return files
+
+
+def _to_cpu(det: Detection) -> Detection:
+    import dataclasses
+
+    from .inference import RootPosterior
+
+    cpu = lambda x: None if x is None else x.to("cpu")
+    r = det.root
+    root = RootPosterior(cpu(r.logp), cpu(r.component_logp), r.components)
+    return dataclasses.replace(
+        det, track=det.track.to(device="cpu"), samples=cpu(det.samples),
+        candidates={k: v.to(device="cpu") for k, v in det.candidates.items()},
+        unary={k: cpu(v) for k, v in det.unary.items()}, root=root, scale=cpu(det.scale),
+        potentials=cpu(det.potentials), evidence=cpu(det.evidence))
 
 
 def write_build(build: BuildResult, source: VideoSource, output_dir: str | os.PathLike) -> dict[str, Path]:

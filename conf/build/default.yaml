@@ -58,7 +58,7 @@ score_normalised: true
 # Appearance models (4.3.1-4.3.2).
 appearance:
   space: rgb                 # rgb (thesis), lab or chroma
-  negatives: background      # background (thesis) or background+parts
+  negatives: background+parts  # background (thesis) or background+parts (other parts are negatives too)
   max_negatives: 50000
 # Background model (beyond the thesis): edges weighted by the foreground probability where the camera is still.
 foreground:

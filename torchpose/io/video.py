@@ -59,6 +59,14 @@ def _to_rgb(img: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+def open_capture(path: str | os.PathLike) -> cv2.VideoCapture:
+    """``cv2.VideoCapture`` through FFmpeg when OpenCV has it: OpenCV's fallback readers (its own MJPEG/AVI
+    parser, image sequences) print raw, non-UTF-8 messages to stderr on files FFmpeg rejects."""
+    if cv2.videoio_registry.hasBackend(cv2.CAP_FFMPEG):
+        return cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    return cv2.VideoCapture(str(path))
+
+
 class VideoSource:
     """An opened video file or frames folder.
 
@@ -105,7 +113,7 @@ class VideoSource:
                 self.fps = float(fps or 25.0)
                 self.num_frames = 1
                 return
-            cap = cv2.VideoCapture(str(self.path))
+            cap = open_capture(self.path)
             try:
                 ok, frame = cap.read() if cap.isOpened() else (False, None)
                 if not ok or frame is None or frame.size == 0:
@@ -140,7 +148,7 @@ class VideoSource:
                     img = cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_AREA)
                 yield i, img
             return
-        cap = cv2.VideoCapture(str(self.path))
+        cap = open_capture(self.path)
         try:
             i = 0
             while True:

@@ -1,0 +1,15 @@
+# Bounded velocity motion model (Ramanan et al. 2007; thesis eq. 3.2.5): potential 1 when the part centre
+# moved by at most v_max pixels since the previous frame, epsilon outside (unnormalised, as the thesis).
+model: bounded_velocity
+# Pixels per frame at the processing scale (processing.person_height, ~120 px). The thesis used v_max = 8
+# for its experiments (6.2.2) and found it activity specific: lower for slow balance-beam sequences,
+# larger for jumps.
+v_max: 8.0
+# Potential outside v_max, in (0, 1]. The thesis uses a small number instead of 0 (C++ DBL_EPSILON,
+# 2.2e-16) so that a too small v_max never discards every candidate; 1e-3 (log = -6.9) lets a candidate
+# outside v_max still win when its image evidence is clearly better.
+epsilon: 1.0e-3
+# One parameter set for all parts (as the thesis); override per part type (torso, head, upper_arm,
+# lower_arm, upper_leg, lower_leg) or class (arm, leg), type before class, e.g.
+# per_part: {lower_arm: {v_max: 14.0}}  (thesis future work item 3).
+per_part: {}

@@ -1,0 +1,12 @@
+# Gaussian process noise on the centre and von Mises noise on the angle (Brubaker et al. 2010; thesis
+# eqs. 3.2.6-3.2.9): log N(dx; 0, sigma_x^2) + log N(dy; 0, sigma_y^2) + kappa cos(dtheta) - log(2 pi I0(kappa)).
+model: gaussian_von_mises
+# Standard deviations of the centre displacement, pixels per frame at the processing scale (~120 px person).
+# The thesis varied sigma_x = sigma_y between 7 and 14 with similar results (6.2.2); 10 is the middle.
+sigma_x: 10.0
+sigma_y: 10.0
+# von Mises concentration of the angle change (0 = any rotation; the thesis chose values between 1 and 4).
+# kappa = 2: the angle change has a circular standard deviation of about 50 degrees.
+kappa: 2.0
+# Per-part overrides by part type or class (arm, leg), e.g. per_part: {lower_arm: {sigma_x: 14.0, sigma_y: 14.0}}.
+per_part: {}

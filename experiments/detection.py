@@ -1,0 +1,179 @@
+"""The full tracker (model building + detection) on every clip: side-agnostic strict PCP per part against the
+reference, for the default settings and for ``preset=thesis``.
+
+    python experiments/detection.py                                  # every clip, default + thesis
+    python experiments/detection.py --clips sports2d_walk_wall.mp4 --presets default
+    python experiments/detection.py --jobs 2 -- detect.k=0.3         # Hydra overrides after "--"
+
+Clips: the synthetic walk and mixed clips (exact truth, far parts hidden more than half scored as not
+visible) and every clip of ../shared/data/clips (MediaPipe reference; PCP over the frames where the reference
+sees the person). ``empty_torso`` is the fraction of the last 40 frames of sports2d_walk_wall.mp4 (an empty
+scene) that report a torso. With ``--stills``, an overlay still of the best-tracked frame of two clips.
+
+Writes experiments/results/detection.csv and detection.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO.parent / "shared" / "data"
+RESULTS = REPO / "experiments" / "results"
+SYNTHETIC = ["synthetic:walk", "synthetic:mixed"]
+TYPES = ("torso", "head", "upper_arm", "lower_arm", "upper_leg", "lower_leg", "overall")
+
+
+def all_clips() -> list[str]:
+    real = sorted(p.name for p in (DATA / "clips").iterdir()) if (DATA / "clips").exists() else []
+    return SYNTHETIC + real
+
+
+def compose(overrides):
+    from hydra import compose as hcompose, initialize_config_dir
+
+    from torchpose.cli import conf_dir
+
+    with initialize_config_dir(conf_dir(), version_base="1.3"):
+        return hcompose("track", overrides=["video=none", "output_dir=none"] + list(overrides))
+
+
+def synthetic(motion: str, tmp: Path):
+    from torchpose.datasets import load_reference
+    from torchpose.synth import SynthConfig, render_clip, write_clip
+
+    sc = SynthConfig(motion=motion, num_frames=48, seed=0, min_visible=0.5)
+    clip = render_clip(sc)
+    path = write_clip(clip, tmp / f"synthetic_{motion}.mp4", truth_path=tmp / f"synthetic_{motion}_truth.json")
+    return path, load_reference(tmp / f"synthetic_{motion}_truth.json"), float(sc.person_height)
+
+
+def run(job: tuple[str, str, list[str], str | None, int]) -> dict:
+    name, preset, overrides, still, threads = job
+    import torch
+
+    if threads:
+        torch.set_num_threads(threads)
+    from torchpose.datasets import find_reference, load_reference
+    from torchpose.errors import TorchposeError
+    from torchpose.metrics import evaluate
+    from torchpose.tracker import Tracker
+
+    ov = ([f"preset={preset}"] if preset != "default" else []) + list(overrides)
+    cfg = compose(ov)
+    with tempfile.TemporaryDirectory() as tmp:
+        if name.startswith("synthetic:"):
+            path, ref, ph = synthetic(name.split(":", 1)[1], Path(tmp))
+            cfg.processing.input_person_height = ph
+        else:
+            path = DATA / "clips" / name
+            ref = load_reference(find_reference(path))
+        row: dict = {"clip": name, "preset": preset}
+        t0 = time.perf_counter()
+        try:
+            res = Tracker(cfg).track(path)
+        except TorchposeError as e:
+            return {**row, "error": str(e)}
+        row["seconds"] = round(time.perf_counter() - t0, 1)
+        row["frames"] = len(res.track)
+        m = evaluate(res.poses_file(), ref)
+        for t in TYPES:
+            v = m["strict"].get(t)
+            row[t] = None if v is None or v != v else round(float(v), 3)
+        row["torso_found"] = round(float(res.track.present[:, 0].float().mean()), 3)
+        if name == "sports2d_walk_wall.mp4":
+            row["empty_torso"] = round(float(res.track.present[-40:, 0].float().mean()), 3)
+        if still:
+            _still(res, ref, Path(still))
+    return row
+
+
+def _still(res, ref, out: Path) -> None:
+    """The overlay of the reference frame where the most parts are correct (with the frame index drawn)."""
+    import numpy as np
+
+    from torchpose.io.video import draw_label, draw_pose
+    from torchpose.metrics import evaluate
+
+    best, best_n = None, -1
+    for j in range(0, len(ref.index), max(1, len(ref.index) // 40)):
+        if not ref.visible[j].any():
+            continue
+        f = int(ref.index[j])
+        rows = [i for i in range(len(res.track)) if int(res.track.index[i]) == f]
+        if not rows:
+            continue
+        n = int(res.track.present[rows[0]].sum())
+        if n > best_n:
+            best, best_n = (rows[0], f), n
+    if best is None:
+        return
+    i, f = best
+    img = res.source.read([f]).frames[0].permute(1, 2, 0).numpy().copy()
+    draw_pose(img, res.track, i)
+    draw_label(img, f"frame {f}")
+    import cv2
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out), np.ascontiguousarray(img[..., ::-1]))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--clips", nargs="*", default=None, help="default: synthetic walk/mixed + every real clip")
+    ap.add_argument("--presets", nargs="*", default=["default", "thesis"])
+    ap.add_argument("--jobs", type=int, default=1, help="clips run in parallel (one torch thread each)")
+    ap.add_argument("--out", default=str(RESULTS / "detection"))
+    ap.add_argument("--stills", nargs="*", default=[], help="clips to save an overlay still of (default preset)")
+    ap.add_argument("overrides", nargs="*")
+    a = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING)
+    clips = a.clips or all_clips()
+    jobs = []
+    for preset in a.presets:
+        for name in clips:
+            if not name.startswith("synthetic:") and not (DATA / "clips" / name).exists():
+                print(f"skip {name}: not in {DATA / 'clips'}")
+                continue
+            still = None
+            if preset == "default" and name in a.stills:
+                still = str(RESULTS / f"detection_{Path(name).stem}.jpg")
+            jobs.append((name, preset, a.overrides, still, 1 if a.jobs > 1 else 0))
+    rows = []
+    if a.jobs > 1:
+        with ProcessPoolExecutor(a.jobs) as ex:
+            for row in ex.map(run, jobs):
+                print(json.dumps(row), flush=True)
+                rows.append(row)
+    else:
+        for job in jobs:
+            row = run(job)
+            print(json.dumps(row), flush=True)
+            rows.append(row)
+    write_table(rows, Path(a.out))
+
+
+def write_table(rows: list[dict], out: Path) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    keys = ["clip", "preset", *TYPES, "torso_found", "empty_torso", "frames", "seconds", "error"]
+    keys = [k for k in keys if any(k in r for r in rows)]
+    with open(out.with_suffix(".csv"), "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    md = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    md += ["| " + " | ".join("" if r.get(k) is None else str(r.get(k)) for k in keys) + " |" for r in rows]
+    out.with_suffix(".md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,182 @@
+"""Stage 2 (detection): the Detector on synthetic frames with an appearance model fitted on the true pose,
+its units, configs, empty scenes, the temporal variants' wiring, and the tracker end to end."""
+
+import math
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from torchpose.appearance import fit_appearance
+from torchpose.body import PARTS, Body
+from torchpose.build import to_float
+from torchpose.cli import conf_dir
+from torchpose.detect import Detector, check_detect_config, detect_unary
+from torchpose.errors import ConfigError
+from torchpose.filters import PartFilters
+from torchpose.metrics import pcp, sticks_from_track
+from torchpose.synth import SynthConfig, render_clip
+from torchpose.types import Candidates, Rects
+
+
+def _detect_cfg(**over):
+    cfg = OmegaConf.load(f"{conf_dir()}/detect/default.yaml")
+    for k, v in over.items():
+        OmegaConf.update(cfg, k, v)
+    return cfg
+
+
+@pytest.fixture(scope="module")
+def clip():
+    return render_clip(SynthConfig(num_frames=6, height=160, width=200, person_height=80.0, seed=3, min_visible=0.5))
+
+
+@pytest.fixture(scope="module")
+def oracle(clip):
+    """Frames, body and an appearance model fitted on frame 0's true pose."""
+    frames = to_float(torch.from_numpy(clip.frames).permute(0, 3, 1, 2), "cpu")
+    body = Body.from_height(80.0)
+    pose = clip.truth[0]
+    model = fit_appearance(frames[0], pose.rects, pose.present, negatives="background+parts",
+                           generator=torch.Generator().manual_seed(0))
+    return frames, body, model
+
+
+def _pcp(track, truth):
+    pe, pp = sticks_from_track(track)
+    te, tp = sticks_from_track(truth)
+    return pcp(pe, pp, te, tp)
+
+
+def test_detector_tracks_synthetic_walk(clip, oracle):
+    frames, body, model = oracle
+    det = Detector(body, model, frames.shape[-2:], _detect_cfg())
+    out = det(frames, None, torch.Generator().manual_seed(0))
+    T = frames.shape[0]
+    assert out.track.rects.shape == (T, 10)
+    assert out.samples.shape == (T, 1000, 6) and out.samples.dtype == torch.int64
+    assert out.track.present[:, PARTS.index("torso")].all()
+    r = _pcp(out.track, clip.truth)
+    assert r.rates["torso"] == 1.0
+    assert r.overall >= 0.7, r.rates
+    # every present part is finite, absent parts carry no NaN either
+    assert torch.isfinite(out.track.rects.center).all() and torch.isfinite(out.track.score).all()
+
+
+def test_empty_scene_reports_no_torso(clip, oracle):
+    _, body, model = oracle
+    # the background alone (a clip rendered with the person far outside the frame is not possible: use a
+    # flat grey frame and a noise frame), no person pixels anywhere
+    grey = torch.full((2, 3, 160, 200), 0.55)
+    det = Detector(body, model, (160, 200), _detect_cfg())
+    out = det(grey, None, torch.Generator().manual_seed(0))
+    assert not out.track.present.any()
+    assert (out.samples == -1).all()
+    assert torch.isfinite(out.track.score).all()
+
+
+def test_relative_units_are_potentials_over_interior_weight(oracle):
+    frames, body, model = oracle
+    cfg = _detect_cfg(k=0.25)
+    det = Detector(body, model, frames.shape[-2:], cfg)
+    prob = det.probability_maps(frames[:1])
+    rel = det.potentials(prob)
+    pf = PartFilters(body, frames.shape[-2:], flank_weight="balanced")
+    ref = pf(prob)
+    c = pf.constant
+    for t in range(6):
+        for o in (0, 5) if t != 1 else (0,):
+            torch.testing.assert_close(rel[0, t, o], ref[0, t, o] / (c[t, o] * 0.25), rtol=1e-4, atol=1e-4)
+    # an empty part (I = 0 everywhere) scores -1 / k in relative units
+    zero = det.potentials(torch.zeros_like(prob))
+    torch.testing.assert_close(zero[0, 0, 0, 80, 100], torch.tensor(-1.0 / 0.25), rtol=1e-3, atol=1e-3)
+
+
+def test_thesis_units_and_threshold_signs(oracle):
+    frames, body, model = oracle
+    cfg = _detect_cfg(units="thesis", k=20.0, binarize=0.5, flank_weight="thesis", **{
+        "thresholds.torso": -3.0, "thresholds.head": -1.5, "thresholds.upper_arm": -2.0,
+        "thresholds.lower_arm": -1.7, "thresholds.upper_leg": -2.5, "thresholds.lower_leg": -2.0})
+    det = Detector(body, model, frames.shape[-2:], cfg)
+    prob = det.probability_maps(frames[:1])
+    pot = det.potentials(prob)
+    ref = PartFilters(body, frames.shape[-2:], flank_weight="thesis", k=20.0, binarize=0.5)(prob)
+    torch.testing.assert_close(pot, ref)
+    with pytest.raises(ConfigError, match="thresholds.torso"):
+        check_detect_config(_detect_cfg(units="thesis"))  # relative (positive) thresholds in thesis units
+
+
+def test_detect_unary_is_normalised_softmax():
+    r = Rects(torch.zeros(1, 3, 2), torch.zeros(1, 3), torch.ones(1, 3), torch.ones(1, 3))
+    c = Candidates(r, torch.tensor([[-0.2, -0.4, -math.inf]]), torch.tensor([[True, True, False]]))
+    u = detect_unary(c, 0.1, "relative")
+    assert torch.isneginf(u[0, 2])
+    torch.testing.assert_close(u[0, :2].exp(), torch.softmax(torch.tensor([-2.0, -4.0]), 0))
+
+
+@pytest.mark.parametrize("key,value,match", [
+    ("units", "metric", "units"), ("k", 0.0, "k must"), ("num_samples", 0, "num_samples"),
+    ("flank_weight", "heavy", "flank_weight"), ("thresholds.torso", -0.5, "thresholds.torso"),
+    ("second_mode.arm", 1.5, "second_mode.arm"), ("bandwidth_unit", "pixel", "bandwidth_unit"),
+    ("scale_factors", [0.0], "scale_factors"), ("fuse_foreground", "add", "fuse_foreground"),
+])
+def test_bad_detect_config(key, value, match):
+    with pytest.raises(ConfigError, match=match):
+        check_detect_config(_detect_cfg(**{key: value}))
+
+
+def test_scale_search_picks_the_true_size(clip, oracle):
+    frames, _, model = oracle
+    small = Body.from_height(60.0)  # the learned height is 25 % too small; factor 80/60 recovers it
+    cfg = _detect_cfg(scale_factors=[1.0, 4.0 / 3.0])
+    out = Detector(small, model, frames.shape[-2:], cfg)(frames, None, torch.Generator().manual_seed(0))
+    assert out.scale.shape == (frames.shape[0],)
+    assert (out.scale == 4.0 / 3.0).float().mean() >= 0.5
+    r = _pcp(out.track, clip.truth)
+    assert r.rates["torso"] >= 0.8
+
+
+@pytest.mark.parametrize("variant,motion", [("mode_parent", "bounded_velocity"),
+                                            ("sample_marginal", "gaussian_von_mises")])
+def test_temporal_variants_run_in_order_and_carry_state(clip, oracle, variant, motion):
+    frames, body, model = oracle
+    mcfg = OmegaConf.load(f"{conf_dir()}/motion/{motion}.yaml")
+    det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=300), motion=mcfg, variant=variant)
+    gen = torch.Generator().manual_seed(0)
+    a = det(frames[:3], None, gen)
+    assert a.state is not None and a.state.modes.rects.shape == (1, 10)
+    b = det(frames[3:], None, gen, state=a.state)
+    for out in (a, b):
+        assert out.track.present[:, 0].all()
+    r = _pcp(type(a.track).cat([a.track, b.track]), clip.truth)
+    assert r.rates["torso"] == 1.0
+
+
+def test_mode_parent_prior_changes_the_posterior(oracle):
+    """With a tight motion model and a previous torso far from the true one, the root posterior must move
+    towards the candidates near the previous torso (the prior is really applied)."""
+    frames, body, model = oracle
+    from torchpose.detect import TemporalState
+    from torchpose.types import Track
+
+    mcfg = OmegaConf.create({"model": "bounded_velocity", "v_max": 0.5, "epsilon": 1e-6, "per_part": {}})
+    det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200), motion=mcfg, variant="mode_parent")
+    gen = torch.Generator().manual_seed(0)
+    free = det(frames[:1], None, gen)
+    prep = det.prepare(det.probability_maps(frames[:1]), 0)
+    torso = prep.rects[0]
+    valid = prep.candidates["torso"].valid[0]
+    best = int(free.root.logp[0].argmax())
+    # the torso candidate with a possible pose (finite posterior) farthest from the best one is the previous mode
+    ok = valid & torch.isfinite(free.root.logp[0])
+    d = (torso.center[0] - torso.center[0, best]).norm(dim=-1).masked_fill(~ok, -1)
+    assert float(d.max()) > 0.5, "the test needs two torso placements farther apart than v_max"
+    far = int(d.argmax())
+    prev = Track.empty(1)
+    prev.present[0, 0] = True
+    prev.rects.center[0, 0] = torso.center[0, far]
+    state = TemporalState(prev, {}, {}, {})
+    moved = det(frames[:1], None, gen, state=state)
+    p_far_free = free.root.logp[0, far].exp()
+    p_far_prior = moved.root.logp[0, far].exp()
+    assert p_far_prior > p_far_free + 0.1

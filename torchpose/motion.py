@@ -1,0 +1,244 @@
+"""Motion models ``P(P_t^i | P_{t-1}^i)`` of one part between consecutive frames (thesis 3.2.4-3.2.9).
+
+Two models of the thesis, plus ``none``:
+
+* ``bounded_velocity`` (Ramanan et al. 2007, thesis eq. 3.2.5): the potential is 1 when the part centre
+  moved by at most ``v_max`` pixels, and -- instead of the formula's 0 -- a small ``epsilon`` outside (thesis
+  5.4 "Motion model implementation" and 6.2.2 note: "we assign a very small number ... for the motion model
+  prior", so that a too small ``v_max`` never discards every candidate). It is **not normalised**: the thesis
+  uses the potential itself as the probability ("normalized values between 0 and 1, the relationship
+  between the probability and the potential in equation (3.2.4) becomes the identity function").
+  ``log P = 0`` inside, ``log(epsilon)`` outside; inside means ``||c_t - c_{t-1}|| <= v_max``.
+* ``gaussian_von_mises`` (Brubaker et al. 2010, thesis eqs. 3.2.6-3.2.9): independent Gaussian process noise
+  on the centre and von Mises noise on the orientation,
+  ``log P = log N(dx; 0, sigma_x^2) + log N(dy; 0, sigma_y^2) + kappa cos(dtheta) - log(2 pi I0(kappa))``,
+  a **normalised** density in ``(x, y, theta)`` per unit pixel^2 radian. ``sigma_x``, ``sigma_y`` are standard
+  deviations in pixels (the thesis calls them "covariances" but writes ``N(x; mu, sigma)``; the values it
+  tried, 7 to 14, are plausible as pixel standard deviations at its person scale). ``dtheta`` is the plain
+  difference of the part angles: a part has a direction (proximal -> distal, see :mod:`torchpose.types`), so
+  a flipped limb is a large rotation, as it is for the mean-shift features of :mod:`torchpose.modes`.
+  ``log I0(kappa)`` is evaluated as ``log(i0e(kappa)) + kappa`` (no overflow for large ``kappa``).
+* ``none``: ``log P = 0`` (the single-frame algorithm).
+
+Both normalising conventions are harmless for the temporal variants of :mod:`torchpose.temporal`: the prior
+of a node enters the tree as a per-candidate factor, so any constant factor of a frame's node cancels.
+
+**Parameters per part** (thesis future work item 3): one shared set by default, as in the thesis ("we use the
+same ``v_max`` for all body parts"), with optional overrides ``per_part: {part_type: {key: value}}``, keyed by
+part type (``upper_arm``, ...) or by part class (``arm``, ``leg``; :data:`torchpose.body.PART_CLASS`), the type
+taking precedence.
+
+The float parameters may be tensors (0-dim, or broadcastable to ``(B, 1, 1)``), so an experiment can learn
+``sigma_x``, ``sigma_y``, ``kappa`` and ``epsilon``: :func:`motion_log_potential` is differentiable w.r.t. them
+(``v_max`` is a hard threshold, its gradient is zero).
+
+References:
+    D. Ramanan, D. A. Forsyth, A. Zisserman. Tracking People by Learning Their Appearance. PAMI 29(1), 2007.
+    M. A. Brubaker, D. J. Fleet, A. Hertzmann. Physics-based person tracking using the anthropomorphic
+    walker. IJCV 87(1), 2010.
+    E. J. Gumbel, J. A. Greenwood, D. Durand. The circular normal distribution. JASA 48, 1953.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from .body import PART_CLASS, PART_TYPES, part_type as _part_type
+from .errors import ConfigError
+from .types import Rects
+
+__all__ = ["MOTION_MODELS", "MotionParams", "motion_params", "motion_log_potential"]
+
+#: The motion models.
+MOTION_MODELS: tuple[str, ...] = ("none", "bounded_velocity", "gaussian_von_mises")
+#: The keys a ``per_part`` entry may override.
+_OVERRIDABLE: tuple[str, ...] = ("model", "v_max", "epsilon", "sigma_x", "sigma_y", "kappa")
+_PART_CLASSES: tuple[str, ...] = tuple(sorted(set(PART_CLASS.values()) - set(PART_TYPES)))
+_LOG_2PI = math.log(2.0 * math.pi)
+
+Number = float | Tensor
+
+
+def _bad(value: Any, ok) -> bool:
+    """True when ``value`` (a number or a tensor) fails ``ok`` anywhere, or is not a number at all."""
+    if isinstance(value, Tensor):
+        if not value.is_floating_point():
+            return True
+        return not bool(ok(value.detach()).all())
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return True
+    return not ok(torch.tensor(float(value), dtype=torch.float64)).item()
+
+
+def _check(model: Any, v_max: Any, epsilon: Any, sigma_x: Any, sigma_y: Any, kappa: Any, where: str) -> None:
+    if model not in MOTION_MODELS:
+        raise ConfigError(f"{where}model must be one of {', '.join(MOTION_MODELS)}, got {model!r}")
+    if _bad(v_max, lambda t: t > 0):
+        raise ConfigError(f"{where}v_max must be > 0 pixels per frame, got {v_max!r}")
+    if _bad(epsilon, lambda t: (t > 0) & (t <= 1)):
+        raise ConfigError(f"{where}epsilon must be in (0, 1], got {epsilon!r}")
+    for name, v in (("sigma_x", sigma_x), ("sigma_y", sigma_y)):
+        if _bad(v, lambda t: (t > 0) & torch.isfinite(t)):
+            raise ConfigError(f"{where}{name} must be a finite number > 0 pixels, got {v!r}")
+    if _bad(kappa, lambda t: (t >= 0) & torch.isfinite(t)):
+        raise ConfigError(f"{where}kappa must be a finite number >= 0, got {kappa!r}")
+
+
+@dataclass(frozen=True)
+class MotionParams:
+    """Parameters of the motion model (see the module notes).
+
+    Attributes:
+        model: one of :data:`MOTION_MODELS`.
+        v_max: bounded velocity: largest centre displacement in pixels per frame (processing scale) that
+            gets potential 1 (thesis 6.2.2: 8 at its scale).
+        epsilon: bounded velocity: the potential outside ``v_max`` (thesis: a small number instead of 0).
+        sigma_x, sigma_y: Gaussian: standard deviation of the centre displacement in pixels.
+        kappa: von Mises concentration of the angle change (0 = uniform angle).
+        per_part: ``{part type or class: {key: value}}`` overrides of the keys above (incl. ``model``).
+
+    Every float may be a tensor (learnable); the values are checked on construction (:class:`ConfigError`).
+    """
+
+    model: str = "none"
+    v_max: Number = 8.0
+    epsilon: Number = 1e-3
+    sigma_x: Number = 10.0
+    sigma_y: Number = 10.0
+    kappa: Number = 2.0
+    per_part: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+
+    def __post_init__(self):
+        _check(self.model, self.v_max, self.epsilon, self.sigma_x, self.sigma_y, self.kappa, "motion.")
+        if not isinstance(self.per_part, Mapping):
+            raise ConfigError(f"motion.per_part must be a mapping {{part_type: {{key: value}}}}, got {self.per_part!r}")
+        clean: dict[str, dict[str, Any]] = {}
+        for key, over in self.per_part.items():
+            if key not in PART_TYPES and key not in _PART_CLASSES:
+                raise ConfigError(
+                    f"motion.per_part names unknown part type {key!r}; use one of {', '.join(PART_TYPES + _PART_CLASSES)}"
+                )
+            if not isinstance(over, Mapping):
+                raise ConfigError(f"motion.per_part.{key} must be a mapping of overrides, got {over!r}")
+            unknown = sorted(set(over) - set(_OVERRIDABLE))
+            if unknown:
+                raise ConfigError(
+                    f"motion.per_part.{key} has unknown key(s) {', '.join(map(str, unknown))}; allowed: {', '.join(_OVERRIDABLE)}"
+                )
+            merged = {k: over.get(k, getattr(self, k)) for k in _OVERRIDABLE}
+            _check(**merged, where=f"motion.per_part.{key}.")
+            clean[str(key)] = {str(k): v for k, v in over.items()}
+        object.__setattr__(self, "per_part", clean)
+
+    def for_part(self, part: str) -> "MotionParams":
+        """The parameters of one part (a type ``"upper_arm"`` or a name ``"upper_arm_1"``), overrides
+        applied: class entry (``"arm"``) first, then the type entry; ``per_part`` of the result is empty."""
+        t = _part_type(part)
+        if t not in PART_TYPES:
+            raise ValueError(f"unknown part type {part!r}; types are {', '.join(PART_TYPES)}")
+        changes = {**self.per_part.get(PART_CLASS[t], {}), **self.per_part.get(t, {})}
+        if not changes and not self.per_part:
+            return self
+        return dataclasses.replace(self, per_part={}, **changes)
+
+
+def _plain(v: Any) -> Any:
+    """A config value to a Python object (OmegaConf containers to dicts), tensors untouched."""
+    try:
+        from omegaconf import DictConfig, ListConfig, OmegaConf
+
+        if isinstance(v, (DictConfig, ListConfig)):
+            return OmegaConf.to_container(v, resolve=True)
+    except ImportError:  # pragma: no cover - omegaconf comes with hydra
+        pass
+    return v
+
+
+def motion_params(cfg: Mapping | MotionParams | None) -> MotionParams:
+    """:class:`MotionParams` from the ``motion`` config group (a mapping or DictConfig; ``None`` = ``none``).
+
+    Keys: ``model``, ``v_max``, ``epsilon``, ``sigma_x``, ``sigma_y``, ``kappa``, ``per_part``; missing keys take
+    the dataclass defaults, unknown keys and out-of-range values raise :class:`ConfigError` (one line).
+    Integers are accepted for the floats (``v_max: 8``).
+
+    Example:
+        >>> motion_params({"model": "bounded_velocity", "v_max": 8, "per_part": {"arm": {"v_max": 12}}}).for_part("upper_arm").v_max
+        12
+    """
+    if cfg is None:
+        return MotionParams()
+    if isinstance(cfg, MotionParams):
+        return cfg
+    cfg = _plain(cfg)
+    if not isinstance(cfg, Mapping):
+        raise ConfigError(f"motion config must be a mapping, got {type(cfg).__name__}")
+    fields = [f.name for f in dataclasses.fields(MotionParams)]
+    unknown = sorted(set(cfg) - set(fields))
+    if unknown:
+        raise ConfigError(f"motion config has unknown key(s) {', '.join(map(str, unknown))}; allowed: {', '.join(fields)}")
+    kw = dict(cfg)
+    if kw.get("per_part", {}) is None:
+        kw["per_part"] = {}
+    return MotionParams(**kw)
+
+
+def _as(v: Number, like: Tensor) -> Tensor:
+    """A parameter as a tensor of ``like``'s dtype and device (differentiable for tensors)."""
+    if isinstance(v, Tensor):
+        return v.to(dtype=like.dtype, device=like.device)
+    return torch.tensor(float(v), dtype=like.dtype, device=like.device)
+
+
+def motion_log_potential(prev: Rects, cur: Rects, params: MotionParams, part_type: str) -> Tensor:
+    """``log P(x_t | x_{t-1})`` for every pair of a current and a previous placement of one part.
+
+    Args:
+        prev: :class:`Rects` ``(B, Kp)`` placements in the previous frame (modes or samples), pixels.
+        cur: :class:`Rects` ``(B, Kc)`` candidates of the current frame, same scale.
+        params: the motion parameters (``params.for_part(part_type)`` is applied here).
+        part_type: ``"torso"``, ``"upper_arm"``, ... (a part name such as ``"upper_arm_1"`` also works).
+
+    Returns:
+        ``(B, Kc, Kp)`` log potentials, indexed ``[frame, current candidate, previous placement]``:
+        ``bounded_velocity`` 0 or ``log(epsilon)`` (unnormalised, eq. 3.2.5 with epsilon for 0),
+        ``gaussian_von_mises`` the normalised log density of eqs. 3.2.8-3.2.9, ``none`` zeros.
+        Finite wherever the rectangles are finite.
+
+    Example:
+        >>> z = torch.zeros(1, 1)
+        >>> prev = Rects(torch.zeros(1, 1, 2), z, z + 10, z + 4)
+        >>> cur = Rects(torch.tensor([[[3.0, 4.0], [9.0, 0.0]]]), torch.zeros(1, 2), torch.full((1, 2), 10.0), torch.full((1, 2), 4.0))
+        >>> motion_log_potential(prev, cur, MotionParams("bounded_velocity", v_max=5.0, epsilon=0.5), "torso").exp()
+        tensor([[[1.0000],
+                 [0.5000]]])
+    """
+    if len(prev.shape) != 2 or len(cur.shape) != 2 or prev.shape[0] != cur.shape[0]:
+        raise ValueError(
+            f"prev and cur must be Rects (B, Kp) and (B, Kc) with the same B, got {tuple(prev.shape)} and {tuple(cur.shape)}"
+        )
+    p = params.for_part(part_type)
+    c0 = prev.center.to(cur.center)[:, None, :, :]  # (B, 1, Kp, 2)
+    c1 = cur.center[:, :, None, :]  # (B, Kc, 1, 2)
+    like = cur.center
+    B, Kc, Kp = cur.shape[0], cur.shape[1], prev.shape[1]
+    if p.model == "none":
+        return torch.zeros(B, Kc, Kp, dtype=like.dtype, device=like.device)
+    d = c1 - c0  # (B, Kc, Kp, 2)
+    if p.model == "bounded_velocity":
+        v = _as(p.v_max, like)
+        inside = (d * d).sum(-1) <= v * v
+        log_eps = torch.log(_as(p.epsilon, like))
+        return torch.where(inside, torch.zeros_like(log_eps), log_eps).expand(B, Kc, Kp)
+    # gaussian_von_mises
+    sx, sy, k = _as(p.sigma_x, like), _as(p.sigma_y, like), _as(p.kappa, like)
+    dth = cur.angle[:, :, None] - prev.angle.to(like)[:, None, :]
+    gauss = -0.5 * ((d[..., 0] / sx) ** 2 + (d[..., 1] / sy) ** 2) - torch.log(sx) - torch.log(sy) - _LOG_2PI
+    log_i0 = torch.log(torch.special.i0e(k)) + k
+    return gauss + k * torch.cos(dth) - _LOG_2PI - log_i0
