@@ -4,6 +4,9 @@ reference, for the default settings and for ``preset=thesis``.
     python experiments/detection.py                                  # every clip, default + thesis
     python experiments/detection.py --clips sports2d_walk_wall.mp4 --presets default
     python experiments/detection.py --jobs 2 -- detect.k=0.3         # Hydra overrides after "--"
+    python experiments/detection.py --clips sports2d_walk_wall.mp4 --presets default \
+        "detect.flank_weight=thesis" "detect.fuse_foreground=off" --out experiments/results/detection_ablation
+                                      # a --presets entry with "=" is a set of overrides (an ablation row)
 
 Clips: the synthetic walk and mixed clips (exact truth, far parts hidden more than half scored as not
 visible) and every clip of ../shared/data/clips (MediaPipe reference; PCP over the frames where the reference
@@ -67,7 +70,10 @@ def run(job: tuple[str, str, list[str], str | None, int]) -> dict:
     from torchpose.metrics import evaluate
     from torchpose.tracker import Tracker
 
-    ov = ([f"preset={preset}"] if preset != "default" else []) + list(overrides)
+    if "=" in preset:  # an ablation: a space-separated list of overrides on top of the defaults
+        ov = preset.split() + list(overrides)
+    else:
+        ov = ([f"preset={preset}"] if preset != "default" else []) + list(overrides)
     cfg = compose(ov)
     with tempfile.TemporaryDirectory() as tmp:
         if name.startswith("synthetic:"):
@@ -145,7 +151,7 @@ def main(argv=None):
                 continue
             still = None
             if preset == "default" and name in a.stills:
-                still = str(RESULTS / f"detection_{Path(name).stem}.jpg")
+                still = str(RESULTS / f"detection_{Path(name).stem.replace(':', '_')}.jpg")
             jobs.append((name, preset, a.overrides, still, 1 if a.jobs > 1 else 0))
     rows = []
     if a.jobs > 1:

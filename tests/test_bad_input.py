@@ -130,3 +130,16 @@ def _gray_folder(tmp_path, n=4):
 def test_grayscale_input(tmp_path, make):
     p, out = track(tmp_path, make(tmp_path))
     _ok_or_not_found(p, out, 4)
+
+
+@pytest.mark.parametrize("override", ["motion=foo", "variant=bar", "preset=nope"])
+def test_unknown_config_group_option_one_line(tmp_path, override):
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", "torchpose.cli", "track", "video=x.mp4", f"output_dir={tmp_path}", override],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 2
+    lines = [l for l in p.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("torchpose: error: unknown "), p.stderr
+    assert override.split("=")[1] in lines[0]

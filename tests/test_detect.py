@@ -94,13 +94,13 @@ def test_relative_units_are_potentials_over_interior_weight(oracle):
 
 def test_thesis_units_and_threshold_signs(oracle):
     frames, body, model = oracle
-    cfg = _detect_cfg(units="thesis", k=20.0, binarize=0.5, flank_weight="thesis", **{
+    cfg = _detect_cfg(units="thesis", k=100.0, binarize=0.5, flank_weight="thesis", **{
         "thresholds.torso": -3.0, "thresholds.head": -1.5, "thresholds.upper_arm": -2.0,
         "thresholds.lower_arm": -1.7, "thresholds.upper_leg": -2.5, "thresholds.lower_leg": -2.0})
     det = Detector(body, model, frames.shape[-2:], cfg)
     prob = det.probability_maps(frames[:1])
     pot = det.potentials(prob)
-    ref = PartFilters(body, frames.shape[-2:], flank_weight="thesis", k=20.0, binarize=0.5)(prob)
+    ref = PartFilters(body, frames.shape[-2:], flank_weight="thesis", k=100.0, binarize=0.5)(prob)
     torch.testing.assert_close(pot, ref)
     with pytest.raises(ConfigError, match="thresholds.torso"):
         check_detect_config(_detect_cfg(units="thesis"))  # relative (positive) thresholds in thesis units
@@ -180,3 +180,29 @@ def test_mode_parent_prior_changes_the_posterior(oracle):
     p_far_free = free.root.logp[0, far].exp()
     p_far_prior = moved.root.logp[0, far].exp()
     assert p_far_prior > p_far_free + 0.1
+
+
+def test_tracker_end_to_end_on_synthetic_walk(tmp_path):
+    """Model building + detection with the default config on a 16-frame synthetic walk: the person is tracked
+    (the demo's clip, shortened), the samples are returned, and poses.json is written in input pixels."""
+    from hydra import compose, initialize_config_dir
+
+    from torchpose.io.poses import read_poses
+    from torchpose.synth import write_clip
+    from torchpose.tracker import Tracker
+
+    clip = render_clip(SynthConfig(num_frames=16, min_visible=0.5))
+    path = write_clip(clip, tmp_path / "walk.mp4")
+    with initialize_config_dir(conf_dir(), version_base="1.3"):
+        cfg = compose("track", overrides=[f"video={path}", f"output_dir={tmp_path}", "chunk_size=8",
+                                          "processing.input_person_height=120"])
+    res = Tracker(cfg).track(path, keep_samples=True)
+    assert len(res.track) == 16
+    dets = res.stages["detect"]
+    assert len(dets) == 2 and dets[0].samples.shape[:2] == (8, 1000)
+    r = _pcp(res.track, clip.truth)
+    assert r.rates["torso"] >= 0.95 and r.overall >= 0.65, r.rates
+    Tracker(cfg).write(res, tmp_path / "out", overlay=False)
+    back = read_poses(tmp_path / "out" / "poses.json")
+    torch.testing.assert_close(back.track.rects.center[back.track.present], res.track.rects.center[res.track.present],
+                               atol=0.01, rtol=0)

@@ -11,6 +11,8 @@ References:
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -131,7 +133,7 @@ class Body:
     ) -> "Body":
         """Sizes from ``person_height`` and ``proportions`` (``{type: {length, width}}``, see the config),
         with ``sizes`` (``{type: {length?, width?}}`` in pixels) taking precedence."""
-        if not person_height or person_height <= 0:
+        if not person_height or not math.isfinite(float(person_height)) or person_height <= 0:
             raise ConfigError(f"body.person_height must be > 0, got {person_height}")
         props = {t: {"length": l, "width": w} for t, (l, w) in DEFAULT_PROPORTIONS.items()}
         for t, v in (proportions or {}).items():

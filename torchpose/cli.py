@@ -94,15 +94,86 @@ def _check_common(cfg) -> None:
 
 
 def cmd_track(cfg) -> float | None:
+    """One clip into ``output_dir``; a folder of videos / clip folders (or, in a ``--multirun`` with one
+    ``output_dir`` for every job, each job's video) into ``output_dir/<name>-<config hash>/`` with resume
+    (torchpose/batch.py)."""
+    from .batch import list_batch, run_batch
+
+    _check_track_config(cfg)
+    cfg.video = str(cfg.video)  # video=3 (a file named 3) parses as an int
+    inputs = list_batch(cfg.video, exclude=[cfg.output_dir])
+    if not inputs and _shared_multirun_output(cfg):
+        inputs = [Path(cfg.video)]
+    if not inputs:
+        found, frames = _track_one(cfg, Path(cfg.output_dir), stats=True)
+        return float(found) / max(frames, 1)
+    resume = bool((cfg.get("batch") or {}).get("resume", True))
+    res = run_batch(cfg, inputs, cfg.output_dir, _track_one, resume=resume)
+    log.info("%s", res.summary())
+    if res.failed and not _is_multirun():
+        sys.exit(2)
+    return float(len(res.tracked) + len(res.skipped)) / len(inputs)
+
+
+def _track_one(cfg, output_dir: Path, stats: bool = False):
+    """Track ``cfg.video`` into ``output_dir``: the files written (``{name: path}``), or with ``stats``
+    ``(frames with a person, frames)``."""
     from .tracker import Tracker
 
+    _check_frame_size(cfg)
     tracker = Tracker(cfg)
     result = tracker.track(cfg.video)
-    files = tracker.write(result, cfg.output_dir, overlay=bool(cfg.get("overlay", True)))
+    files = tracker.write(result, output_dir, overlay=bool(cfg.get("overlay", True)))
     found = int(result.track.present.any(dim=1).sum())
     log.info("tracked %d frames (%d with a person); wrote %s", len(result.track), found,
              ", ".join(str(p) for p in files.values()))
-    return float(found) / max(len(result.track), 1)
+    return (found, len(result.track)) if stats else files
+
+
+def _check_track_config(cfg) -> None:
+    """Stop-gaps for values the stages do not reject cleanly (found by tests/test_fuzz.py): a NaN or infinite
+    person height (ValueError / OverflowError in templates.canvas_size, NaN processing scale), a seed outside
+    torch's 64-bit range (ValueError in torch.Generator.manual_seed)."""
+    import math
+
+    for group, key in (("body", "person_height"), ("processing", "person_height"),
+                       ("processing", "input_person_height")):
+        v = (cfg.get(group) or {}).get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
+            raise ConfigError(f"{group}.{key} must be a finite number > 0 (or null), got {v!r}")
+    seed = cfg.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not -(2**63) <= seed < 2**63 - 1:
+        raise ConfigError(f"seed must be an integer in [-2**63, 2**63 - 1), got {seed!r}")
+
+
+def _check_frame_size(cfg) -> None:
+    """Stop-gap (found by tests/test_fuzz.py): frames smaller than half the person at the processing scale
+    (a 1x1 or 3x1000 video) end in one InputError instead of a crash of the FFT filter banks (conv.fft_size
+    gives a padded size below the kernel's when the image is less than about half the template)."""
+    from .errors import InputError
+    from .io.video import VideoSource
+    from .tracker import processing_scale
+
+    source = VideoSource(cfg.video)
+    s = processing_scale(source, cfg)
+    h, w = max(1, round(source.height * s)), max(1, round(source.width * s))
+    factors = max(float(f) for f in cfg.build.get("scale_factors") or [1.0])
+    factors *= max(float(f) for f in cfg.detect.get("scale_factors") or [1.0])
+    person = float(cfg.body.person_height) * factors
+    if min(h, w) < max(8.0, 0.5 * person):
+        raise InputError(f"frames of {source.width}x{source.height} px ({w}x{h} at the processing scale) are too "
+                         f"small for a person {person:.0f} px tall (at least half of it, and 8 px, on each side): "
+                         f"{source.path}; set body.person_height / processing.input_person_height to the "
+                         "person's real height")
+
+
+def _shared_multirun_output(cfg) -> bool:
+    """In a ``--multirun``, whether ``output_dir`` was set to one folder for every job (not Hydra's per-job one)."""
+    if not _is_multirun():
+        return False
+    from hydra.core.hydra_config import HydraConfig
+
+    return Path(cfg.output_dir).resolve() != Path(HydraConfig.get().runtime.output_dir).resolve()
 
 
 def cmd_build(cfg) -> float:
@@ -179,6 +250,26 @@ def _print_metrics(m: dict) -> None:
 
 COMMANDS: dict[str, Callable] = {"demo": cmd_demo, "track": cmd_track, "build": cmd_build, "evaluate": cmd_evaluate}
 COMMANDS["export"] = cmd_export
+COMMANDS["bench"] = __import__("torchpose.bench.run", fromlist=["cmd_bench"]).cmd_bench
+
+
+def _unknown_group_option(overrides: list[str]) -> str | None:
+    """The message for a config-group choice that does not exist (``motion=foo``), else None; Hydra's own
+    message for it is a multi-line block."""
+    root = Path(conf_dir())
+    for arg in overrides:
+        if arg.startswith("-") or "=" not in arg:
+            continue
+        key, value = arg.split("=", 1)
+        key = key.lstrip("+~")
+        group = root / key
+        if "." in key or key.startswith("hydra") or not group.is_dir():
+            continue
+        for v in value.split(","):  # a --multirun sweep lists several
+            if v and not (group / f"{v}.yaml").is_file():
+                opts = sorted(f.stem for f in group.glob("*.yaml"))
+                return f"unknown {key} {v!r}; choose one of {', '.join(opts)}"
+    return None
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -190,6 +281,10 @@ def main(argv: list[str] | None = None) -> None:
     cmd = argv[0]
     if cmd not in COMMANDS:
         print(f"torchpose: error: unknown command {cmd!r}; choose one of {', '.join(COMMANDS)}", file=sys.stderr)
+        sys.exit(2)
+    bad = _unknown_group_option(argv[1:])
+    if bad:
+        print(f"torchpose: error: {bad}", file=sys.stderr)
         sys.exit(2)
     import hydra
 

@@ -172,6 +172,8 @@ def check_detect_config(cfg: Any) -> None:
     need(float(cfg.get("bandwidth", 1.0)) > 0, f"bandwidth must be > 0, got {cfg.get('bandwidth')}")
     need(str(cfg.get("bandwidth_unit", "torso")) in ("torso", "part"),
          f"bandwidth_unit must be torso or part, got {cfg.get('bandwidth_unit')}")
+    need(0.0 <= float(cfg.get("motion_floor", 0.0)) <= 1.0,
+         f"motion_floor must be in [0, 1], got {cfg.get('motion_floor')}")
     need(0.0 <= float(cfg.first_mode) <= 1.0, f"first_mode must be in [0, 1], got {cfg.first_mode}")
     sf = list(cfg.get("scale_factors", [1.0]))
     need(len(sf) >= 1 and all(float(s) > 0 for s in sf), "scale_factors must be positive numbers")
@@ -226,6 +228,7 @@ class Detector:
 
         self.variant = check_variant(str(variant))
         self.motion = motion_params(motion)
+        self.motion_floor = float(cfg.get("motion_floor", 0.0))
         thr = torch.tensor([float(cfg.thresholds[t]) for t in PART_TYPES], device=self.device)
         self.log_thresholds = thr if self.units == "thesis" else -thr / self.k
 
@@ -337,7 +340,7 @@ class Detector:
                     else:
                         extra = sample_marginal_prior(state.sample_rects, state.sample_present, state.sample_logw,
                                                       cand, self.motion, tree)
-                    extra = {p: torch.nan_to_num(v, nan=0.0) for p, v in extra.items()}
+                    extra = {p: _floored(v, self.motion_floor) for p, v in extra.items()}
                 det = self.infer(prep, i, slice(t, t + 1), generator, extra)
                 best = det if best is None else _pick(best, det)
             dets.append(best)
@@ -345,6 +348,18 @@ class Detector:
         out = _cat_detections(dets)
         out.state = state
         return out
+def _floored(prior: Tensor, floor: float) -> Tensor:
+    """A motion log-prior ``(B, K)`` made robust: shifted so each row's best candidate has 0 (the posterior is
+    unchanged by a per-row constant) and clamped below at ``log(floor)``, so a limb that the previous frame
+    missed, or that moved faster than the motion model expects, can still be found on image evidence alone
+    (with the thesis's rules a limb lost once is suppressed in every later frame). ``floor = 0``: unchanged."""
+    prior = torch.nan_to_num(prior, nan=0.0, neginf=-1e4)
+    if floor <= 0:
+        return prior
+    top = prior.amax(dim=1, keepdim=True)
+    return (prior - top).clamp_min(math.log(floor))
+
+
 def _scaled_body(body: Body, f: float) -> Body:
     import dataclasses
     return dataclasses.replace(body, person_height=body.person_height * f, length=body.length * f, width=body.width * f)

@@ -39,6 +39,10 @@ first_mode: 0.0
 second_mode:
   arm: 0.1
   leg: 0.1
+# Temporal variants: the motion prior of each candidate is clamped at log(motion_floor) below the best
+# candidate's, so a limb the previous frame missed (or that moved faster than the model expects) can still be
+# found on image evidence (0 = the thesis's prior as is: a limb lost once stays suppressed).
+motion_floor: 0.3
 # Pool the previous, current and next frames' samples into mode finding (Ramanan et al.; future-work 6).
 temporal_smoothing: false
 # Fuse model building's foreground probability into the part maps (still camera only): off | multiply.

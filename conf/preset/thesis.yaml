@@ -5,14 +5,16 @@
 #   no foreground fusion, no scale search;
 # - thresholds: Table 6.1 (video 3 column; torso exp(-3.0));
 # - modes: the torso length as the mean-shift bandwidth for every part (5.3).
-# The thesis gives no value for the annealing constant k; k = 20 makes Table 6.1's exp(-3) on a torso admit
-# a cost of 60 Gaussian-weighted pixels (about a fifth of a 36 x 18 torso's interior weight of ~440).
+# The thesis gives no value for the annealing constant k. Measured on the synthetic walk (binary maps, flanks
+# as written) the best torso costs 200-280 (k = 1), heads ~10, arms 10-25, legs 40-90; k = 100 makes
+# Table 6.1's exp(-3) admit only the best few torsos while most leg placements pass exp(-2.5), as in the
+# thesis's table (torso precision 87-100 %, legs 40-60 % of ~1000 candidates).
 build:
   appearance:
     negatives: background
 detect:
   units: thesis
-  k: 20.0
+  k: 100.0
   binarize: 0.5
   flank_weight: thesis
   fuse_foreground: "off"

@@ -8,10 +8,13 @@ is never held in memory.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import re
+import sys
+import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,12 +62,44 @@ def _to_rgb(img: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
+@contextlib.contextmanager
+def native_stderr_to_log(what: str) -> Iterator[None]:
+    """Catch what native code writes to file descriptor 2 inside the block (libpng's ``libpng error: ...``,
+    libjpeg's ``Premature end of JPEG file``, FFmpeg's and OpenCV's ``[ERROR:0@...]`` lines, found by
+    tests/test_fuzz.py on corrupt files) and log it as one warning line instead: the caller reports the
+    failure itself, and a command's stderr stays one line. Python's own ``sys.stderr`` is flushed first."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):  # no fd 2 (closed / embedded): nothing to catch
+        yield
+        return
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = " ".join(tmp.read().decode("utf-8", "replace").split())
+            if text:
+                log.warning("%s: %s", what, text)
+
+
 def open_capture(path: str | os.PathLike) -> cv2.VideoCapture:
     """``cv2.VideoCapture`` through FFmpeg when OpenCV has it: OpenCV's fallback readers (its own MJPEG/AVI
-    parser, image sequences) print raw, non-UTF-8 messages to stderr on files FFmpeg rejects."""
-    if cv2.videoio_registry.hasBackend(cv2.CAP_FFMPEG):
-        return cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
-    return cv2.VideoCapture(str(path))
+    parser, image sequences) print raw, non-UTF-8 messages to stderr on files FFmpeg rejects. What FFmpeg
+    and OpenCV print while opening goes to the log (:func:`native_stderr_to_log`)."""
+    with native_stderr_to_log(f"opening {path}"):
+        if cv2.videoio_registry.hasBackend(cv2.CAP_FFMPEG):
+            return cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+        return cv2.VideoCapture(str(path))
+
+
+def _read_frame(cap: cv2.VideoCapture, path) -> tuple[bool, np.ndarray | None]:
+    with native_stderr_to_log(f"decoding {path}"):
+        return cap.read()
 
 
 class VideoSource:
@@ -115,7 +150,7 @@ class VideoSource:
                 return
             cap = open_capture(self.path)
             try:
-                ok, frame = cap.read() if cap.isOpened() else (False, None)
+                ok, frame = _read_frame(cap, self.path) if cap.isOpened() else (False, None)
                 if not ok or frame is None or frame.size == 0:
                     raise InputError(f"cannot decode video {self.path} (not a video, or corrupt)")
                 self.height, self.width = frame.shape[:2]
@@ -131,7 +166,8 @@ class VideoSource:
         return self._files is not None
 
     def _read_image(self, p: Path) -> np.ndarray:
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        with native_stderr_to_log(f"reading {p}"):
+            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
         if img is None or img.size == 0:
             raise InputError(f"cannot read image {p} (corrupt or not an image)")
         if img.dtype != np.uint8:
@@ -152,7 +188,7 @@ class VideoSource:
         try:
             i = 0
             while True:
-                ok, frame = cap.read()
+                ok, frame = _read_frame(cap, self.path)
                 if not ok or frame is None:
                     break
                 if frame.shape[:2] != (self.height, self.width):
@@ -260,7 +296,8 @@ class OverlayWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.with_name(f".{self.path.stem}.{os.getpid()}.part{self.path.suffix}")
         fps_r = max(1, int(round(fps or 25)))
-        self._writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps_r, self.size)
+        with native_stderr_to_log(f"opening a video writer for {self.path}"):
+            self._writer = cv2.VideoWriter(str(self._tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps_r, self.size)
         if not self._writer.isOpened():
             self._writer = None
             self._tmp.unlink(missing_ok=True)
