@@ -143,3 +143,48 @@ def test_unknown_config_group_option_one_line(tmp_path, override):
     lines = [l for l in p.stderr.splitlines() if l.strip()]
     assert len(lines) == 1 and lines[0].startswith("torchpose: error: unknown "), p.stderr
     assert override.split("=")[1] in lines[0]
+
+
+def test_very_large_frame_is_downscaled_with_a_notice(tmp_path, caplog):
+    """A 4000 x 3000 frame is processed at processing.max_side (with a log notice), not at full size."""
+    import logging
+
+    from omegaconf import OmegaConf
+
+    from torchpose.io.video import VideoSource
+    from torchpose.tracker import processing_scale
+
+    folder = tmp_path / "big"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "00000.png"), np.full((3000, 4000, 3), 128, np.uint8))
+    src = VideoSource(folder)
+    cfg = OmegaConf.create({"processing": {"person_height": 120.0, "max_side": 960, "input_person_height": 200.0,
+                                           "person_fraction": 0.45}})
+    with caplog.at_level(logging.INFO, logger="torchpose.tracker"):
+        s = processing_scale(src, cfg)
+    assert max(src.width, src.height) * s <= 960 + 1e-6
+    assert any("downscaled" in r.getMessage() for r in caplog.records)
+    frames = src.read([0], s).frames
+    assert max(frames.shape[-2:]) <= 960
+
+
+def test_killed_run_leaves_no_half_written_file(tmp_path):
+    """SIGKILL in the middle of a run: the output folder holds no poses.json and no temporary file."""
+    import signal
+    import time
+
+    video = write_clip(render_clip(SynthConfig(height=240, width=320, num_frames=120, clutter=2)),
+                       tmp_path / "src" / "clip.mp4")
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "torchpose.cli", "track", f"video={video}", f"output_dir={out}",
+                          "processing.input_person_height=120"], cwd=tmp_path, env=ENV,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.time()
+    while not any(tmp_path.glob("outputs/**/.hydra")) and time.time() - t0 < 120:  # the job started (Hydra wrote its config)
+        time.sleep(0.2)
+    time.sleep(3.0)
+    assert p.poll() is None, "the run finished before it could be killed; make the clip longer"
+    p.send_signal(signal.SIGKILL)
+    p.wait(timeout=30)
+    left = sorted(f.name for f in out.glob("*") if f.is_file() and not f.name.endswith(".log")) if out.exists() else []
+    assert "poses.json" not in left and not any(n.startswith(".") for n in left), left
