@@ -327,3 +327,25 @@ def test_ray_multirun_on_a_local_ray_instance(tmp_path, clip):
     h = config_hash(_compose(f"video={a}", *FAST))
     for n in "ab":
         _assert_tracked(out / f"{n}-{h}")
+
+
+def test_multirun_over_three_clips_with_a_corrupt_one_then_resume(tmp_path, clip):
+    """Issue 8's scenario: 3 clips and a corrupt file in one --multirun on the joblib launcher; the corrupt one
+    is reported, the others finish; a second identical run skips the 3 finished clips."""
+    a, b = _two_clips(tmp_path, clip)
+    c = write_clip(clip, tmp_path / "src" / "c")
+    bad = tmp_path / "src" / "bad.mp4"
+    bad.write_text("not a video\n" * 50)
+    out = tmp_path / "out"
+    args = ["--multirun", f"video={a},{b},{c},{bad}", f"output_dir={out}", f"hydra.sweep.dir={tmp_path / 'sweep'}"]
+    p = _cli(tmp_path, *args)
+    assert "Traceback" not in p.stdout + p.stderr, p.stderr
+    assert "bad.mp4" in p.stderr and "cannot decode" in p.stderr, p.stderr
+    h = config_hash(_compose(f"video={a}", *FAST))
+    for n in ("a", "b", "c"):
+        _assert_tracked(out / f"{n}-{h}")
+    mtimes = {f: f.stat().st_mtime_ns for f in out.rglob("poses.json")}
+    assert len(mtimes) == 3
+    p = _cli(tmp_path, *args)
+    assert "Traceback" not in p.stdout + p.stderr, p.stderr
+    assert {f: f.stat().st_mtime_ns for f in out.rglob("poses.json")} == mtimes  # skipped, not re-tracked
