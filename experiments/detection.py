@@ -19,7 +19,6 @@ Writes experiments/results/detection.csv and detection.md.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import logging
 import sys
@@ -27,6 +26,9 @@ import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from tables import write_rows  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
@@ -168,18 +170,7 @@ def main(argv=None):
 
 
 def write_table(rows: list[dict], out: Path) -> None:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    keys = ["clip", "preset", *TYPES, "torso_found", "empty_torso", "frames", "seconds", "error"]
-    keys = [k for k in keys if any(k in r for r in rows)]
-    with open(out.with_suffix(".csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-    md = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    md += ["| " + " | ".join("" if r.get(k) is None else str(r.get(k)) for k in keys) + " |" for r in rows]
-    out.with_suffix(".md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
-
+    write_rows(rows, out, ["clip", "preset", *TYPES, "torso_found", "empty_torso", "frames", "seconds", "error"])
 
 if __name__ == "__main__":
     main()

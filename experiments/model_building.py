@@ -12,7 +12,6 @@ first real clip into experiments/results/model_building_<clip>.png.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import logging
 import sys
@@ -115,17 +114,10 @@ def main(argv=None):
                 row = {"clip": name, "error": f"{type(e).__name__}: {e}"}
             print(json.dumps(row))
             rows.append(row)
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    from tables import write_rows
+
     keys = sorted({k for r in rows for k in r}, key=lambda k: list(rows[0]).index(k) if k in rows[0] else 99)
-    with open(out.with_suffix(".csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-    md = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    md += ["| " + " | ".join("" if r.get(k) is None else str(r.get(k)) for k in keys) + " |" for r in rows]
-    out.with_suffix(".md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    write_rows(rows, Path(a.out), keys)
     if a.figures:
         from figures_model_building import make_figures  # noqa: E402
 

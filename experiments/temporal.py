@@ -17,7 +17,6 @@ Writes experiments/results/temporal.csv, temporal.md and temporal.png (overall P
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import logging
 import sys
@@ -28,6 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from detection import DATA, RESULTS, TYPES, compose  # noqa: E402
+from tables import write_rows  # noqa: E402
 
 #: synthetic:<motion>:<distractor>:<seed>
 SYNTHETIC = ["synthetic:fast:torso_arms:0", "synthetic:fast:torso_arms:1", "synthetic:fast:puppet:0",
@@ -148,18 +148,7 @@ def main(argv=None):
 
 
 def write(rows: list[dict], out: Path) -> None:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    keys = ["clip", "variant", "motion", *TYPES, "jitter", "seconds", "error"]
-    keys = [k for k in keys if any(k in r for r in rows)]
-    with open(out.with_suffix(".csv"), "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-    md = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
-    md += ["| " + " | ".join("" if r.get(k) is None else str(r.get(k)) for k in keys) + " |" for r in rows]
-    out.with_suffix(".md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
-
+    write_rows(rows, out, ["clip", "variant", "motion", *TYPES, "jitter", "seconds", "error"])
 
 def plot(rows: list[dict], path: Path) -> None:
     import matplotlib

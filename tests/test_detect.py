@@ -65,8 +65,7 @@ def test_detector_tracks_synthetic_walk(clip, oracle):
 
 def test_empty_scene_reports_no_torso(clip, oracle):
     _, body, model = oracle
-    # the background alone (a clip rendered with the person far outside the frame is not possible: use a
-    # flat grey frame and a noise frame), no person pixels anywhere
+    # a flat grey scene: no person pixels anywhere
     grey = torch.full((2, 3, 160, 200), 0.55)
     det = Detector(body, model, (160, 200), _detect_cfg())
     out = det(grey, None, torch.Generator().manual_seed(0))

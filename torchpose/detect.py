@@ -315,7 +315,7 @@ class Detector:
             first_mode_fraction=float(cfg.first_mode),
         )
         raw = {p: cands[part_type(PARTS[p])].logscore for p in tree.nodes}
-        evidence = _mode_evidence(tree, samples, raw, track)
+        evidence = _sample_evidence(tree, samples, raw)
         T = samples.shape[0]
         pots = None if prep.potentials is None else prep.potentials[rows]
         return Detection(track, samples, cands, unary, root, torch.full((T,), self.factors[i], device=samples.device),
@@ -365,9 +365,9 @@ def _scaled_body(body: Body, f: float) -> Body:
     return dataclasses.replace(body, person_height=body.person_height * f, length=body.length * f, width=body.width * f)
 
 
-def _mode_evidence(tree, samples: Tensor, raw: dict[int, Tensor], track: Track) -> Tensor:
-    """``(T,)`` the highest summed raw candidate score over the samples (absent parts score the threshold
-    floor of -inf -> excluded): used to compare scale factors per frame. ``-inf`` where nothing was found."""
+def _sample_evidence(tree, samples: Tensor, raw: dict[int, Tensor]) -> Tensor:
+    """``(T,)`` the best sample's mean raw candidate score over its present parts (an absent arm adds 0, an
+    absent torso makes the sample ``-inf``): compares scale factors per frame. ``-inf`` where nothing was found."""
     T, S, N = samples.shape
     total = torch.zeros(T, S, device=samples.device)
     for j, n in enumerate(tree.nodes):
@@ -381,9 +381,9 @@ def _mode_evidence(tree, samples: Tensor, raw: dict[int, Tensor], track: Track) 
 
 
 def _pick(a: Detection, b: Detection) -> Detection:
-    """Per frame, the detection with the higher evidence (candidates/samples of different scales have different
-    shapes, so only the track, scale and evidence are merged; samples and candidates are those of ``a``'s
-    shapes where ``a`` wins and ``b``'s where ... kept from the detection that wins most frames)."""
+    """Per frame, the detection with the higher evidence. Candidates and samples of different scales have
+    different shapes, so only the track, scale and evidence are merged per frame; samples, candidates, unary,
+    root and potentials are those of the detection that wins most frames."""
     win = b.evidence > a.evidence  # (T,)
     ta, tb = a.track, b.track
     w2 = win[:, None]
