@@ -13,6 +13,9 @@ visible) and every clip of ../shared/data/clips (MediaPipe reference; PCP over t
 sees the person). ``empty_torso`` is the fraction of the last 40 frames of sports2d_walk_wall.mp4 (an empty
 scene) that report a torso. With ``--stills``, an overlay still of the best-tracked frame of two clips.
 
+Model building runs once per clip and configuration (cached by experiments/cache.py; ``preset=thesis`` has its
+own), so ``seconds`` is the detection stage of the run.
+
 Writes experiments/results/detection.csv and detection.md.
 """
 
@@ -28,6 +31,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from cache import cached_build  # noqa: E402
 from tables import write_rows  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -85,9 +89,10 @@ def run(job: tuple[str, str, list[str], str | None, int]) -> dict:
             path = DATA / "clips" / name
             ref = load_reference(find_reference(path))
         row: dict = {"clip": name, "preset": preset}
-        t0 = time.perf_counter()
         try:
-            res = Tracker(cfg).track(path)
+            build = cached_build(path, cfg, name)
+            t0 = time.perf_counter()
+            res = Tracker(cfg).track(path, build=build)
         except TorchposeError as e:
             return {**row, "error": str(e)}
         row["seconds"] = round(time.perf_counter() - t0, 1)

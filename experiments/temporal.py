@@ -6,7 +6,7 @@ motion and distractors and on every clip of ../shared/data/clips.
     python experiments/temporal.py --clips synthetic:fast:torso_arms:0 --jobs 2
     python experiments/temporal.py -- detect.k=0.3          # Hydra overrides after "--"
 
-Per clip, model building runs once and every variant reuses it (same seed, same appearance model), so the
+Per clip, model building runs once (cached on disk by experiments/cache.py) and every variant reuses it (same seed, same appearance model), so the
 rows differ only by the detection stage. Columns: side-agnostic strict PCP per part; ``jitter``: the mean
 frame-to-frame displacement of the torso centre (input pixels, consecutive frames where both the prediction
 and the reference have a torso) minus that of the reference (0 = as smooth as the reference).
@@ -27,6 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from detection import DATA, RESULTS, TYPES, compose  # noqa: E402
+from cache import cached_build  # noqa: E402
 from tables import write_rows  # noqa: E402
 
 #: synthetic:<motion>:<distractor>:<seed>
@@ -100,7 +101,7 @@ def run_clip(job) -> list[dict]:
             path = DATA / "clips" / name
             ref = load_reference(find_reference(path))
         try:
-            _, build = Tracker(cfg).build(path)
+            build = cached_build(path, cfg, name)
         except TorchposeError as e:
             return [{"clip": name, "variant": v, "motion": m, "error": str(e)} for v, m in combos]
         for variant, motion in combos:

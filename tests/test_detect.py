@@ -205,3 +205,27 @@ def test_tracker_end_to_end_on_synthetic_walk(tmp_path):
     back = read_poses(tmp_path / "out" / "poses.json")
     torch.testing.assert_close(back.track.rects.center[back.track.present], res.track.rects.center[res.track.present],
                                atol=0.01, rtol=0)
+
+
+def test_torso_velocity_prediction_shifts_the_previous_frame(clip, oracle):
+    """motion.predict=torso_velocity: the state carries the torso's displacement between the last two frames,
+    and the prior compares candidates with the previous modes and samples moved by it."""
+    from torchpose.detect import TemporalState, _predicted
+    from torchpose.types import Track
+
+    frames, body, model = oracle
+    mcfg = OmegaConf.load(f"{conf_dir()}/motion/bounded_velocity.yaml")
+    mcfg.predict = "torso_velocity"
+    det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200), motion=mcfg, variant="mode_parent")
+    out = det(frames[:3], None, torch.Generator().manual_seed(0))
+    c = out.track.rects.center[:, 0]
+    assert out.state.velocity is not None
+    torch.testing.assert_close(out.state.velocity[0], c[2] - c[1])
+    moved = _predicted(out.state)
+    torch.testing.assert_close(moved.modes.rects.center, out.state.modes.rects.center + out.state.velocity[:, None])
+    for n, r in moved.sample_rects.items():
+        torch.testing.assert_close(r.center, out.state.sample_rects[n].center + out.state.velocity[:, None])
+        torch.testing.assert_close(r.angle, out.state.sample_rects[n].angle)
+    # unknown velocity (the frame before had no torso): unchanged
+    still = TemporalState(Track.empty(1), {}, {}, {})
+    assert _predicted(still) is still

@@ -202,6 +202,7 @@ def test_motion_params_from_dictconfig_with_overrides():
         ({"model": "none", "per_part": {"arm": {"model": "brownian"}}}, "per_part.arm.model"),
         ({"model": "none", "per_part": {"arm": 3}}, "arm"),
         ({"model": "none", "speed": 3}, "speed"),
+        ({"model": "bounded_velocity", "predict": "kalman"}, "predict"),
     ],
 )
 def test_config_errors_are_one_line(cfg, words):

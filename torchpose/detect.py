@@ -94,6 +94,8 @@ class TemporalState:
     sample_rects: dict[int, Rects]
     sample_present: dict[int, Tensor]
     sample_logw: dict[int, Tensor]
+    #: ``(1, 2)`` the torso centre's displacement into this frame (``motion.predict=torso_velocity``), or None.
+    velocity: Tensor | None = None
 
 
 def _state_of(det: Detection, tree) -> TemporalState:
@@ -335,19 +337,37 @@ class Detector:
                 extra = None
                 if state is not None and self.motion.model != "none":
                     cand = {p: r[t:t + 1] for p, r in prep.rects.items()}
+                    prev = _predicted(state) if self.motion.predict == "torso_velocity" else state
                     if self.variant == "mode_parent":
-                        extra = mode_parent_prior(state.modes, cand, self.motion, tree)
+                        extra = mode_parent_prior(prev.modes, cand, self.motion, tree)
                     else:
-                        extra = sample_marginal_prior(state.sample_rects, state.sample_present, state.sample_logw,
+                        extra = sample_marginal_prior(prev.sample_rects, prev.sample_present, prev.sample_logw,
                                                       cand, self.motion, tree)
                     extra = {p: _floored(v, self.motion_floor) for p, v in extra.items()}
                 det = self.infer(prep, i, slice(t, t + 1), generator, extra)
                 best = det if best is None else _pick(best, det)
             dets.append(best)
-            state = _state_of(best, tree) if bool(best.track.present[0, _TORSO]) else None
+            new = _state_of(best, tree) if bool(best.track.present[0, _TORSO]) else None
+            if new is not None and state is not None:
+                new.velocity = new.modes.rects.center[:, _TORSO] - state.modes.rects.center[:, _TORSO]
+            state = new
         out = _cat_detections(dets)
         out.state = state
         return out
+def _predicted(state: TemporalState) -> TemporalState:
+    """The previous frame's modes and samples moved by its torso velocity (constant-velocity prediction of
+    the whole body; ``motion.predict=torso_velocity``); unchanged when the velocity is unknown (the frame
+    before had no torso)."""
+    if state.velocity is None:
+        return state
+    v = state.velocity  # (1, 2)
+    m = state.modes
+    modes = Track(Rects(m.rects.center + v[:, None], m.rects.angle, m.rects.length, m.rects.width),
+                  m.score, m.present, m.index)
+    rects = {n: Rects(r.center + v[:, None], r.angle, r.length, r.width) for n, r in state.sample_rects.items()}
+    return TemporalState(modes, rects, state.sample_present, state.sample_logw, state.velocity)
+
+
 def _floored(prior: Tensor, floor: float) -> Tensor:
     """A motion log-prior ``(B, K)`` made robust: shifted so each row's best candidate has 0 (the posterior is
     unchanged by a per-row constant) and clamped below at ``log(floor)``, so a limb that the previous frame

@@ -91,6 +91,10 @@ def _check(model: Any, v_max: Any, epsilon: Any, sigma_x: Any, sigma_y: Any, kap
         raise ConfigError(f"{where}kappa must be a finite number >= 0, got {kappa!r}")
 
 
+#: How the previous frame's placements are predicted forward before the motion potential compares them.
+PREDICTIONS: tuple[str, ...] = ("none", "torso_velocity")
+
+
 @dataclass(frozen=True)
 class MotionParams:
     """Parameters of the motion model (see the module notes).
@@ -103,6 +107,9 @@ class MotionParams:
         sigma_x, sigma_y: Gaussian: standard deviation of the centre displacement in pixels.
         kappa: von Mises concentration of the angle change (0 = uniform angle).
         per_part: ``{part type or class: {key: value}}`` overrides of the keys above (incl. ``model``).
+        predict: where the previous placements are compared (temporal variants): ``none`` (at the previous
+            frame's placement, the thesis) or ``torso_velocity`` (shifted by the torso's last displacement, a
+            constant-velocity prediction of the whole body, so a fast walker is not penalised for moving).
 
     Every float may be a tensor (learnable); the values are checked on construction (:class:`ConfigError`).
     """
@@ -114,9 +121,12 @@ class MotionParams:
     sigma_y: Number = 10.0
     kappa: Number = 2.0
     per_part: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    predict: str = "none"
 
     def __post_init__(self):
         _check(self.model, self.v_max, self.epsilon, self.sigma_x, self.sigma_y, self.kappa, "motion.")
+        if self.predict not in PREDICTIONS:
+            raise ConfigError(f"motion.predict must be one of {', '.join(PREDICTIONS)}, got {self.predict!r}")
         if not isinstance(self.per_part, Mapping):
             raise ConfigError(f"motion.per_part must be a mapping {{part_type: {{key: value}}}}, got {self.per_part!r}")
         clean: dict[str, dict[str, Any]] = {}
@@ -164,7 +174,7 @@ def _plain(v: Any) -> Any:
 def motion_params(cfg: Mapping | MotionParams | None) -> MotionParams:
     """:class:`MotionParams` from the ``motion`` config group (a mapping or DictConfig; ``None`` = ``none``).
 
-    Keys: ``model``, ``v_max``, ``epsilon``, ``sigma_x``, ``sigma_y``, ``kappa``, ``per_part``; missing keys take
+    Keys: ``model``, ``v_max``, ``epsilon``, ``sigma_x``, ``sigma_y``, ``kappa``, ``per_part``, ``predict``; missing keys take
     the dataclass defaults, unknown keys and out-of-range values raise :class:`ConfigError` (one line).
     Integers are accepted for the floats (``v_max: 8``).
 

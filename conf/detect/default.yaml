@@ -52,9 +52,15 @@ scale_factors: [1.0]
 # Frames per batch of the (t, 6, O, H, W) potentials (memory).
 frame_chunk: 4
 # Kinematic constraints of the general pose (thesis 5.2): hard joints plus soft preferences; degrees.
+# joint_tol: the largest joint gap (fraction of the child's length); joint_weight: the soft term
+# -w (d / (tol L))^2 at that gap. Candidates are sparse (local maxima per orientation), so a tight hard joint
+# (0.25, w 1) loses whole frames where no pair of maxima meets exactly; 0.4 with w 2.56 keeps the same soft
+# curve and measured (single frame): sports2d_walk_wall 0.564 -> 0.61 (lower legs 0.585 -> 0.661), synthetic
+# fast walk with torso-coloured arms seed 1 0.392 -> 0.745 (seed 0 0.774 -> 0.792), synthetic mixed
+# 0.453 -> 0.501, synthetic walk 0.922 -> 0.927. preset=thesis keeps 0.25 / 1.
 constraints:
-  joint_tol: 0.25
-  joint_weight: 1.0
+  joint_tol: 0.4
+  joint_weight: 2.56
   head_tol: 60
   head_weight: 1.0
   away_weight: 1.0

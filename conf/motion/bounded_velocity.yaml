@@ -13,3 +13,8 @@ epsilon: 1.0e-3
 # lower_arm, upper_leg, lower_leg) or class (arm, leg), type before class, e.g.
 # per_part: {lower_arm: {v_max: 14.0}}  (thesis future work item 3).
 per_part: {}
+# Where the previous frame's placements are compared: none (at the previous placement, the thesis) or
+# torso_velocity (moved by the torso's last displacement: a constant-velocity prediction of the whole body).
+# Measured on synthetic fast walks with torso-coloured arms (mode_parent, seeds 0/1): no gain (0.758-0.774 /
+# 0.387-0.392 against 0.764-0.774 / 0.39-0.392 without), so off.
+predict: none

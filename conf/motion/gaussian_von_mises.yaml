@@ -10,3 +10,8 @@ sigma_y: 10.0
 kappa: 2.0
 # Per-part overrides by part type or class (arm, leg), e.g. per_part: {lower_arm: {sigma_x: 14.0, sigma_y: 14.0}}.
 per_part: {}
+# Where the previous frame's placements are compared: none (at the previous placement, the thesis) or
+# torso_velocity (moved by the torso's last displacement: a constant-velocity prediction of the whole body).
+# Measured on synthetic fast walks with torso-coloured arms (mode_parent, seeds 0/1): no gain (0.758-0.774 /
+# 0.387-0.392 against 0.764-0.774 / 0.39-0.392 without), so off.
+predict: none

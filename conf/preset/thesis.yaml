@@ -4,6 +4,7 @@
 #   flanks weighted as written (exterior ~2.9x the interior), appearance learned against the background only,
 #   no foreground fusion, no scale search;
 # - thresholds: Table 6.1 (video 3 column; torso exp(-3.0));
+# - joints: the hard joint gap of 0.25 part lengths (this project's earlier default);
 # - modes: the torso length as the mean-shift bandwidth for every part (5.3).
 # The thesis gives no value for the annealing constant k. Measured on the synthetic walk (binary maps, flanks
 # as written) the best torso costs 200-280 (k = 1), heads ~10, arms 10-25, legs 40-90; k = 100 makes
@@ -21,6 +22,9 @@ detect:
   scale_factors: [1.0]
   bandwidth: 1.0
   bandwidth_unit: torso
+  constraints:
+    joint_tol: 0.25
+    joint_weight: 1.0
   thresholds:
     torso: -3.0
     head: -1.5
