@@ -8,6 +8,9 @@ must end in either
   part finite), or
 * exit status 2 or 3 with exactly one line on stderr, ``torchpose: error: ...``,
 
+besides any ``torchpose: notice: ...`` lines (a damaged input tracked over what can be read: a truncated
+video's decodable frames, a frames folder without its unreadable images; torchpose/io/video.py),
+
 never another exception, a hang (each input has ``PER_INPUT_S`` seconds; a hang inside native code is cut by
 faulthandler after three times that), stray stderr output or NaN.
 
@@ -279,7 +282,7 @@ def run_track(video: Path, out: Path, overrides: list[str], capfd) -> tuple[int,
 
 def check_outcome(code: int, err: str, out: Path) -> str:
     """Assert the input ended cleanly; returns ``"ok"``, ``"error"`` or ``"not_found"``."""
-    lines = [l for l in err.splitlines() if l.strip()]
+    lines = [l for l in err.splitlines() if l.strip() and not l.startswith("torchpose: notice: ")]
     assert "Traceback" not in err, err
     if code == 0:
         assert not lines, f"exit 0 but stderr: {err!r}"
@@ -370,10 +373,10 @@ FOUND = [
     # a seed beyond 64 bits: ValueError in torch.Generator.manual_seed (cli._check_track_config)
     (("odd_config", {"container": "mp4", "overrides": ["seed=18446744073709551617"]}), 2, "seed must be"),
     # native messages on stderr besides torchpose's line (io/video.native_stderr_to_log):
-    # libpng "bad adaptive filter value"
+    # libpng "bad adaptive filter value" (now: that frame is skipped with a notice, the others tracked)
     (("mangled", {"container": "png", "op": "flip", "cut": 0.0, "frame": 0, "junk": b"",
                   "flips": [(0.026702628471787285, 75), (0.7609166490219167, 254), (0.10010620233213331, 247),
-                            (0.5085169045983609, 116)]}), 2, "cannot read image"),
+                            (0.5085169045983609, 116)]}), 0, "torchpose: notice: cannot read image"),
     # libjpeg "Premature end of JPEG file"
     (("header", {"magic": "jpeg", "r": [113, 10393, 81983762, 137661], "garbage": b"\xb4", "ext": ".jpg",
                  "in_folder": True}), 2, "cannot read image"),
@@ -393,5 +396,5 @@ def test_fuzz_findings(base, capfd, monkeypatch, tmp_path, case, code, words):
     (tmp_path / "in").mkdir()
     video, overrides = materialise(case, base, tmp_path / "in")
     got, err = run_track(video, tmp_path / "out", overrides, capfd)
-    assert check_outcome(got, err, tmp_path / "out") == {2: "error", 3: "not_found"}[code]
+    assert check_outcome(got, err, tmp_path / "out") == {0: "ok", 2: "error", 3: "not_found"}[code]
     assert got == code and words in err, err

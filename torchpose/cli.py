@@ -54,7 +54,7 @@ def _guard(fn: Callable) -> Callable:
 
             torch.set_num_threads(1)  # joblib jobs are separate processes: one torch thread each
         try:
-            _check_common(cfg)
+            _check_config(fn.__name__.removeprefix("cmd_"), cfg)
             return fn(cfg)
         except TorchposeError as e:
             log.error("%s", e)
@@ -81,6 +81,17 @@ def _guard(fn: Callable) -> Callable:
 
     wrapped.__name__ = fn.__name__
     return wrapped
+
+
+def _check_config(command: str, cfg) -> None:
+    """Check the composed config before any work: the structured config of the command (torchpose/schema.py:
+    every key, type and range, one line per problem) where it composes the pipeline sections (track, build,
+    demo, bench), then the top-level values of every command. The stages check their own sections again."""
+    from .schema import SCHEMAS, validate
+
+    if command in SCHEMAS:
+        validate(cfg, command)
+    _check_common(cfg)
 
 
 def _check_common(cfg) -> None:
@@ -131,7 +142,8 @@ def _track_one(cfg, output_dir: Path, stats: bool = False):
 
 
 def _check_track_config(cfg) -> None:
-    """Stop-gaps for values the stages do not reject cleanly (found by tests/test_fuzz.py): a NaN or infinite
+    """A second line behind torchpose/schema.py (which checks the same first), for values the stages do not
+    reject cleanly (found by tests/test_fuzz.py): a NaN or infinite
     person height (ValueError / OverflowError in templates.canvas_size, NaN processing scale), a seed outside
     torch's 64-bit range (ValueError in torch.Generator.manual_seed)."""
     import math
@@ -272,6 +284,41 @@ def _unknown_group_option(overrides: list[str]) -> str | None:
     return None
 
 
+def _override_error(cmd: str, overrides: list[str]) -> str | None:
+    """The one-line message for an override of a key the config does not have (``motion.v_max=4`` with
+    ``motion=none``), else None; Hydra's own message for it is a multi-line block and exit status 1.
+
+    Composes the command's config with the overrides (a ``--multirun`` sweep's first value); only the
+    "not in the config" failures are reported here, anything else is left to Hydra."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    ov = []
+    for arg in overrides:
+        if arg.startswith("-") or "=" not in arg or arg.lstrip("+~").startswith("hydra"):
+            continue
+        key, value = arg.split("=", 1)
+        if "," in value and value[:1] not in "[{'\"" and "(" not in value:
+            value = value.split(",", 1)[0]  # a sweep a,b,c: its first value
+        ov.append(f"{key}={value}")
+    try:
+        with initialize_config_dir(conf_dir(), version_base="1.3"):
+            compose(cmd, overrides=ov)
+    except (HydraException, OmegaConfBaseException) as e:
+        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+        text = " ".join(lines)
+        if not lines or not any(w in text for w in ("Could not override", "not in struct", "Could not append",
+                                                     "Could not delete")):
+            return None
+        why = next((ln for ln in lines[1:] if "not in struct" in ln), "")
+        hint = next((ln for ln in lines[1:] if ln.startswith("To append")), "")
+        return " ".join(x for x in (lines[0], why, hint) if x)
+    except Exception:  # anything else: Hydra reports it
+        return None
+    return None
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console entry point: ``torchpose <command> [hydra overrides]``."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -282,7 +329,7 @@ def main(argv: list[str] | None = None) -> None:
     if cmd not in COMMANDS:
         print(f"torchpose: error: unknown command {cmd!r}; choose one of {', '.join(COMMANDS)}", file=sys.stderr)
         sys.exit(2)
-    bad = _unknown_group_option(argv[1:])
+    bad = _unknown_group_option(argv[1:]) or _override_error(cmd, argv[1:])
     if bad:
         print(f"torchpose: error: {bad}", file=sys.stderr)
         sys.exit(2)

@@ -4,6 +4,12 @@ A source is a video file (anything OpenCV decodes) or a folder of frames (jpg/pn
 the number in the file name (``output_image-2.jpg`` before ``output_image-10.jpg``). Frames come out as RGB
 ``uint8`` tensors ``(T, 3, h, w)`` in chunks, optionally resized to a processing scale, so the whole video
 is never held in memory.
+
+Damaged inputs are tracked over what can be read, with one notice line on stderr (:func:`notice`) each: a
+video that ends before the frame count its container states (a truncated download) yields the frames that
+decode; an unreadable image in a frames folder is skipped, and the other frames keep their position in the
+sorted folder as their index (so ``poses.json`` stays aligned with the folder). Nothing readable at all is
+an :class:`~torchpose.errors.InputError`.
 """
 
 from __future__ import annotations
@@ -32,6 +38,13 @@ log = logging.getLogger(__name__)
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".flv", ".ogv")
+
+
+def notice(message: str) -> None:
+    """Tell the user about a damaged input that is processed anyway: one ``torchpose: notice: ...`` line on
+    stderr (Hydra's console log is stdout, so the notice stands out beside the one-line errors), and the log."""
+    log.info("%s", message)
+    print(f"torchpose: notice: {message}", file=sys.stderr, flush=True)
 
 
 def _natural_key(p: Path):
@@ -109,12 +122,17 @@ class VideoSource:
         path: the input path.
         width, height: frame size in pixels of the input.
         fps: frames per second (25 for a frames folder unless given).
-        num_frames: number of frames (for video files, OpenCV's count: may be approximate; iteration stops
-            at the real end).
+        num_frames: number of frames (for video files, the container's count: may be approximate; iteration
+            stops at the real end, and when that comes first ``num_frames`` becomes the number decoded, with a
+            :func:`notice` unless it is short by at most 1 frame or 1 %). For a folder, the number of image
+            files, readable or not: frame ``i`` is the ``i``-th file.
+        stated_frames: the container's frame count of a video file (``num_frames`` before any pass).
+        skipped: indices of the unreadable images of a frames folder found so far (skipped by
+            :meth:`frames` and :meth:`read`, each with one :func:`notice`).
 
     Raises:
-        InputError: the path is missing, the folder holds no images, the file is empty, not a video, or its
-            first frame cannot be decoded.
+        InputError: the path is missing, the folder holds no images (or none readable), the file is empty,
+            not a video, or its first frame cannot be decoded.
 
     Example:
         >>> src = VideoSource("clip.mp4")                             # doctest: +SKIP
@@ -126,6 +144,9 @@ class VideoSource:
         if not self.path.exists():
             raise InputError(f"input not found: {self.path}")
         self._files: list[Path] | None = None
+        self.skipped: set[int] = set()
+        self._noticed: set[int] = set()
+        self._truncated = False
         if self.path.is_dir():
             self._files = list_frames(self.path)
             for sub in ("frames", "images", "img"):  # dataset layouts: clip/frames/*.jpg beside clip/masks/
@@ -133,10 +154,20 @@ class VideoSource:
                     self._files = list_frames(self.path / sub)
             if not self._files:
                 raise InputError(f"no image files ({', '.join(IMAGE_EXTENSIONS)}) in folder {self.path}")
-            first = self._read_image(self._files[0])
+            first = None
+            for i, p in enumerate(self._files):  # the frame size is the first readable image's
+                try:
+                    first = self._read_image(p)
+                    break
+                except InputError:
+                    self.skipped.add(i)
+            if first is None:
+                raise InputError(f"cannot read image {self._files[0]} (corrupt or not an image): no readable image in "
+                                 f"folder {self.path} ({len(self._files)} image files)")
             self.height, self.width = first.shape[:2]
             self.fps = float(fps or 25.0)
             self.num_frames = len(self._files)
+            self.stated_frames = self.num_frames
         else:
             if self.path.stat().st_size == 0:
                 raise InputError(f"input file is empty: {self.path}")
@@ -146,7 +177,7 @@ class VideoSource:
                 first = self._read_image(self.path)
                 self.height, self.width = first.shape[:2]
                 self.fps = float(fps or 25.0)
-                self.num_frames = 1
+                self.num_frames = self.stated_frames = 1
                 return
             cap = open_capture(self.path)
             try:
@@ -156,8 +187,9 @@ class VideoSource:
                 self.height, self.width = frame.shape[:2]
                 f = cap.get(cv2.CAP_PROP_FPS)
                 self.fps = float(fps or (f if f and math.isfinite(f) and 0 < f < 1000 else 25.0))
-                n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-                self.num_frames = max(n, 1)
+                n = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+                n = int(n) if n and math.isfinite(n) and n > 0 else 0
+                self.num_frames = self.stated_frames = max(n, 1)
             finally:
                 cap.release()
 
@@ -174,15 +206,38 @@ class VideoSource:
             img = cv2.convertScaleAbs(img, alpha=255.0 / max(float(img.max()), 1.0)) if img.dtype != np.uint16 else (img >> 8).astype(np.uint8)
         return _to_rgb(img)
 
-    def frames(self) -> Iterator[tuple[int, np.ndarray]]:
-        """Yield ``(index, rgb (H, W, 3) uint8)`` for every frame, in order."""
-        if self._files is not None:
-            for i, p in enumerate(self._files):
+    def _folder_frame(self, i: int) -> np.ndarray | None:
+        """Frame ``i`` of a folder at the source's size, or ``None`` for an unreadable image (skipped, with
+        one :func:`notice` per image and source)."""
+        p = self._files[i]
+        img = None
+        if i not in self.skipped:
+            try:
                 img = self._read_image(p)
-                if img.shape[:2] != (self.height, self.width):
-                    log.warning("frame %s is %dx%d, resized to %dx%d", p.name, img.shape[1], img.shape[0], self.width, self.height)
-                    img = cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_AREA)
-                yield i, img
+            except InputError:
+                self.skipped.add(i)
+        if img is None:
+            if i not in self._noticed:
+                self._noticed.add(i)
+                notice(f"cannot read image {p} (corrupt or not an image): frame {i} skipped")
+            return None
+        if img.shape[:2] != (self.height, self.width):
+            log.warning("frame %s is %dx%d, resized to %dx%d", p.name, img.shape[1], img.shape[0], self.width, self.height)
+            img = cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_AREA)
+        return img
+
+    def frames(self) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield ``(index, rgb (H, W, 3) uint8)`` for every readable frame, in order (see the module notes
+        for what is skipped)."""
+        if self._files is not None:
+            n = 0
+            for i in range(len(self._files)):
+                img = self._folder_frame(i)
+                if img is not None:
+                    n += 1
+                    yield i, img
+            if n == 0:
+                raise InputError(f"cannot read any image of {self.path}")
             return
         cap = open_capture(self.path)
         try:
@@ -199,6 +254,15 @@ class VideoSource:
             cap.release()
         if i == 0:
             raise InputError(f"cannot decode any frame of {self.path}")
+        if i < self.stated_frames and not self._truncated:  # the real end came first: truncated or corrupt
+            self._truncated = True
+            self.num_frames = i
+            msg = (f"video {self.path} states {self.stated_frames} frames but only {i} could be decoded "
+                   f"(truncated or corrupt): tracking those {i}")
+            if self.stated_frames - i > max(1, self.stated_frames // 100):
+                notice(msg)
+            else:  # within what a container's estimated count (duration x fps) can be off by: no notice
+                log.info("%s", msg)
 
     def chunks(self, chunk_size: int = 16, scale: float = 1.0, start: int = 0, stop: int | None = None,
                step: int = 1) -> Iterator[Chunk]:
@@ -220,7 +284,14 @@ class VideoSource:
             yield _chunk(buf, idx)
 
     def read(self, indices: list[int], scale: float = 1.0) -> Chunk:
-        """The frames with the given indices (one pass over the source; for a folder, direct access)."""
+        """The frames with the given indices (one pass over the source; for a folder, direct access), sorted.
+
+        Unreadable images of a folder, and indices past the real end of a video that turned out shorter than
+        its container states, are left out (each with a :func:`notice`): ``Chunk.index`` says which came.
+
+        Raises:
+            InputError: an index outside the folder / past the stated end of the video, or none readable.
+        """
         want = sorted(set(int(i) for i in indices))
         if not want:
             raise ValueError("no frame indices given")
@@ -228,7 +299,11 @@ class VideoSource:
             bad = [i for i in want if not 0 <= i < len(self._files)]
             if bad:
                 raise InputError(f"frame index {bad[0]} out of range for {self.path} ({len(self._files)} frames)")
-            return _chunk([resize(self._read_image(self._files[i]), scale) for i in want], want)
+            imgs = {i: self._folder_frame(i) for i in want}
+            got = {i: resize(img, scale) for i, img in imgs.items() if img is not None}
+            if not got:
+                raise InputError(f"cannot read any of the requested frames of {self.path}")
+            return _chunk(list(got.values()), list(got))
         got: dict[int, np.ndarray] = {}
         for i, img in self.frames():
             if i in want:
@@ -236,9 +311,10 @@ class VideoSource:
             if i >= want[-1]:
                 break
         missing = [i for i in want if i not in got]
-        if missing:
-            raise InputError(f"frame {missing[0]} not found in {self.path}")
-        return _chunk([got[i] for i in want], want)
+        beyond = [i for i in missing if not self._truncated or i >= self.stated_frames]
+        if beyond or (missing and not got):
+            raise InputError(f"frame {(beyond or missing)[0]} not found in {self.path}")
+        return _chunk([got[i] for i in want if i in got], [i for i in want if i in got])
 
 
 def resize(img: np.ndarray, scale: float) -> np.ndarray:
