@@ -67,38 +67,6 @@ PARTS_FIRST = {t: ix[0] for t, ix in TYPE_PARTS.items()}
 CLASS = {"torso": "torso", "head": "head", "upper_arm": "arm", "lower_arm": "arm", "upper_leg": "leg", "lower_leg": "leg"}
 
 
-def conf_package() -> None:
-    """Make ``pkg://torchpose.conf`` (the pipeline's config groups, in experiments/conf/study.yaml's
-    ``hydra.searchpath``) importable in an editable install: conf/ has no ``__init__.py``, and setuptools'
-    editable finder then cannot import it; register it as the namespace package a regular install gives."""
-    import importlib.machinery
-    import importlib.util
-    import warnings
-
-    warnings.filterwarnings("ignore", message=r".*path=torchpose\.conf is not available", category=UserWarning)
-
-    try:
-        if importlib.util.find_spec("torchpose.conf") is not None:
-            return
-    except ModuleNotFoundError:
-        pass
-    import torchpose
-    from torchpose.cli import conf_dir
-
-    conf = Path(conf_dir())
-    spec = importlib.machinery.PathFinder.find_spec("torchpose.conf", [str(conf.parent)])
-    if spec is None or conf.name != "conf":
-        return
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["torchpose.conf"] = mod
-    torchpose.conf = mod
-
-
-# At import: the sweep's launcher processes import this module (the callback's class) before they load
-# their job's config from the search path.
-conf_package()
-
-
 # -- pure pieces ---------------------------------------------------------------------------------------------
 
 
