@@ -7,6 +7,8 @@ defaults:
   # variant=single_frame|mode_parent|sample_marginal.
   - motion: none
   - variant: single_frame
+  # preset=default: the cross-validated setting of experiments/tune.py (conf/preset/default.yaml; it picks
+  # variant=mode_parent motion=bounded_velocity); preset=hand_set: the group files' values as they are;
   # preset=thesis: the thesis's method and constants (conf/preset/thesis.yaml)
   - preset: default
   - _self_

@@ -1,5 +1,6 @@
 """The full tracker (model building + detection) on every clip: side-agnostic strict PCP per part against the
-reference, for the default settings and for ``preset=thesis``.
+reference, for the default settings (the cross-validated ``preset=default``), ``preset=hand_set`` (the group
+files' values before tuning) and ``preset=thesis``.
 
     python experiments/detection.py                                  # every clip, default + thesis
     python experiments/detection.py --clips sports2d_walk_wall.mp4 --presets default
@@ -142,7 +143,7 @@ def _still(res, ref, out: Path) -> None:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--clips", nargs="*", default=None, help="default: synthetic walk/mixed + every real clip")
-    ap.add_argument("--presets", nargs="*", default=["default", "thesis"])
+    ap.add_argument("--presets", nargs="*", default=["default", "hand_set", "thesis"])
     ap.add_argument("--jobs", type=int, default=1, help="clips run in parallel (one torch thread each)")
     ap.add_argument("--out", default=str(RESULTS / "detection"))
     ap.add_argument("--stills", nargs="*", default=[], help="clips to save an overlay still of (default preset)")

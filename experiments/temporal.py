@@ -2,7 +2,7 @@
 sample_marginal (Algorithm 2), each temporal variant with every motion model, on synthetic clips with fast
 motion and distractors and on every clip of ../shared/data/clips.
 
-    python experiments/temporal.py                          # everything (model building once per clip)
+    python experiments/temporal.py -- preset=hand_set       # everything, as in README (model building once per clip)
     python experiments/temporal.py --clips synthetic:fast:torso_arms:0 --jobs 2
     python experiments/temporal.py -- detect.k=0.3          # Hydra overrides after "--"
 

@@ -86,7 +86,7 @@ def test_config_hash_ignores_video_output_dir_and_batch_and_sees_everything_else
     assert len(h) == 8 and int(h, 16) >= 0
     assert config_hash(_compose("video=b.mp4", "output_dir=/y", "batch.resume=false")) == h
     assert config_hash(_compose("video=a.mp4")) == h  # output_dir left as ${hydra:...}: not resolved, not hashed
-    for o in ["detect.k=0.25", "seed=1", "motion=bounded_velocity", "overlay=false"]:
+    for o in ["detect.k=0.25", "seed=1", "motion=gaussian_von_mises", "variant=single_frame", "overlay=false"]:
         assert config_hash(_compose("video=a.mp4", o)) != h, o
 
 
