@@ -1,7 +1,7 @@
 """Model building once per clip and configuration, cached on disk, so the studies that vary only detection
 (sweeps, tuning, learned potentials, the temporal comparison) do not pay for stage 1 again.
 
-    from cache import clip_input, cached_build
+    from cache import compose, clip_input, cached_build
     path, ref, person_height = clip_input("sports2d_walk_wall.mp4", tmpdir)  # or "synthetic:walk"
     build = cached_build(path, cfg)    # BuildResult; cfg = a composed track config
 
@@ -12,6 +12,7 @@ A clip where no stylised pose is found caches the error too, and raises it again
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
@@ -21,6 +22,16 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
 CACHE = Path(os.environ.get("TORCHPOSE_CACHE", REPO / "experiments" / "cache"))
+
+
+def compose(overrides=()):
+    """The composed ``track`` config with Hydra ``overrides`` (no video or output folder)."""
+    from hydra import compose as hcompose, initialize_config_dir
+
+    from torchpose.cli import conf_dir
+
+    with initialize_config_dir(conf_dir(), version_base="1.3"):
+        return hcompose("track", overrides=["video=none", "output_dir=none", *overrides])
 
 
 def clip_input(name: str, tmp: Path, num_frames: int = 48):
@@ -67,20 +78,23 @@ def cached_build(path, cfg, name: str | None = None):
     CACHE.mkdir(parents=True, exist_ok=True)
     stem = (Path(name.replace(":", "_")).name if name else Path(path).stem)
     f = CACHE / f"{stem}-{_key(Path(path), cfg, name)}.pt"
-    if f.exists():
-        obj = torch.load(f, weights_only=False)
-        if isinstance(obj, dict) and "error" in obj:
-            raise NotFoundError(obj["error"])
-        return obj
-    try:
-        _, build = Tracker(cfg).build(path)
-        obj = build
-    except TorchposeError as e:
-        obj = {"error": str(e)}
-    fd, tmpname = tempfile.mkstemp(dir=CACHE, suffix=".part.pt")
-    os.close(fd)
-    torch.save(obj, tmpname)
-    os.replace(tmpname, f)
-    if isinstance(obj, dict):
+    # one lock per clip: parallel jobs (a --multirun sweep, --jobs 2) of one clip build it once
+    with open(CACHE / f"{stem}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if f.exists():
+                obj = torch.load(f, weights_only=False)
+            else:
+                try:
+                    _, obj = Tracker(cfg).build(path)
+                except TorchposeError as e:
+                    obj = {"error": str(e)}
+                fd, tmpname = tempfile.mkstemp(dir=CACHE, suffix=".part.pt")
+                os.close(fd)
+                torch.save(obj, tmpname)
+                os.replace(tmpname, f)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    if isinstance(obj, dict) and "error" in obj:
         raise NotFoundError(obj["error"])
     return obj

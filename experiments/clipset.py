@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cache import DATA, cached_build, clip_input  # noqa: E402
+from cache import DATA, cached_build, clip_input, compose  # noqa: E402,F401 (compose: for tune.py, learn.py)
 
 #: The synthetic clips of experiments/temporal.py, the synthetic walk, then every clip of ../shared/data/clips.
 SYNTHETIC = ["synthetic:fast:torso_arms:0", "synthetic:fast:torso_arms:1", "synthetic:fast:puppet:0",
@@ -35,16 +35,6 @@ TYPES = ("torso", "head", "upper_arm", "lower_arm", "upper_leg", "lower_leg", "o
 def all_clips() -> list[str]:
     real = sorted(p.name for p in (DATA / "clips").iterdir()) if (DATA / "clips").exists() else []
     return SYNTHETIC + real
-
-
-def compose(overrides=()):
-    """The composed ``track`` config with Hydra ``overrides``."""
-    from hydra import compose as hcompose, initialize_config_dir
-
-    from torchpose.cli import conf_dir
-
-    with initialize_config_dir(conf_dir(), version_base="1.3"):
-        return hcompose("track", overrides=["video=none", "output_dir=none", *overrides])
 
 
 @dataclass

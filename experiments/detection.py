@@ -32,7 +32,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cache import cached_build  # noqa: E402
+from cache import cached_build, compose  # noqa: E402,F401 (compose: used by temporal.py too)
 from tables import write_rows  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -45,15 +45,6 @@ TYPES = ("torso", "head", "upper_arm", "lower_arm", "upper_leg", "lower_leg", "o
 def all_clips() -> list[str]:
     real = sorted(p.name for p in (DATA / "clips").iterdir()) if (DATA / "clips").exists() else []
     return SYNTHETIC + real
-
-
-def compose(overrides):
-    from hydra import compose as hcompose, initialize_config_dir
-
-    from torchpose.cli import conf_dir
-
-    with initialize_config_dir(conf_dir(), version_base="1.3"):
-        return hcompose("track", overrides=["video=none", "output_dir=none"] + list(overrides))
 
 
 def synthetic(motion: str, tmp: Path):

@@ -195,40 +195,12 @@ def clip_paths(cfg, tmp: Path):
     return clip_input(name, tmp, int(cfg.study.get("synthetic_frames", 48)))
 
 
-def _locked_build(path, cfg, name):
-    """``cache.cached_build`` with a lock per clip, so that parallel jobs of one clip build it once."""
-    import fcntl
-
-    from cache import CACHE, cached_build
-
-    CACHE.mkdir(parents=True, exist_ok=True)
-    stem = Path(str(name).replace(":", "_")).name
-    with open(CACHE / f"{stem}.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            return cached_build(path, cfg, name)
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
-
-
 def clip_background(source, cfg, scale: float, device):
     """The background model that model building makes (same frames, same settings), or None."""
-    import torch
+    from torchpose.build import clip_background as background, search_indices
 
-    from torchpose.build import search_indices, to_float
-    from torchpose.foreground import background_model
-
-    b = cfg.build
-    if not b.foreground.enabled:
-        return None
-    idx = search_indices(source.num_frames, b)
-    if len(idx) < 3:
-        return None
-    pick = torch.linspace(0, len(idx) - 1, min(len(idx), int(b.foreground.num_frames))).round().long().tolist()
-    frames = source.read([idx[i] for i in pick], scale).frames
-    return background_model(to_float(frames, device), moving_threshold=float(b.foreground.moving_threshold),
-                            align=bool(b.foreground.get("align", False)),
-                            max_shift=float(b.foreground.get("max_shift", 0.1)))
+    idx = search_indices(source.num_frames, cfg.build)
+    return background(lambda pos: source.read([idx[i] for i in pos], scale).frames, len(idx), cfg.build, device)
 
 
 def _threshold_setting(cfg, section) -> str:
@@ -264,7 +236,9 @@ def appearance_rows(cfg, path, ref, name: str) -> list[dict]:
     gen = torch.Generator(device=device).manual_seed(int(cfg.get("seed", 0)) + 1)
     heights = person_heights(ref, {t: v.length for t, v in cfg.body.proportions.items()})
     if source_kind == "build":
-        build = _locked_build(path, cfg, name)
+        from cache import cached_build
+
+        build = cached_build(path, cfg, name)
         scale, model, background = build.scale, build.appearance, build.background
         bodies = [build.body] * len(test)
     elif source_kind == "reference":

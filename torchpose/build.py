@@ -18,7 +18,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import torch
 import torch.nn.functional as F
@@ -365,6 +365,21 @@ def search_indices(num_frames: int, cfg: Any) -> list[int]:
     return list(range(0, num_frames, int(stride)))
 
 
+def clip_background(read: Callable[[list[int]], Tensor], num_searched: int, b: Any,
+                    device: torch.device | str = "cpu") -> Background | None:
+    """Model building's background model (``build.foreground``): the median of ``foreground.num_frames`` of the
+    ``num_searched`` searched frames, spread evenly; None when the model is off or fewer than 3 frames are searched.
+
+    ``read(positions)`` returns those searched frames ``(S, 3, H, W)`` uint8 (positions into the searched frames),
+    so a caller that has not read them all reads only the sample."""
+    if not b.foreground.enabled or num_searched < 3:
+        return None
+    pos = torch.linspace(0, num_searched - 1, min(num_searched, int(b.foreground.num_frames))).round().long().tolist()
+    return background_model(to_float(read(pos), device), moving_threshold=float(b.foreground.moving_threshold),
+                            align=bool(b.foreground.get("align", False)),
+                            max_shift=float(b.foreground.get("max_shift", 0.1)))
+
+
 def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cpu", seed: int = 0) -> BuildResult:
     """Run stage 1 on a :class:`~torchpose.io.video.VideoSource` at the processing ``scale``.
 
@@ -384,12 +399,8 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
     chunk = source.read(idx_all, scale)
     frames_u8, index = chunk.frames, chunk.index
     T, _, H, W = frames_u8.shape
-    background = None
-    if b.foreground.enabled and T >= 3:
-        sample = frames_u8[torch.linspace(0, T - 1, min(T, int(b.foreground.num_frames))).round().long()]
-        background = background_model(to_float(sample, device), moving_threshold=float(b.foreground.moving_threshold),
-                                      align=bool(b.foreground.get("align", False)),
-                                      max_shift=float(b.foreground.get("max_shift", 0.1)))
+    background = clip_background(lambda pos: frames_u8[pos], T, b, device)
+    if background is not None:
         log.info("background model: motion score %.3f, camera %s", background.motion_score,
                  "moving (foreground off)" if background.camera_moving else "still (foreground on)")
     base = float(cfg.body.person_height)
