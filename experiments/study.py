@@ -343,16 +343,14 @@ def chamfer_rows(cfg, path, ref, name: str) -> list[dict]:
     edges = oriented_edges(frames, sigma=float(e.sigma), elongation=float(e.elongation), threshold=float(e.threshold),
                            num_bins=int(e.num_bins), weight=weight)
     gen = torch.Generator(device=device).manual_seed(int(cfg.get("seed", 0)))
-    per_o = bool(b.chamfer.get("per_orientation", True))
     fractions = [float(f) for f in s.fractions]
     acc = {t: {"total": 0, **{f: 0 for f in fractions}} for t in PART_TYPES}
     sizes = {t: [] for t in PART_TYPES}
     for j, i in enumerate(rows_ref):  # the body (part sizes) of each frame's reference height
         body = Body.from_config(cfg.body, person_height=float(heights[i]) * scale)
         det = StylisedDetector(body, tuple(frames.shape[-2:]), b, device)
-        res = det.matcher(edges[j:j + 1], reduce=not per_o)
         # the candidate step of StylisedDetector.__call__, without the tree (the counts are the point here)
-        cands = det._candidates(res.cost, res.angles if per_o else res.angle, det.lengths, det.widths, gen, per_o)
+        cands = det.candidates(edges[j:j + 1], gen)[0][0]
         for t in PART_TYPES:
             k = PARTS_FIRST[t]
             sizes[t].append((float(body.length[k]), float(body.width[k])))

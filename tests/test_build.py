@@ -1,6 +1,8 @@
 """Stage 1 (model building) end to end on synthetic clips, and its pieces' contracts."""
 
 
+import math
+
 import pytest
 import torch
 from omegaconf import OmegaConf
@@ -112,3 +114,52 @@ def test_scale_choice_options_run(walk_clip, scale_by):
     res = build_model(VideoSource(path), _cfg(max_frames=6, scale_factors=[0.87, 1.0], scale_by=scale_by), 1.0)
     assert res.person_height in (0.87 * 120.0, 120.0)
     assert any(r["found"] and r["index"] == res.best_frame and r["person_height"] == res.person_height for r in res.frame_scores)
+
+
+def test_stylised_orientations_follow_the_hard_constraints():
+    """A (type, orientation) pair is kept iff a candidate there can pass the type's absolute hard constraint."""
+    from torchpose.build import stylised_orientations
+    from torchpose.potentials import StylisedParams, angle_window
+    from torchpose.templates import orientations
+
+    p = StylisedParams()
+    a = orientations(12, half_turn=True)
+    act = stylised_orientations(p, a)
+    assert act.sum(1).tolist() == [3, 7, 12, 12, 9, 11]  # torso, head, arms, upper / lower legs (15 deg steps)
+    both = torch.stack([a, a + math.pi])  # the two directions of each undirected template
+    torso = angle_window(both, math.pi / 2, p.torso_tol).any(0)
+    assert torch.equal(act[0], torso)
+    side = lambda x: torch.remainder(x - math.pi / 2 + math.pi, 2 * math.pi) - math.pi
+    assert torch.equal(act[4], (side(both).abs() <= p.upper_leg_max + 1e-9).any(0))
+    assert torch.equal(act[5], (side(both).abs() <= p.lower_leg_max + 1e-9).any(0))
+    head = (side(both + math.pi).abs() <= p.torso_tol + p.head_tol + 1e-9).any(0)  # axis up, near vertical
+    assert torch.equal(act[1], head)
+    assert stylised_orientations(StylisedParams(head_oriented=False), a)[1].all()
+
+
+def test_pruned_orientations_keep_every_possible_candidate(walk_clip):
+    """With no candidate cap binding, skipping the ruled-out orientations keeps exactly the candidates at the
+    other orientations (so every pose the strict tree allows is still there)."""
+    from torchpose.build import stylised_orientations
+    from torchpose.templates import orientations
+
+    clip, _ = walk_clip
+    fr = to_float(torch.from_numpy(clip.frames[:3]).permute(0, 3, 1, 2), "cpu")
+    sets = []
+    for prune in (True, False):
+        cfg = _cfg(**{"chamfer.prune_orientations": prune, "chamfer.max_candidates": 100000, "num_samples": 10})
+        det = StylisedDetector([Body.from_config(cfg.body)], fr.shape[-2:], cfg.build)
+        assert (det.matcher.active is not None) == prune
+        out = det(fr, None, torch.Generator().manual_seed(0))[0]
+        sets.append({t: {(f, *out.candidates[t].rects.center[f, j].tolist(), round(float(out.candidates[t].rects.angle[f, j]) % math.pi, 3) % round(math.pi, 3))
+                         for f in range(3) for j in range(out.candidates[t].shape[1]) if out.candidates[t].valid[f, j]}
+                     for t in out.candidates})
+    pruned, full = sets
+    act = stylised_orientations(det.params, orientations(12, half_turn=True))
+    angles = orientations(12, half_turn=True)
+    for n, t in enumerate(full):
+        ok = {round(float(a), 3) % round(math.pi, 3) for a, m in zip(angles, act[n]) if m}
+        kept = {c for c in full[t] if c[-1] in ok}
+        assert pruned[t] == kept, t
+        assert len(full[t]) > 0
+    assert len(pruned["torso"]) < len(full["torso"])  # something was pruned

@@ -173,3 +173,93 @@ def test_expand_directions():
     assert (e.rects.angle >= -math.pi).all() and (e.rects.angle < math.pi + 1e-6).all()
     ends_a, ends_b = e.rects.ends()[:, :K], e.rects.ends()[:, K:]
     assert torch.allclose(ends_a[c.valid][:, 0], ends_b[c.valid][:, 1], atol=1e-4)  # proximal <-> distal
+
+
+def _sparse_inputs(seed=0):
+    g = torch.Generator().manual_seed(seed)
+    t, P, O, H, W = 2, 6, 3, 13, 17
+    score = torch.randn(t, P, O, H, W, generator=g)
+    score[0, 2, 1, 4:6, 5:8] = 3.0  # a plateau: one maximum, its first pixel in raster order
+    score[1, 4, 0, 0, 0] = float("nan")
+    threshold = torch.linspace(0.5, 1.5, P)
+    angles = torch.tensor([0.0, 1.0, 2.0])
+    lengths, widths = torch.arange(1.0, P + 1) * 4, torch.arange(1.0, P + 1)
+    return score, angles, threshold, lengths, widths
+
+
+def _candidate_set(cands):
+    """{(type, frame, x, y, angle, logscore)} of the valid, first-direction candidates."""
+    from torchpose.body import PART_TYPES
+
+    out = set()
+    for n, name in enumerate(PART_TYPES):
+        c = cands[name]
+        K = c.shape[1] // 2
+        for f in range(c.shape[0]):
+            for j in range(K):
+                if c.valid[f, j]:
+                    x, y = c.rects.center[f, j].tolist()
+                    out.add((n, f, int(x), int(y), round(float(c.rects.angle[f, j]), 5), round(float(c.logscore[f, j]), 5)))
+    return out
+
+
+def test_sparse_candidates_match_dense_local_maxima():
+    from torchpose.build import sparse_candidates
+
+    score, angles, thr, lengths, widths = _sparse_inputs()
+    cands = sparse_candidates(score, angles, thr, lengths, widths, max_candidates=10_000)  # no sampling
+    # slow reference: dense 3x3 maxima of every (frame, type, orientation) map, thresholded, loops over pixels
+    peaks = local_maxima(score)
+    ref = set()
+    t, P, O, H, W = score.shape
+    for f in range(t):
+        for n in range(P):
+            for o in range(O):
+                for y in range(H):
+                    for x in range(W):
+                        v = float(score[f, n, o, y, x])
+                        if peaks[f, n, o, y, x] and v >= float(thr[n]):
+                            ref.add((n, f, x, y, round(float(angles[o]), 5), round(v, 5)))
+    got = _candidate_set(cands)
+    assert got == ref and len(ref) > 20
+    assert (2, 0, 5, 4, 1.0, 3.0) in got and (2, 0, 6, 4, 1.0, 3.0) not in got  # plateau: first pixel only
+
+
+def test_sparse_candidates_scale_equals_scaled_copy():
+    """Costs passed as they are with ``scale = -1 / k`` give what the negated, divided copy gives (stage 1)."""
+    from torchpose.build import sparse_candidates
+
+    cost, angles, thr, lengths, widths = _sparse_inputs(1)
+    cost = cost.abs() * 3
+    k = 2.0
+    a = sparse_candidates(-cost / k, angles, -thr / k, lengths, widths, 25, torch.Generator().manual_seed(3))
+    b = sparse_candidates(cost, angles, -thr / k, lengths, widths, 25, torch.Generator().manual_seed(3), scale=-1 / k)
+    for name in a:
+        assert torch.equal(a[name].valid, b[name].valid)
+        assert torch.equal(a[name].rects.center, b[name].rects.center)
+        torch.testing.assert_close(a[name].logscore, b[name].logscore)
+    assert sum(int(c.valid.sum()) for c in a.values()) > 0
+    with pytest.raises(ValueError, match="scale"):
+        sparse_candidates(cost, angles, thr, lengths, widths, 5, scale=0.0)
+
+
+def test_sparse_candidates_blocks_equal_separate_calls():
+    """Several bodies in one array (``blocks``) give exactly the per-body calls, random sampling included."""
+    from torchpose.build import sparse_candidates
+
+    a_in, angles, thr, lengths, widths = _sparse_inputs(2)
+    b_in = _sparse_inputs(3)[0] * 2
+    both = torch.cat([a_in, b_in], 1)
+    g = torch.Generator().manual_seed(5)
+    sep = [sparse_candidates(x, angles, thr, lengths, widths, 4, g) for x in (a_in, b_in)]
+    g = torch.Generator().manual_seed(5)
+    one = sparse_candidates(both, angles, thr.repeat(2), lengths.repeat(2), widths.repeat(2), 4, g, blocks=2)
+    assert len(one) == 2
+    for x, y in zip(sep, one):
+        for name in x:
+            assert torch.equal(x[name].valid, y[name].valid) and torch.equal(x[name].rects.center, y[name].rects.center)
+            assert torch.equal(x[name].logscore, y[name].logscore)
+    full = sparse_candidates(a_in, angles, thr, lengths, widths, 10_000)
+    assert any(int(c.valid[:, :c.shape[1] // 2].sum(1).max()) > 4 for c in full.values())  # so sampling ran
+    with pytest.raises(ValueError, match="blocks"):
+        sparse_candidates(both, angles, thr.repeat(2), lengths.repeat(2), widths.repeat(2), 4)

@@ -350,3 +350,38 @@ def test_rects_from_index():
     assert r.center.tolist() == [[3.0, 5.0], [10.0, 7.0]]
     assert r.angle.tolist() == pytest.approx([0.0, math.pi / 2])
     assert torch.allclose(r.ends()[1], torch.tensor([[10.0, -3.0], [10.0, 17.0]]), atol=1e-5)  # vertical, length 20
+
+
+@pytest.mark.parametrize("short_sides", [False, True])
+def test_active_pairs_and_orientation_stream_match_loop_reference(short_sides):
+    """``active`` skips (template, orientation) pairs (+inf there) and the streaming
+    :meth:`ChamferMatcher.orientation_costs` yields exactly the slow reference's active maps."""
+    e = oriented_edges(textured_frames(), threshold=0.05)
+    lengths, widths = [24.0, 15.0, 11.0], [10.0, 6.0, 4.5]
+    ref = chamfer_reference(e, lengths, widths, short_sides=short_sides)  # (T, N, O, H, W)
+    active = torch.zeros(3, 12, dtype=torch.bool)
+    active[0, 4:8] = True
+    active[1] = True
+    active[2, ::3] = True
+    active[:, 11] = False  # an orientation with no template at all
+    m = ChamferMatcher(lengths, widths, (60, 72), short_sides=short_sides, active=active)
+    full = m(e, reduce=False).cost.numpy()
+    a = active.numpy()[None, :, :, None, None].repeat(2, 0).repeat(60, 3).repeat(72, 4)
+    np.testing.assert_allclose(full[a], ref[a], atol=2e-4)
+    assert np.isinf(full[~a]).all()
+    seen = []
+    for o, idx, cost in m.orientation_costs(e):
+        seen.append(o)
+        assert cost.is_contiguous() and cost.shape == (2, len(idx), 60, 72)
+        assert torch.equal(idx, active[:, o].nonzero().squeeze(1))
+        np.testing.assert_allclose(cost.numpy(), ref[:, idx.numpy(), o], atol=2e-4)
+    assert seen == [o for o in range(12) if active[:, o].any()]
+    # without a mask the stream covers every pair
+    m2 = ChamferMatcher(lengths, widths, (60, 72), short_sides=short_sides)
+    n = 0
+    for o, idx, cost in m2.orientation_costs(e):
+        np.testing.assert_allclose(cost.numpy(), ref[:, :, o], atol=2e-4)
+        n += 1
+    assert n == 12 and m2.active is None
+    with pytest.raises(ValueError, match="active"):
+        ChamferMatcher(lengths, widths, (60, 72), active=torch.ones(2, 12, dtype=torch.bool))

@@ -28,6 +28,7 @@ from .appearance import AppearanceModel, fit_appearance, frame_score
 from .body import PART_CLASS, PART_TYPES, PARTS, Body, part_type
 from .candidates import expand_directions, extract_candidates
 from .chamfer import ChamferMatcher
+from .templates import orientations
 from .edges import oriented_edges
 from .errors import ConfigError, NotFoundError
 from .foreground import Background, background_model, foreground_probability
@@ -71,6 +72,22 @@ def stylised_params(cfg: Any) -> StylisedParams:
         same_side_tol=deg("same_side_tol", 15), knee_sep=float(c.get("knee_sep", 0.25)), ankle_sep=float(c.get("ankle_sep", 0.5)),
         side_margin=deg("side_margin", 0),
     )
+
+
+def stylised_orientations(params: StylisedParams, angles: Tensor) -> Tensor:
+    """``(6, O)`` bool: the template orientations ``angles`` (a half turn) at which each part type (PART_TYPES
+    order) can be in a stylised pose at all, from its absolute hard constraints: the torso within ``torso_tol`` of
+    vertical, the head within ``torso_tol + head_tol`` (its axis is within ``head_tol`` of the torso's), the upper
+    and lower legs within ``upper_leg_max`` / ``lower_leg_max`` of straight down; the arms at every orientation.
+    A candidate at another orientation fails a hard constraint of every pose, so not matching it there changes no
+    pose's score (only which candidates fill the ``max_candidates`` slots)."""
+    a = torch.remainder(torch.as_tensor(angles, dtype=torch.float64), math.pi)
+    dev = (a - math.pi / 2).abs()  # from vertical, of the downward direction of the undirected template
+    eps = 1e-6
+    lim = {"torso": params.torso_tol, "head": params.torso_tol + params.head_tol if params.head_oriented else math.inf,
+           "upper_arm": math.inf, "lower_arm": math.inf, "upper_leg": params.upper_leg_max,
+           "lower_leg": params.lower_leg_max}
+    return torch.stack([dev <= lim[t] + eps for t in PART_TYPES])
 
 
 def check_build_config(cfg: Any) -> None:
@@ -122,9 +139,13 @@ class StylisedDetector:
 
     def _make_matcher(self, image_size: tuple[int, int]) -> None:
         ch = self.cfg.chamfer
+        active = None
+        if bool(ch.get("prune_orientations", True)):
+            angles = orientations(int(ch.num_orient), half_turn=True)
+            active = stylised_orientations(self.params, angles).repeat(len(self.bodies), 1)
         self.matcher = ChamferMatcher(
             self.lengths, self.widths, image_size, num_orient=int(ch.num_orient), tolerance_bins=int(ch.tolerance_bins),
-            max_distance=float(ch.max_distance), short_sides=bool(ch.short_sides), device=self.device,
+            max_distance=float(ch.max_distance), short_sides=bool(ch.short_sides), device=self.device, active=active,
         )
 
     def __call__(self, frames: Tensor, weight: Tensor | None = None, generator: torch.Generator | None = None,
@@ -144,13 +165,11 @@ class StylisedDetector:
         cands_all: list[list[dict[str, Candidates]]] = [[] for _ in self.bodies]
         costs = [[] for _ in self.bodies]
         for t0 in range(0, T, step):
-            res = self.matcher(edges[t0:t0 + step], reduce=not per_o)  # cost (t, B*6, [O,] H, W)
+            per_body, best = self.candidates(edges[t0:t0 + step], generator, keep_cost)
             for bi in range(len(self.bodies)):
-                sl = slice(bi * self.num_types, (bi + 1) * self.num_types)
-                cands_all[bi].append(self._candidates(res.cost[:, sl], res.angles if per_o else res.angle[:, sl],
-                                                      self.lengths[sl], self.widths[sl], generator, per_o))
+                cands_all[bi].append(per_body[bi])
                 if keep_cost:
-                    costs[bi].append(res.cost[:, sl] if not per_o else res.cost[:, sl].amin(2))
+                    costs[bi].append(best[:, bi * self.num_types:(bi + 1) * self.num_types])
         out = []
         for bi, body in enumerate(self.bodies):
             cands = {t: _cat_candidates([c[t] for c in cands_all[bi]]) for t in PART_TYPES}
@@ -159,17 +178,64 @@ class StylisedDetector:
                                     generator, cost))
         return out
 
-    def _candidates(self, cost, angle, lengths, widths, generator, per_o: bool) -> dict[str, Candidates]:
-        """Candidates per part type from costs ``(t, 6, H, W)`` (best orientation, ``angle`` ``(t, 6, H, W)``)
-        or ``(t, 6, O, H, W)`` (every orientation, ``angle`` ``(O,)``: non-maximum suppression in position
-        within each orientation, so a part whose best orientation at its centre belongs to a neighbouring
-        structure is still found at its own)."""
+    def candidates(self, edges, generator=None, keep_cost: bool = False):
+        """Chamfer candidates of every body on :class:`~torchpose.edges.Edges` ``(t, H, W)``: every orientation
+        (``chamfer.per_orientation``, :meth:`_sparse`) or the best orientation per pixel (the thesis's step 3).
+
+        Returns ``([{part_type: Candidates}] per body, best cost over orientations (t, B*6, H, W) or None)``."""
+        if self.matcher is None or self.matcher.image_size != tuple(edges.bins.shape[-2:]):
+            self._make_matcher(tuple(edges.bins.shape[-2:]))
+        if bool(self.cfg.chamfer.get("per_orientation", True)):
+            return self._sparse(edges, generator, keep_cost)
+        res = self.matcher(edges, reduce=True)  # cost (t, B*6, H, W)
+        n = self.num_types
+        out = [self._candidates(res.cost[:, bi * n:(bi + 1) * n], res.angle[:, bi * n:(bi + 1) * n],
+                                self.lengths[bi * n:(bi + 1) * n], self.widths[bi * n:(bi + 1) * n], generator)
+               for bi in range(len(self.bodies))]
+        return out, (res.cost if keep_cost else None)
+
+    def _sparse(self, edges, generator, keep_cost: bool = False):
+        """Candidates of every body from the chamfer costs of every orientation: non-maximum suppression in
+        position within each orientation, so a part whose best orientation at its centre belongs to a neighbouring
+        structure is still found at its own. The costs come one orientation at a time
+        (:meth:`~torchpose.chamfer.ChamferMatcher.orientation_costs`), so the ``(t, B*6, O, H, W)`` array is never
+        built; each body is sampled as :func:`sparse_candidates` on it alone would be.
+
+        Returns ``([{part_type: Candidates}] per body, best cost over orientations (t, B*6, H, W) or None)``."""
+        cfg = self.cfg
+        k = float(cfg.k)
+        B, n = len(self.bodies), self.num_types
+        thr = torch.tensor([float(cfg.chamfer.thresholds[PART_CLASS[t]]) for t in PART_TYPES], device=edges.bins.device)
+        thr = (-thr / k).repeat(B)  # score units
+        found, best = [], None
+        for o, idx, cost in self.matcher.orientation_costs(edges):  # cost (t, n_o, H, W)
+            ti, pl, _, yi, xi, s = find_peaks(cost[:, :, None], thr[idx.to(thr.device)], scale=-1.0 / k)
+            found.append((ti, idx.to(pl.device)[pl], torch.full_like(pl, o), yi, xi, s))
+            if keep_cost:
+                if best is None:
+                    best = cost.new_full((cost.shape[0], B * n) + cost.shape[-2:], math.inf)
+                best[:, idx] = torch.minimum(best[:, idx], cost)
+        t = edges.bins.shape[0]
+        H, W = self.matcher.image_size
+        O = int(self.matcher.angles.shape[0])
+        if found:
+            ti, pi, oi, yi, xi, s = (torch.cat(v) for v in zip(*found))
+        else:
+            ti = pi = oi = yi = xi = torch.zeros(0, dtype=torch.long, device=thr.device)
+            s = torch.zeros(0, device=thr.device)
+        out = [_sample_peaks(ti[m], pi[m] - bi * n, oi[m], yi[m], xi[m], s[m], (t, n, O, H, W),
+                             self.matcher.angles, self.lengths[bi * n:(bi + 1) * n], self.widths[bi * n:(bi + 1) * n],
+                             int(cfg.chamfer.max_candidates), generator, s.dtype)
+               for bi in range(B) for m in [(pi // n) == bi]]
+        return out, best
+
+    def _candidates(self, cost, angle, lengths, widths, generator) -> dict[str, Candidates]:
+        """Candidates per part type from best-orientation costs ``(t, 6, H, W)`` (``angle`` ``(t, 6, H, W)``; the
+        thesis's step 3, ``chamfer.per_orientation=false``; the per-orientation search is :meth:`_sparse`)."""
         cfg = self.cfg
         k = float(cfg.k)
         thr = torch.tensor([float(cfg.chamfer.thresholds[PART_CLASS[t]]) for t in PART_TYPES], device=cost.device)
         N = int(cfg.chamfer.max_candidates)
-        if per_o:
-            return sparse_candidates(-cost / k, angle, -thr / k, lengths, widths, N, generator)
         out = {}
         for n, t in enumerate(PART_TYPES):
             c = extract_candidates(-cost[:, n] / k, angle[:, n], lengths[n], widths[n], threshold=float(-thr[n] / k),
@@ -258,24 +324,55 @@ class StylisedDetector:
 
 
 def sparse_candidates(score: Tensor, angles: Tensor, threshold: Tensor, lengths: Tensor, widths: Tensor,
-                      max_candidates: int, generator: torch.Generator | None = None) -> dict[str, Candidates]:
-    """Candidates of every part type and orientation from scores ``(t, P, O, H, W)`` (higher is better).
+                      max_candidates: int, generator: torch.Generator | None = None,
+                      scale: float = 1.0, blocks: int = 1) -> dict[str, Candidates] | list[dict[str, Candidates]]:
+    """Candidates of every part type and orientation from scores ``scale * score`` ``(t, P, O, H, W)`` (higher
+    is better; ``threshold`` ``(P,)`` is in the same units as ``scale * score``).
 
     A candidate is a local maximum in position (3x3, ties broken in raster order as
     :func:`~torchpose.candidates.local_maxima`) within its orientation's map whose score passes the part's
-    ``threshold`` ``(P,)``; at most ``max_candidates`` per frame and part are drawn with replacement from
+    ``threshold``; at most ``max_candidates`` per frame and part are drawn with replacement from
     ``exp(score)`` (duplicates removed) as :func:`~torchpose.candidates.extract_candidates` does. Only the
     pixels that pass the threshold (a few percent) are visited, so the cost grows with the number of
     plausible placements, not with ``P x O x H x W``.
 
+    ``scale`` (non-zero) lets a caller pass costs as they are (``score = cost``, ``scale = -1 / k``) instead of a
+    negated copy of the whole array: only the visited pixels are scaled. ``blocks``: ``P = blocks x 6`` (e.g. the
+    part types of several person heights, one contiguous array): the peak search is one pass, and each block is
+    sampled as a separate call on it would be (same random stream), giving one dict per block.
+
     Returns:
-        ``{part_type: Candidates (t, K)}`` with both directions of every rectangle (``K`` = twice the count).
+        ``{part_type: Candidates (t, K)}`` with both directions of every rectangle (``K`` = twice the count), or a
+        list of ``blocks`` such dicts when ``blocks > 1``.
     """
     t, P, O, H, W = score.shape
-    ok = score >= threshold.to(score)[None, :, None, None, None]
-    flat = score.reshape(-1)
+    n = len(PART_TYPES)
+    if int(blocks) < 1 or P != int(blocks) * n:
+        raise ValueError(f"sparse_candidates: score must have blocks x {n} = {int(blocks) * n} parts, got {P}")
+    ti, pi, oi, yi, xi, s = find_peaks(score, threshold, scale)
+    out = []
+    for bi in range(int(blocks)):
+        m = (pi // n) == bi if blocks > 1 else slice(None)
+        out.append(_sample_peaks(ti[m], pi[m] - bi * n, oi[m], yi[m], xi[m], s[m], (t, n, O, H, W), angles,
+                                 lengths[bi * n:(bi + 1) * n], widths[bi * n:(bi + 1) * n], max_candidates, generator,
+                                 score.dtype))
+    return out if blocks > 1 else out[0]
+
+
+def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Tensor, ...]:
+    """The local maxima of :func:`sparse_candidates` in ``scale * score`` ``(t, P, O, H, W)`` that pass
+    ``threshold`` ``(P,)``: ``(frame, part, orientation, y, x, scale * score)`` index and value tensors, in
+    the flat order of ``score``."""
+    t, P, O, H, W = score.shape
+    scale = float(scale)
+    if scale == 0 or not math.isfinite(scale):
+        raise ValueError(f"sparse_candidates: scale must be finite and non-zero, got {scale}")
+    # scale * v >= thr  <=>  v >= thr / scale (scale > 0), v <= thr / scale (scale < 0); s below is in score units
+    thr_raw = threshold.to(score) / scale
+    ok = (score >= thr_raw[None, :, None, None, None]) if scale > 0 else (score <= thr_raw[None, :, None, None, None])
+    flat = score.reshape(-1)  # a view: score must be contiguous (else reshape copies it)
     lin = ok.reshape(-1).nonzero().squeeze(1)  # flat indices into (t, P, O, H, W)
-    s = flat[lin]
+    s = flat[lin] * scale
     yi = (lin // W) % H
     xi = lin % W
     peak = torch.ones_like(s, dtype=torch.bool)
@@ -284,13 +381,20 @@ def sparse_candidates(score: Tensor, angles: Tensor, threshold: Tensor, lengths:
             if dy == 0 and dx == 0:
                 continue
             inside = ((yi + dy) >= 0) & ((yi + dy) < H) & ((xi + dx) >= 0) & ((xi + dx) < W)
-            ns = flat[(lin + (dy * W + dx)).clamp_(0, flat.numel() - 1)]
+            ns = flat[(lin + (dy * W + dx)).clamp_(0, flat.numel() - 1)] * scale
             better = (s > ns) if (dy < 0 or (dy == 0 and dx < 0)) else (s >= ns)
             peak &= better | ~inside
     lin, s, yi, xi = lin[peak], s[peak], yi[peak], xi[peak]
     oi = (lin // (H * W)) % O
     rest = lin // (O * H * W)
-    pi, ti = rest % P, rest // P
+    return rest // P, rest % P, oi, yi, xi, s
+
+
+def _sample_peaks(ti, pi, oi, yi, xi, s, shape, angles, lengths, widths, max_candidates, generator,
+                  dtype) -> dict[str, Candidates]:
+    """The peaks of one block (frame ``ti``, part ``pi`` < 6, orientation, y, x, score ``s``) -> sampled candidates."""
+    t, P, O, H, W = shape
+    device = s.device
     # pad the peaks of each (frame, part) group into one row, then sample rows as extract_candidates does
     g = ti * P + pi
     G = t * P
@@ -299,10 +403,10 @@ def sparse_candidates(score: Tensor, angles: Tensor, threshold: Tensor, lengths:
     counts = torch.bincount(g, minlength=G)
     M = max(int(counts.max()) if counts.numel() else 0, 1)
     start = torch.cumsum(counts, 0) - counts
-    pos = torch.arange(g.numel(), device=g.device) - start[g]
-    rows = torch.full((G, M), -math.inf, dtype=score.dtype, device=score.device)
+    pos = torch.arange(g.numel(), device=device) - start[g]
+    rows = torch.full((G, M), -math.inf, dtype=dtype, device=device)
     rows[g, pos] = s
-    lin = torch.zeros((G, M), dtype=torch.long, device=score.device)
+    lin = torch.zeros((G, M), dtype=torch.long, device=device)
     lin[g, pos] = (oi * H + yi) * W + xi
     c = extract_candidates(rows[:, None, :], torch.zeros_like(rows)[:, None, :], 1.0, 1.0, max_candidates=max_candidates,
                            sample=True, generator=generator, radius=0, trim=False)
@@ -312,17 +416,17 @@ def sparse_candidates(score: Tensor, angles: Tensor, threshold: Tensor, lengths:
     o = li // (H * W)
     y = (li // W) % H
     x = li % W
-    ang = angles.to(score)[o]
+    ang = angles.to(device=device, dtype=dtype)[o]
     valid = c.valid.reshape(t, P, K)
     out = {}
+    z = torch.zeros((), dtype=dtype, device=device)
     for n, tname in enumerate(PART_TYPES):
         sl = slice(n, None, P)
         v = valid[:, n]
-        z = torch.zeros((), dtype=score.dtype, device=score.device)
-        centre = torch.stack([x[sl], y[sl]], -1).to(score.dtype)
+        centre = torch.stack([x[sl], y[sl]], -1).to(dtype)
         centre = torch.where(v[..., None], centre, z)
-        rects = Rects(centre, torch.where(v, ang[sl], z), torch.where(v, lengths[n].to(score), z),
-                      torch.where(v, widths[n].to(score), z))
+        rects = Rects(centre, torch.where(v, ang[sl], z), torch.where(v, lengths[n].to(dtype), z),
+                      torch.where(v, widths[n].to(dtype), z))
         kk = max(int(v.sum(1).max()) if v.numel() else 0, 1)
         cand = Candidates(rects[:, :kk], c.logscore[sl][:, :kk], v[:, :kk])
         out[tname] = expand_directions(cand)

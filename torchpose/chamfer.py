@@ -238,6 +238,8 @@ class ChamferMatcher:
             ``None`` = untruncated (off-image points then count ``hypot(H, W)``).
         thickness: outline band width (pixels), see :func:`torchpose.templates.rect_outline`.
         short_sides: also match the short sides, against the edges of the perpendicular orientation.
+        active: optional ``(N, O)`` bool, the (template, orientation) pairs to compute; the others cost ``+inf``
+            and their correlations are never run (e.g. model building's torso, which must be near vertical).
         supersample: rotation supersampling of the templates.
         method: correlation method (``"auto"`` | ``"fft"`` | ``"direct"``).
         backend: distance transform backend (``"auto"`` | ``"cv2"`` | ``"torch"``).
@@ -272,6 +274,7 @@ class ChamferMatcher:
         backend: str = "auto",
         device=None,
         dtype=torch.float32,
+        active: Tensor | None = None,
     ):
         L = [float(v) for v in torch.as_tensor(lengths, dtype=torch.float64).reshape(-1).tolist()]
         Wd = [float(v) for v in torch.as_tensor(widths, dtype=torch.float64).reshape(-1).tolist()]
@@ -307,7 +310,49 @@ class ChamferMatcher:
             short = self.short_templates.transpose(0, 1).reshape(O * N, k, k)
             kern = torch.stack([kern, short], dim=1)  # (O N, 2, k, k): channel pair (2 o, 2 o + 1)
             channels = 2 * O
-        self.bank = FilterBank(kern, (H, W), channels=channels, method=method)
+        self.active = None
+        if active is not None:
+            active = torch.as_tensor(active, dtype=torch.bool, device=self.templates.device)
+            if active.shape != (N, O):
+                raise ValueError(f"chamfer: active must be (parts, orientations) = {(N, O)}, got {tuple(active.shape)}")
+            if not bool(active.all()):
+                self.active = active
+        self._kern, self._channels, self._method = kern, channels, method
+        self.banks = None
+        if self.active is None:
+            self.bank = FilterBank(kern, (H, W), channels=channels, method=method)
+        else:
+            self._make_banks()
+
+    def _make_banks(self) -> None:
+        """One bank per orientation with only its active templates (searches limited to where a part can be)."""
+        N, O = self.mass.shape
+        kern = self._kern.reshape(O, N, *self._kern.shape[1:])
+        self.banks = []
+        for o in range(O):
+            idx = torch.arange(N, device=kern.device) if self.active is None else self.active[:, o].nonzero().squeeze(1)
+            bank = FilterBank(kern[o, idx], self.image_size, channels=self._channels // O, method=self._method) \
+                if idx.numel() else None
+            self.banks.append((idx, bank))
+
+    def orientation_costs(self, edges: Edges):
+        """Chamfer costs one orientation at a time, never the whole ``(T, N, O, H, W)`` array (model building's
+        candidate search runs on each as it comes): yields ``(o, idx, cost)`` with ``idx`` ``(n_o,)`` the
+        templates active at orientation ``o`` and ``cost`` ``(T, n_o, H, W)`` (contiguous), equal to
+        ``self(edges, reduce=False).cost[:, idx, o]``; orientations without an active template are skipped."""
+        _check_edges(edges)
+        if tuple(edges.bins.shape[-2:]) != self.image_size:
+            raise ValueError(f"chamfer: matcher built for {self.image_size} images, got edges of {tuple(edges.bins.shape[-2:])}")
+        if self.banks is None:
+            self._make_banks()
+        d = self.distance_maps(edges) - self.fill
+        N, O = self.mass.shape
+        mass = self.mass.to(d).transpose(0, 1)  # (O, N)
+        C = d.shape[1] // O  # distance maps per orientation (2 with short sides)
+        for o, (idx, bank) in enumerate(self.banks):
+            if bank is not None:
+                r = bank(d[:, o * C:(o + 1) * C])  # (T, n_o, H, W)
+                yield o, idx, r.div_(mass[o, idx][None, :, None, None]).add_(self.fill)
 
     @property
     def num_parts(self) -> int:
@@ -341,8 +386,17 @@ class ChamferMatcher:
         costs, index = [], []
         step = T if not reduce else max(1, int(frame_chunk))
         for t0 in range(0, T, max(1, step)):
-            r = self.bank(dist[t0:t0 + step]).view(-1, O, N, H, W)
-            c = r.div_(mass).add_(self.fill)  # (t, O, N, H, W)
+            if self.active is None:
+                r = self.bank(dist[t0:t0 + step]).view(-1, O, N, H, W)
+                c = r.div_(mass).add_(self.fill)  # (t, O, N, H, W)
+            else:  # inactive (part, orientation) pairs cost +inf: never a candidate, never the best orientation
+                d = dist[t0:t0 + step]
+                c = d.new_full((d.shape[0], O, N, H, W), math.inf)
+                C = d.shape[1] // O  # distance maps per orientation (2 with short sides)
+                for o, (idx, bank) in enumerate(self.banks):
+                    if bank is not None:
+                        r = bank(d[:, o * C:(o + 1) * C])  # (t, n_o, H, W)
+                        c[:, o, idx] = r.div_(mass[:, o, idx]).add_(self.fill)
             if reduce:
                 best, idx = c.min(dim=1)
                 costs.append(best)

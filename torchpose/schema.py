@@ -208,6 +208,7 @@ class ChamferSchema:
     thresholds: ChamferThresholdsSchema = field(default_factory=ChamferThresholdsSchema)
     max_candidates: int = 200
     per_orientation: bool = True
+    prune_orientations: bool = True
     frame_chunk: int = 4
 
 

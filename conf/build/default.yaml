@@ -30,6 +30,10 @@ chamfer:
   # rather than only the best orientation per pixel (the thesis's step 3).
   per_orientation: true
   frame_chunk: 4      # frames per correlation call when keeping every orientation (memory bound)
+  # Skip the (part, orientation) pairs that the strict constraints rule out for every pose (torso within
+  # constraints.torso_tol of vertical, head within torso_tol + head_tol, legs within upper/lower_leg_max of
+  # straight down): 54 of 72 correlations per height, same poses possible.
+  prune_orientations: true
 # Annealing constant k of eq. 4.2.1 (pixels of chamfer distance): P(I|x) ~ exp(-cost / k).
 k: 1.0
 num_samples: 2000

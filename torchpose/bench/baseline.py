@@ -101,13 +101,15 @@ def orientation_distance_maps(bins: np.ndarray, angles, num_bins: int = 24, tole
 
 
 def chamfer_costs(bins: np.ndarray, templates: np.ndarray, angles, num_bins: int = 24, tolerance_bins: int = 1,
-                  max_distance: float | None = 16.0, short_templates: np.ndarray | None = None) -> np.ndarray:
+                  max_distance: float | None = 16.0, short_templates: np.ndarray | None = None,
+                  active: np.ndarray | None = None) -> np.ndarray:
     """Chamfer costs ``(T, N, O, H, W)`` of ``N`` rotated outline templates ``(N, O, k, k)`` (odd ``k``).
 
     ``cost[t, n, o] = filter2D(d[t, o] - fill, templates[n, o]) / mass[n, o] + fill`` with ``d`` the distance
     maps of :func:`orientation_distance_maps`, ``fill = max_distance`` (``hypot(H, W)`` when ``None``) and
     ``mass = templates.sum((-1, -2))``. With ``short_templates`` the short sides are matched against the
-    distance maps of the perpendicular orientation (``angle + pi/2``) and their mass is added.
+    distance maps of the perpendicular orientation (``angle + pi/2``) and their mass is added. ``active``
+    ``(N, O)`` bool: only those pairs are filtered, the others are ``+inf`` (as ``ChamferMatcher(active=...)``).
     """
     bins = np.asarray(bins)
     T, H, W = bins.shape
@@ -127,6 +129,9 @@ def chamfer_costs(bins: np.ndarray, templates: np.ndarray, angles, num_bins: int
     for t in range(T):
         for n in range(N):
             for o in range(O):
+                if active is not None and not active[n, o]:
+                    out[t, n, o] = np.inf
+                    continue
                 r = cv2.filter2D(dist[t, o], -1, templates[n, o], borderType=cv2.BORDER_CONSTANT)
                 if dist_short is not None:
                     r = r + cv2.filter2D(dist_short[t, o], -1, short_templates[n, o], borderType=cv2.BORDER_CONSTANT)
@@ -138,8 +143,9 @@ def chamfer_costs_like(matcher, edges) -> np.ndarray:
     """:func:`chamfer_costs` with the templates and settings of a ``torchpose.chamfer.ChamferMatcher`` on
     ``torchpose.edges.Edges``: equals ``matcher(edges, reduce=False).cost``."""
     short = None if matcher.short_templates is None else _np(matcher.short_templates)
+    active = None if matcher.active is None else _np(matcher.active)
     return chamfer_costs(_np(edges.bins), _np(matcher.templates), _np(matcher.angles), int(edges.num_bins),
-                         matcher.tolerance_bins, matcher.max_distance, short)
+                         matcher.tolerance_bins, matcher.max_distance, short, active=active)
 
 
 # -- 2. part potentials --------------------------------------------------------------------------------------

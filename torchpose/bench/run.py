@@ -145,16 +145,48 @@ class HotStages:
             self.calls["chamfer"] += 1
             if self.baseline:
                 short = None if matcher.short_templates is None else _np(matcher.short_templates)
+                active = None if matcher.active is None else _np(matcher.active)
                 args = (_np(edges.bins), _np(matcher.templates), _np(matcher.angles), int(edges.num_bins),
                         matcher.tolerance_bins, matcher.max_distance, short)
                 t0 = time.perf_counter()
-                cost = bl.chamfer_costs(*args)
+                cost = bl.chamfer_costs(*args, active=active)
                 if reduce:
                     cost = cost.min(axis=2)
                 self.base["chamfer"] += time.perf_counter() - t0
                 if self.check and cost.shape[0]:
                     self._err("chamfer", cost[0], _np(res.cost[0]))
             return res
+
+        return wrapped
+
+    def _orientation_costs(self, orig):
+        """Model building's streaming chamfer (one orientation at a time): the generator's own steps are timed
+        (not its consumer's), the baseline computes the same active (template, orientation) pairs."""
+        from . import baseline as bl
+
+        def wrapped(matcher, edges):
+            gen = orig(matcher, edges)
+            self.calls["chamfer"] += 1
+            base = None
+            if self.baseline:
+                short = None if matcher.short_templates is None else _np(matcher.short_templates)
+                active = None if matcher.active is None else _np(matcher.active)
+                t0 = time.perf_counter()
+                base = bl.chamfer_costs(_np(edges.bins), _np(matcher.templates), _np(matcher.angles),
+                                        int(edges.num_bins), matcher.tolerance_bins, matcher.max_distance, short,
+                                        active=active)
+                self.base["chamfer"] += time.perf_counter() - t0
+            while True:
+                t0 = self.clock()
+                try:
+                    o, idx, cost = next(gen)
+                except StopIteration:
+                    self.torch["chamfer"] += self.clock() - t0
+                    return
+                self.torch["chamfer"] += self.clock() - t0
+                if base is not None and self.check and cost.shape[0]:
+                    self._err("chamfer", base[0][_np(idx), o], _np(cost[0]))
+                yield o, idx, cost
 
         return wrapped
 
@@ -223,6 +255,9 @@ class HotStages:
         orig = ChamferMatcher.__call__
         ChamferMatcher.__call__ = self._chamfer(orig)
         self._undo.append(lambda: setattr(ChamferMatcher, "__call__", orig))
+        orig_oc = ChamferMatcher.orientation_costs
+        ChamferMatcher.orientation_costs = self._orientation_costs(orig_oc)
+        self._undo.append(lambda: setattr(ChamferMatcher, "orientation_costs", orig_oc))
         self._patch_function("torchpose.filters", "part_potentials", self._potentials)
         self._patch_function("torchpose.inference", "upward_messages", self._messages)
         return self
