@@ -1,5 +1,7 @@
 """torchpose.conv: 'same' correlation by FFT and directly, against a loop of cv2.filter2D."""
 
+import math
+
 import cv2
 import numpy as np
 import pytest
@@ -150,3 +152,18 @@ def test_bad_inputs():
         bank(torch.rand(1, 3, 11, 10))  # other image size
     with pytest.raises(ValueError):
         bank(torch.rand(1, 1, 10, 10))  # other channel count
+
+
+@pytest.mark.parametrize("method", ["fft", "direct"])
+def test_used_filters_match_the_full_bank(method):
+    """``used`` computes only the leading filters of each channel group (the rest is ``fill``)."""
+    g = torch.Generator().manual_seed(4)
+    images = torch.rand(2, 3, 20, 23, generator=g)
+    kernels = torch.rand(3 * 4, 7, 7, generator=g)
+    full = FilterBank(kernels, (20, 23), channels=3, method=method)(images)
+    part = FilterBank(kernels, (20, 23), channels=3, method=method, used=[4, 1, 0], fill=-math.inf)(images)
+    assert torch.allclose(part[:, :5], full[:, :5], atol=1e-5)
+    assert torch.isneginf(part[:, 5:8]).all() and torch.isneginf(part[:, 8:]).all()
+    with pytest.raises(ValueError, match="used"):
+        FilterBank(kernels, (20, 23), channels=3, used=[5, 1, 0])
+    assert FilterBank(kernels, (20, 23), channels=3, used=[4, 4, 4]).used is None

@@ -27,6 +27,8 @@ path calls ``conv2d`` once per group (grouped ``conv2d`` with large kernels is p
 from __future__ import annotations
 
 
+from collections.abc import Sequence
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -99,6 +101,9 @@ class FilterBank:
         method: ``"auto"`` (FFT when ``kh * kw >= AUTO_FFT_MIN_TAPS``), ``"fft"`` or ``"direct"``.
         max_elements: FFT chunking budget: at most about this many complex entries per temporary
             (``T_chunk * F_chunk * P * (Q/2 + 1)``).
+        used: optional ``(G,)``: only the first ``used[g]`` filters of each channel group are computed; the
+            others are set to ``fill`` (e.g. the head's potentials, defined at one orientation of 12).
+        fill: the value of the filters ``used`` leaves out.
 
     Example:
         >>> bank = FilterBank(torch.ones(4, 5, 5), (32, 40), channels=2)
@@ -113,6 +118,8 @@ class FilterBank:
         channels: int | None = None,
         method: str = "auto",
         max_elements: int = 1 << 19,
+        used: Sequence[int] | None = None,
+        fill: float = 0.0,
     ):
         if method not in _METHODS:
             raise ValueError(f"correlate: method must be one of {_METHODS}, got {method!r}")
@@ -133,6 +140,14 @@ class FilterBank:
             method = "fft" if kh * kw >= AUTO_FFT_MIN_TAPS else "direct"
         self.method = method
         self.max_elements = int(max_elements)
+        self.used = None
+        self.fill = float(fill)
+        if used is not None:
+            u = [int(v) for v in used]
+            if len(u) != self.groups or any(not 0 <= v <= self.per_group for v in u):
+                raise ValueError(f"correlate: used must give 0..{self.per_group} filters for each of the {self.groups} "
+                                 f"groups, got {list(used)}")
+            self.used = None if all(v == self.per_group for v in u) else u
         self.spectra: Tensor | None = None
         if method == "fft":
             P, Q = fft_size(self.image_size, self.kernel_size)
@@ -171,7 +186,11 @@ class FilterBank:
         x = F.pad(images, (cw, kw - 1 - cw, ch, kh - 1 - ch))
         Cg, Fg = kernels.shape[1], self.per_group
         for g in range(self.groups):  # one plain conv2d per channel group (never groups=G with large kernels)
-            out[:, g * Fg:(g + 1) * Fg] = F.conv2d(x[:, g * Cg:(g + 1) * Cg], kernels[g * Fg:(g + 1) * Fg])
+            n = Fg if self.used is None else self.used[g]
+            if n:
+                out[:, g * Fg:g * Fg + n] = F.conv2d(x[:, g * Cg:(g + 1) * Cg], kernels[g * Fg:g * Fg + n])
+            if n < Fg:
+                out[:, g * Fg + n:(g + 1) * Fg] = self.fill
         return out
 
     def _fft(self, images: Tensor, out: Tensor) -> Tensor:
@@ -187,6 +206,7 @@ class FilterBank:
         per_map = P * Q2
         budget = self.max_elements
         t_chunk = max(1, min(T, budget // (per_map * max(1, C))))
+        used = self.used
         for t0 in range(0, T, t_chunk):
             t1 = min(T, t0 + t_chunk)
             nt = t1 - t0
@@ -196,13 +216,18 @@ class FilterBank:
                 g_chunk, f_chunk = max(1, min(G, budget // (Fg * nt * per_map))), Fg
             else:
                 g_chunk, f_chunk = 1, max(1, budget // (nt * per_map))
+            if used is not None:  # groups with fewer computed filters: one group at a time
+                g_chunk = 1
             ybuf = X.new_empty(nt * g_chunk * f_chunk * per_map)
             rbuf = images.new_empty(nt * g_chunk * f_chunk * P * Q)
             dst = out[t0:t1].view(nt, G, Fg, H, W)
             for g0 in range(0, G, g_chunk):
                 g1 = min(G, g0 + g_chunk)
-                for f0 in range(0, Fg, f_chunk):
-                    f1 = min(Fg, f0 + f_chunk)
+                n_used = Fg if used is None else used[g0]
+                if n_used < Fg:
+                    dst[:, g0, n_used:] = self.fill
+                for f0 in range(0, n_used, f_chunk):
+                    f1 = min(n_used, f0 + f_chunk)
                     shape = (nt, g1 - g0, f1 - f0)
                     n = nt * (g1 - g0) * (f1 - f0)
                     y = ybuf[: n * per_map].view(*shape, P, Q2)

@@ -366,7 +366,8 @@ class PartFilters:
         binarize: ``None`` (use the probabilities, default) or a threshold: ``I = (p > binarize)``
             (the thesis's binary indicator, eq. 5.1.1: 0.5).
         method: :class:`~torchpose.conv.FilterBank` method (``"auto"`` picks the FFT for these kernel sizes).
-        max_elements: FFT chunking budget of :class:`~torchpose.conv.FilterBank` (``2^20`` measured best here).
+        max_elements: FFT chunking budget of :class:`~torchpose.conv.FilterBank` (``2^19``: on this 2-core CPU,
+            faster than ``2^18`` and ``2^20`` for 72 kernels at 240x320, 267x474 and 480x640).
         device, dtype: where the filters and spectra live.
 
     Attributes:
@@ -391,7 +392,7 @@ class PartFilters:
         binarize: float | None = None,
         supersample: int = 4,
         method: str = "auto",
-        max_elements: int = 1 << 20,
+        max_elements: int = 1 << 19,
         device=None,
         dtype=torch.float32,
     ):
@@ -405,8 +406,10 @@ class PartFilters:
         self.num_orient = int(self.angles.shape[0])
         comb = self.bank.combined
         self.constant = self.bank.constant  # (6, O)
+        # the head is defined at orientation 0 only: its other 11 correlations are never run (-inf there)
+        used = [1 if i == _HEAD else self.num_orient for i in range(len(PART_TYPES))]
         self.conv = FilterBank(comb.reshape(-1, *comb.shape[-2:]), (H, W), channels=len(PART_TYPES), method=method,
-                               max_elements=max_elements)
+                               max_elements=max_elements, used=used, fill=-math.inf)
 
     def __call__(self, prob_maps: Tensor) -> Tensor:
         """Log-potentials ``(T, 6, O, H, W)`` of ``prob_maps`` ``(T, 6, H, W)``; see :func:`part_potentials`."""
