@@ -97,7 +97,7 @@ def load_clip(name: str, tmp: Path, frames: int = 32, runs: int = 4, cfg=None) -
     import torch
 
     from torchpose.errors import TorchposeError
-    from torchpose.foreground import foreground_probability
+    from torchpose.foreground import foreground_weight
     from torchpose.build import to_float
     from torchpose.io.video import VideoSource
 
@@ -127,8 +127,7 @@ def load_clip(name: str, tmp: Path, frames: int = 32, runs: int = 4, cfg=None) -
         pos += len(r)
     bg = clip.build.background
     if bg is not None and not bg.camera_moving:
-        clip.foreground = torch.cat([foreground_probability(to_float(clip.frames[a:b], "cpu"), bg)
-                                     for a, b in clip.runs])
+        clip.foreground = torch.cat([foreground_weight(to_float(clip.frames[a:b], "cpu"), bg) for a, b in clip.runs])
     return clip
 
 

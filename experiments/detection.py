@@ -106,7 +106,6 @@ def _still(res, ref, out: Path) -> None:
     import numpy as np
 
     from torchpose.io.video import draw_label, draw_pose
-    from torchpose.metrics import evaluate
 
     best, best_n = None, -1
     for j in range(0, len(ref.index), max(1, len(ref.index) // 40)):

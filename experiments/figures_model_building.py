@@ -23,7 +23,7 @@ def make_figures(clip: Path, cfg, out: Path) -> Path:
     from torchpose.body import PART_TYPES
     from torchpose.build import StylisedDetector, build_model, to_float
     from torchpose.edges import oriented_edges
-    from torchpose.foreground import foreground_probability
+    from torchpose.foreground import foreground_weight
     from torchpose.io.video import PART_COLOURS, VideoSource, draw_label, draw_pose
     from torchpose.tracker import processing_scale
     from torchpose.types import Track
@@ -33,9 +33,7 @@ def make_figures(clip: Path, cfg, out: Path) -> Path:
     res = build_model(src, cfg, scale)
     chunk = src.read([res.best_frame], scale)
     fr = to_float(chunk.frames, "cpu")
-    weight = None
-    if res.background is not None and not res.background.camera_moving:
-        weight = foreground_probability(fr, res.background)
+    weight = foreground_weight(fr, res.background)
     e = cfg.build.edges
     edges = oriented_edges(fr, sigma=float(e.sigma), elongation=float(e.elongation), threshold=float(e.threshold), weight=weight)
     det = StylisedDetector([res.body], fr.shape[-2:], cfg.build)(fr, weight, torch.Generator().manual_seed(0), keep_cost=True)[0]

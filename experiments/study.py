@@ -222,7 +222,7 @@ def appearance_rows(cfg, path, ref, name: str) -> list[dict]:
     from torchpose.build import to_float
     from torchpose.detect import Detector
     from torchpose.filters import candidates_from_potentials
-    from torchpose.foreground import foreground_probability
+    from torchpose.foreground import foreground_weight
     from torchpose.io.video import VideoSource
     from torchpose.tracker import Tracker, processing_scale, resolve_device
 
@@ -255,9 +255,7 @@ def appearance_rows(cfg, path, ref, name: str) -> list[dict]:
     truth = ref.to_track().scale(scale)
     chunk = source.read([int(ref.index[i]) for i in test], scale)
     frames = to_float(chunk.frames, device)
-    fg = None
-    if background is not None and not background.camera_moving:
-        fg = foreground_probability(frames, background)
+    fg = foreground_weight(frames, background)
     fractions = [float(f) for f in s.fractions]
     acc = {t: {"total": 0, **{f: 0 for f in fractions}} for t in PART_TYPES}
     thresholds = {}
@@ -318,7 +316,7 @@ def chamfer_rows(cfg, path, ref, name: str) -> list[dict]:
     from torchpose.body import PART_TYPES, Body
     from torchpose.build import StylisedDetector, to_float
     from torchpose.edges import oriented_edges
-    from torchpose.foreground import foreground_probability
+    from torchpose.foreground import foreground_weight
     from torchpose.io.video import VideoSource
     from torchpose.tracker import processing_scale, resolve_device
 
@@ -336,9 +334,7 @@ def chamfer_rows(cfg, path, ref, name: str) -> list[dict]:
     truth = ref.to_track().scale(scale)
     chunk = source.read([int(ref.index[i]) for i in rows_ref], scale)
     frames = to_float(chunk.frames, device)
-    weight = None
-    if background is not None and not background.camera_moving:
-        weight = foreground_probability(frames, background)
+    weight = foreground_weight(frames, background)
     e = b.edges
     edges = oriented_edges(frames, sigma=float(e.sigma), elongation=float(e.elongation), threshold=float(e.threshold),
                            num_bins=int(e.num_bins), weight=weight)

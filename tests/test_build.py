@@ -137,6 +137,11 @@ def test_stylised_orientations_follow_the_hard_constraints():
     assert stylised_orientations(StylisedParams(head_oriented=False), a)[1].all()
 
 
+def _orientation_index(angle, num_orient: int = 12) -> int:
+    """The template orientation (0 .. num_orient - 1, a half turn) of a directed candidate angle."""
+    return round(float(angle) % math.pi / (math.pi / num_orient)) % num_orient
+
+
 def test_pruned_orientations_keep_every_possible_candidate(walk_clip):
     """With no candidate cap binding, skipping the ruled-out orientations keeps exactly the candidates at the
     other orientations (so every pose the strict tree allows is still there)."""
@@ -151,15 +156,13 @@ def test_pruned_orientations_keep_every_possible_candidate(walk_clip):
         det = StylisedDetector([Body.from_config(cfg.body)], fr.shape[-2:], cfg.build)
         assert (det.matcher.active is not None) == prune
         out = det(fr, None, torch.Generator().manual_seed(0))[0]
-        sets.append({t: {(f, *out.candidates[t].rects.center[f, j].tolist(), round(float(out.candidates[t].rects.angle[f, j]) % math.pi, 3) % round(math.pi, 3))
-                         for f in range(3) for j in range(out.candidates[t].shape[1]) if out.candidates[t].valid[f, j]}
-                     for t in out.candidates})
+        sets.append({t: {(f, *c.rects.center[f, j].tolist(), _orientation_index(c.rects.angle[f, j]))
+                         for f in range(3) for j in range(c.shape[1]) if c.valid[f, j]}
+                     for t, c in out.candidates.items()})
     pruned, full = sets
     act = stylised_orientations(det.params, orientations(12, half_turn=True))
-    angles = orientations(12, half_turn=True)
     for n, t in enumerate(full):
-        ok = {round(float(a), 3) % round(math.pi, 3) for a, m in zip(angles, act[n]) if m}
-        kept = {c for c in full[t] if c[-1] in ok}
+        kept = {c for c in full[t] if act[n, c[-1]]}
         assert pruned[t] == kept, t
         assert len(full[t]) > 0
     assert len(pruned["torso"]) < len(full["torso"])  # something was pruned

@@ -162,3 +162,21 @@ def test_frame_shifts_and_aligned_background():
     assert p[32:43, 48:58].mean() > 0.9 and p[60:, 20:90].mean() < 0.3
     # a pan larger than max_shift still counts as moving
     assert background_model(frames, align=True, max_shift=0.05).camera_moving
+
+
+def test_foreground_weight_only_for_a_still_camera():
+    """The stages' weight: the probability for a still camera's background, None without one or when it moves."""
+    import dataclasses
+
+    from torchpose.foreground import foreground_weight
+
+    g = torch.Generator().manual_seed(0)
+    frames = torch.rand(6, 3, 12, 16, generator=g) * 0.02 + 0.5
+    bg = background_model(frames)
+    assert not bg.camera_moving
+    probe = frames[:2].clone()
+    probe[:, :, 4:8, 4:8] = 0.9
+    w = foreground_weight(probe, bg)
+    assert torch.equal(w, foreground_probability(probe, bg)) and float(w[:, 5, 5].min()) > 0.9
+    assert foreground_weight(probe, None) is None
+    assert foreground_weight(probe, dataclasses.replace(bg, camera_moving=True)) is None

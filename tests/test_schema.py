@@ -3,7 +3,6 @@ validators, and every invalid value class of issue 8 ends in exit status 2 and o
 line (negative / zero part sizes, thresholds out of range, an unknown motion model or variant, a wrong type)."""
 
 import dataclasses
-import math
 import os
 import subprocess
 import sys

@@ -31,7 +31,7 @@ from .chamfer import ChamferMatcher
 from .templates import orientations
 from .edges import oriented_edges
 from .errors import ConfigError, NotFoundError
-from .foreground import Background, background_model, foreground_probability
+from .foreground import Background, background_model, foreground_weight
 from .inference import best_sample, sample_posterior
 from .potentials import StylisedParams, stylised_pairwise, stylised_sibling
 from .types import Candidates, Pose, Rects, Track
@@ -215,18 +215,14 @@ class StylisedDetector:
                 if best is None:
                     best = cost.new_full((cost.shape[0], B * n) + cost.shape[-2:], math.inf)
                 best[:, idx] = torch.minimum(best[:, idx], cost)
-        t = edges.bins.shape[0]
-        H, W = self.matcher.image_size
-        O = int(self.matcher.angles.shape[0])
         if found:
-            ti, pi, oi, yi, xi, s = (torch.cat(v) for v in zip(*found))
+            peaks = tuple(torch.cat(v) for v in zip(*found))
         else:
-            ti = pi = oi = yi = xi = torch.zeros(0, dtype=torch.long, device=thr.device)
-            s = torch.zeros(0, device=thr.device)
-        out = [_sample_peaks(ti[m], pi[m] - bi * n, oi[m], yi[m], xi[m], s[m], (t, n, O, H, W),
-                             self.matcher.angles, self.lengths[bi * n:(bi + 1) * n], self.widths[bi * n:(bi + 1) * n],
-                             int(cfg.chamfer.max_candidates), generator, s.dtype)
-               for bi in range(B) for m in [(pi // n) == bi]]
+            z = torch.zeros(0, dtype=torch.long, device=thr.device)
+            peaks = (z, z, z, z, z, torch.zeros(0, device=thr.device))
+        shape = (edges.bins.shape[0], int(self.matcher.angles.shape[0]), *self.matcher.image_size)
+        out = _sample_blocks(peaks, B, shape, self.matcher.angles, self.lengths, self.widths,
+                             int(cfg.chamfer.max_candidates), generator, peaks[-1].dtype)
         return out, best
 
     def _candidates(self, cost, angle, lengths, widths, generator) -> dict[str, Candidates]:
@@ -349,14 +345,26 @@ def sparse_candidates(score: Tensor, angles: Tensor, threshold: Tensor, lengths:
     n = len(PART_TYPES)
     if int(blocks) < 1 or P != int(blocks) * n:
         raise ValueError(f"sparse_candidates: score must have blocks x {n} = {int(blocks) * n} parts, got {P}")
-    ti, pi, oi, yi, xi, s = find_peaks(score, threshold, scale)
+    out = _sample_blocks(find_peaks(score, threshold, scale), int(blocks), (t, O, H, W), angles, lengths, widths,
+                         max_candidates, generator, score.dtype)
+    return out if blocks > 1 else out[0]
+
+
+def _sample_blocks(peaks, blocks: int, shape, angles, lengths, widths, max_candidates, generator,
+                   dtype) -> list[dict[str, Candidates]]:
+    """:func:`find_peaks`'s ``(frame, part, orientation, y, x, score)`` over ``blocks x 6`` parts -> one dict of
+    sampled candidates per block, each sampled as a call on that block alone would be (same random stream).
+    ``shape`` = ``(t, O, H, W)``; ``lengths``, ``widths`` ``(blocks x 6,)``."""
+    ti, pi, oi, yi, xi, s = peaks
+    t, O, H, W = shape
+    n = len(PART_TYPES)
     out = []
-    for bi in range(int(blocks)):
+    for bi in range(blocks):
         m = (pi // n) == bi if blocks > 1 else slice(None)
         out.append(_sample_peaks(ti[m], pi[m] - bi * n, oi[m], yi[m], xi[m], s[m], (t, n, O, H, W), angles,
                                  lengths[bi * n:(bi + 1) * n], widths[bi * n:(bi + 1) * n], max_candidates, generator,
-                                 score.dtype))
-    return out if blocks > 1 else out[0]
+                                 dtype))
+    return out
 
 
 def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Tensor, ...]:
@@ -515,10 +523,7 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
     parts: list[list[StylisedDetection]] = []
     for t0 in range(0, T, cs):
         fr = to_float(frames_u8[t0:t0 + cs], device)
-        wgt = None
-        if background is not None and not background.camera_moving:
-            wgt = foreground_probability(fr, background)
-        parts.append(detector(fr, wgt, gen))
+        parts.append(detector(fr, foreground_weight(fr, background), gen))
     detections, rows = {}, []
     for hi, h in enumerate(heights):
         det = _cat([p[hi] for p in parts])

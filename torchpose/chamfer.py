@@ -343,15 +343,18 @@ class ChamferMatcher:
         _check_edges(edges)
         if tuple(edges.bins.shape[-2:]) != self.image_size:
             raise ValueError(f"chamfer: matcher built for {self.image_size} images, got edges of {tuple(edges.bins.shape[-2:])}")
+        yield from self._stream(self.distance_maps(edges) - self.fill)
+
+    def _stream(self, dist: Tensor):
+        """``(o, idx, cost (T, n_o, H, W))`` per orientation from shifted distance maps ``dist`` (``d - fill``)."""
         if self.banks is None:
             self._make_banks()
-        d = self.distance_maps(edges) - self.fill
-        N, O = self.mass.shape
-        mass = self.mass.to(d).transpose(0, 1)  # (O, N)
-        C = d.shape[1] // O  # distance maps per orientation (2 with short sides)
+        O = self.mass.shape[1]
+        mass = self.mass.to(dist).transpose(0, 1)  # (O, N)
+        C = dist.shape[1] // O  # distance maps per orientation (2 with short sides)
         for o, (idx, bank) in enumerate(self.banks):
             if bank is not None:
-                r = bank(d[:, o * C:(o + 1) * C])  # (T, n_o, H, W)
+                r = bank(dist[:, o * C:(o + 1) * C])  # (T, n_o, H, W)
                 yield o, idx, r.div_(mass[o, idx][None, :, None, None]).add_(self.fill)
 
     @property
@@ -392,11 +395,8 @@ class ChamferMatcher:
             else:  # inactive (part, orientation) pairs cost +inf: never a candidate, never the best orientation
                 d = dist[t0:t0 + step]
                 c = d.new_full((d.shape[0], O, N, H, W), math.inf)
-                C = d.shape[1] // O  # distance maps per orientation (2 with short sides)
-                for o, (idx, bank) in enumerate(self.banks):
-                    if bank is not None:
-                        r = bank(d[:, o * C:(o + 1) * C])  # (t, n_o, H, W)
-                        c[:, o, idx] = r.div_(mass[:, o, idx]).add_(self.fill)
+                for o, idx, cost in self._stream(d):
+                    c[:, o, idx] = cost
             if reduce:
                 best, idx = c.min(dim=1)
                 costs.append(best)

@@ -249,7 +249,7 @@ class Detector:
         if self.units == "relative":
             c = pf.constant.to(pot).clamp_min(1e-12)  # (6, O) = interior weight (k = 1)
             d = c[None, :, :, None, None] * self.k
-            # in place unless autograd needs the input (a fresh array either way: 4x faster than a new one)
+            # pot is a fresh array: divide it in place (4x faster than allocating another), unless autograd needs it
             pot = pot / d if pot.requires_grad else pot.div_(d)
         return pot
 
@@ -356,6 +356,8 @@ class Detector:
         out = _cat_detections(dets)
         out.state = state
         return out
+
+
 def _predicted(state: TemporalState) -> TemporalState:
     """The previous frame's modes and samples moved by its torso velocity (constant-velocity prediction of
     the whole body; ``motion.predict=torso_velocity``); unchanged when the velocity is unknown (the frame

@@ -38,7 +38,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-__all__ = ["Background", "background_model", "foreground_probability", "frame_shifts", "shift_images"]
+__all__ = ["Background", "background_model", "foreground_probability", "foreground_weight", "frame_shifts",
+           "shift_images"]
 
 _MAD_TO_SIGMA = 1.4826  # MAD of a Gaussian times this is its standard deviation
 
@@ -223,3 +224,12 @@ def foreground_probability(
         return torch.where(valid, -torch.expm1(-d2 / (2.0 * sigma_scale**2)), torch.ones_like(d2))
     d2 = (((frames - med) / sig) ** 2).sum(1)
     return -torch.expm1(-d2 / (2.0 * sigma_scale**2))
+
+
+def foreground_weight(frames: Tensor, bg: Background | None) -> Tensor | None:
+    """The weight the stages multiply edges and part maps by: :func:`foreground_probability` ``(T, H, W)`` where
+    the clip has a background model of a still camera, ``None`` (no weighting) without one or when the camera
+    moves."""
+    if bg is None or bg.camera_moving:
+        return None
+    return foreground_probability(frames, bg)

@@ -21,7 +21,7 @@ from tqdm.auto import tqdm
 from .build import BuildResult, build_model, to_float
 from .detect import Detection, Detector
 from .errors import ConfigError
-from .foreground import foreground_probability
+from .foreground import foreground_weight
 from .io.poses import PosesFile, write_poses
 from .io.video import VideoSource, write_overlay
 from .types import Track
@@ -136,7 +136,7 @@ class Tracker:
                 frames = to_float(chunk.frames, self.device)
                 if detector is None:
                     detector = self.detector(build, tuple(frames.shape[-2:]))
-                fg = foreground_probability(frames, bg) if bg is not None and not bg.camera_moving else None
+                fg = foreground_weight(frames, bg)
                 det = detector(frames, fg, gen, keep_potentials=keep_potentials, state=state)
                 state = det.state
                 t = det.track
