@@ -5,13 +5,17 @@ motion and distractors and on every clip of ../shared/data/clips.
     python experiments/temporal.py -- preset=hand_set       # everything, as in README (model building once per clip)
     python experiments/temporal.py --clips synthetic:fast:torso_arms:0 --jobs 2
     python experiments/temporal.py -- detect.k=0.3          # Hydra overrides after "--"
+    python experiments/temporal.py --clips synthetic --out experiments/results/temporal_synthetic   # the 10 synthetic clips
 
 Per clip, model building runs once (cached on disk by experiments/cache.py) and every variant reuses it (same seed, same appearance model), so the
 rows differ only by the detection stage. Columns: side-agnostic strict PCP per part; ``jitter``: the mean
 frame-to-frame displacement of the torso centre (input pixels, consecutive frames where both the prediction
 and the reference have a torso) minus that of the reference (0 = as smooth as the reference).
 
-Writes experiments/results/temporal.csv, temporal.md and temporal.png (overall PCP per clip and variant).
+Writes experiments/results/temporal.csv, temporal.md and temporal.png (overall PCP per clip and variant), and
+temporal_summary.md: per group of clips (the synthetic clips by distractor, the real clips) and combination,
+the mean overall PCP, its difference from single_frame, and on how many clips it is higher / lower than
+single_frame (by more than 0.005).
 """
 
 from __future__ import annotations
@@ -31,8 +35,8 @@ from cache import cached_build  # noqa: E402
 from tables import write_rows  # noqa: E402
 
 #: synthetic:<motion>:<distractor>:<seed>
-SYNTHETIC = ["synthetic:fast:torso_arms:0", "synthetic:fast:torso_arms:1", "synthetic:fast:puppet:0",
-             "synthetic:fast:puppet:1"]
+SYNTHETIC = ([f"synthetic:fast:lookalike:{s}" for s in range(4)] + [f"synthetic:fast:torso_arms:{s}" for s in range(4)]
+             + ["synthetic:fast:puppet:0", "synthetic:fast:puppet:1"])
 COMBOS = [("single_frame", "none"),
           ("mode_parent", "none"), ("mode_parent", "bounded_velocity"), ("mode_parent", "gaussian_von_mises"),
           ("sample_marginal", "none"), ("sample_marginal", "bounded_velocity"),
@@ -128,7 +132,12 @@ def main(argv=None):
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    clips = [c for c in (a.clips or all_clips()) if c.startswith("synthetic:") or (DATA / "clips" / c).exists()]
+    names = a.clips or all_clips()
+    if names == ["synthetic"]:
+        names = SYNTHETIC
+    elif names == ["real"]:
+        names = [c for c in all_clips() if not c.startswith("synthetic:")]
+    clips = [c for c in names if c.startswith("synthetic:") or (DATA / "clips" / c).exists()]
     jobs = [(c, a.overrides, COMBOS, 1 if a.jobs > 1 else 0) for c in clips]
     rows = []
     if a.jobs > 1:
@@ -146,10 +155,41 @@ def main(argv=None):
     out = Path(a.out)
     write(rows, out)
     plot(rows, out.with_suffix(".png"))
+    summary = summarise(rows)
+    args = sys.argv[1:] if argv is None else list(argv)
+    text = f"`python experiments/temporal.py {' '.join(args)}`\n\n" + summary
+    out.with_name(out.name + "_summary.md").write_text(text)
+    print(text)
 
 
 def write(rows: list[dict], out: Path) -> None:
     write_rows(rows, out, ["clip", "variant", "motion", *TYPES, "jitter", "seconds", "error"])
+
+
+def group(clip: str) -> str:
+    """``synthetic:fast:lookalike`` for ``synthetic:fast:lookalike:3``; ``real`` for a clip of ../shared/data."""
+    return clip.rsplit(":", 1)[0] if clip.startswith("synthetic:") else "real"
+
+
+def summarise(rows: list[dict], tol: float = 0.005) -> str:
+    """A Markdown table: per clip group and combination, the mean overall PCP over the group's clips that
+    ran, the difference from single_frame's mean, and the clips where it is higher / lower than
+    single_frame by more than ``tol``."""
+    ok = [r for r in rows if r.get("overall") is not None and not r.get("error")]
+    single = {r["clip"]: r["overall"] for r in ok if r["variant"] == "single_frame"}
+    lines = ["| clips | variant | motion | n | mean overall | minus single_frame | higher | lower |",
+             "|---|---|---|---|---|---|---|---|"]
+    for g in dict.fromkeys(group(r["clip"]) for r in ok):
+        for v, m in dict.fromkeys((r["variant"], r["motion"]) for r in ok):
+            rs = [r for r in ok if group(r["clip"]) == g and r["variant"] == v and r["motion"] == m and r["clip"] in single]
+            if not rs:
+                continue
+            mean = sum(r["overall"] for r in rs) / len(rs)
+            base = sum(single[r["clip"]] for r in rs) / len(rs)
+            hi = sum(r["overall"] > single[r["clip"]] + tol for r in rs)
+            lo = sum(r["overall"] < single[r["clip"]] - tol for r in rs)
+            lines.append(f"| {g} | {v} | {m} | {len(rs)} | {mean:.3f} | {mean - base:+.3f} | {hi} | {lo} |")
+    return "\n".join(lines) + "\n"
 
 def plot(rows: list[dict], path: Path) -> None:
     import matplotlib

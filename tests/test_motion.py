@@ -161,6 +161,23 @@ def test_per_part_override_takes_effect():
     assert p.for_part("lower_arm").model == "gaussian_von_mises" and p.for_part("lower_arm").per_part == {}
 
 
+def test_limb_scale_widens_the_limbs_only_and_per_part_stays_absolute():
+    prev, cur = rand_rects(2, 6, seed=11), rand_rects(2, 7, seed=12)
+    for model in ("bounded_velocity", "gaussian_von_mises"):
+        p = MotionParams(model, v_max=9.0, sigma_x=6.0, sigma_y=4.0, limb_scale=2.5, per_part={"lower_leg": {"v_max": 3.0, "sigma_x": 2.0}})
+        shared = MotionParams(model, v_max=9.0, sigma_x=6.0, sigma_y=4.0)
+        wide = MotionParams(model, v_max=22.5, sigma_x=15.0, sigma_y=10.0)
+        for part in ("torso", "head"):
+            torch.testing.assert_close(motion_log_potential(prev, cur, p, part), loop_potential(prev, cur, shared))
+        for part in ("upper_arm", "lower_arm_2", "upper_leg_1"):
+            torch.testing.assert_close(motion_log_potential(prev, cur, p, part), loop_potential(prev, cur, wide))
+        # an override is absolute; the keys it leaves alone keep the scaled value
+        ll = MotionParams(model, v_max=3.0, sigma_x=2.0, sigma_y=10.0)
+        torch.testing.assert_close(motion_log_potential(prev, cur, p, "lower_leg"), loop_potential(prev, cur, ll))
+    assert (loop_potential(prev, cur, wide) != loop_potential(prev, cur, shared)).any()
+    assert MotionParams("bounded_velocity", limb_scale=2.0).for_part("upper_arm").limb_scale == 1.0
+
+
 # ---------------------------------------------------------------------------------------------- config
 def test_motion_params_from_config_files():
     got = {}
@@ -171,6 +188,7 @@ def test_motion_params_from_config_files():
         assert got[path.stem].model == path.stem
     assert set(got) == set(MOTION_MODELS)
     assert got["bounded_velocity"].v_max == 8.0 and 0 < got["bounded_velocity"].epsilon < 0.01
+    assert got["bounded_velocity"].limb_scale == got["gaussian_von_mises"].limb_scale == 2.0
     g = got["gaussian_von_mises"]
     assert 7 <= g.sigma_x <= 14 and 7 <= g.sigma_y <= 14 and 1 <= g.kappa <= 4  # the thesis's ranges (6.2.2)
 
@@ -203,6 +221,8 @@ def test_motion_params_from_dictconfig_with_overrides():
         ({"model": "none", "per_part": {"arm": 3}}, "arm"),
         ({"model": "none", "speed": 3}, "speed"),
         ({"model": "bounded_velocity", "predict": "kalman"}, "predict"),
+        ({"model": "bounded_velocity", "limb_scale": 0}, "limb_scale"),
+        ({"model": "gaussian_von_mises", "limb_scale": "fast"}, "limb_scale"),
     ],
 )
 def test_config_errors_are_one_line(cfg, words):

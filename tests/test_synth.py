@@ -290,7 +290,7 @@ def test_colour_override_and_torso_arms():
 def test_distractors_change_the_image_not_the_truth():
     base = dict(num_frames=12, clutter=4)
     none = render_clip(SynthConfig(**base))
-    for d in ("puppet", "torso_arms"):
+    for d in ("puppet", "torso_arms", "lookalike"):
         other = render_clip(SynthConfig(distractor=d, **base))
         assert not np.array_equal(none.frames, other.frames), d
         assert torch.equal(none.truth.rects.center, other.truth.rects.center)
@@ -298,6 +298,26 @@ def test_distractors_change_the_image_not_the_truth():
     pup = render_clip(SynthConfig(distractor="puppet", **dict(base, **CLEAN)))
     yellow = np.abs(pup.frames.astype(np.float64) - synth.DISTRACTOR_COLOURS["torso"]).max(-1) < 25
     assert yellow.reshape(12, -1).sum(1).min() > 50
+
+
+def test_lookalike_is_a_second_figure_in_the_same_shirt_jumping_on_the_spot():
+    base = dict(num_frames=30, motion="fast", **CLEAN)
+    W = SynthConfig().width
+    none, look = render_clip(SynthConfig(**base)), render_clip(SynthConfig(distractor="lookalike", **base))
+    blue = lambda f: np.abs(f.astype(np.float64) - DEFAULT_COLOURS["torso"]).max(-1) < 25  # noqa: E731
+    extra = blue(look.frames) & ~blue(none.frames)  # (T, H, W): the team-mate's shirt where the walker is not
+    ys, xs = [], []
+    for t in range(30):
+        yy, xx = np.nonzero(extra[t])
+        if len(xx) > 100:  # not hidden behind the walker
+            ys.append(yy.mean())
+            xs.append(xx.mean())
+    assert len(xs) > 20
+    assert abs(np.median(xs) - 0.75 * W) < 0.05 * W  # on the spot at 3/4 of the width
+    assert np.ptp(xs) < 0.05 * W and np.ptp(ys) > 10  # it does not walk; it jumps
+    left = render_clip(SynthConfig(distractor="lookalike", direction=-1, **base))
+    xx = np.nonzero(blue(left.frames[0]) & ~blue(render_clip(SynthConfig(direction=-1, **base)).frames[0]))[1]
+    assert abs(xx.mean() - 0.25 * W) < 0.05 * W
 
 
 def test_parts_outside_the_image_are_not_present():

@@ -107,6 +107,10 @@ class MotionParams:
         sigma_x, sigma_y: Gaussian: standard deviation of the centre displacement in pixels.
         kappa: von Mises concentration of the angle change (0 = uniform angle).
         per_part: ``{part type or class: {key: value}}`` overrides of the keys above (incl. ``model``).
+        limb_scale: the arms' and legs' ``v_max``, ``sigma_x`` and ``sigma_y`` are these times the shared
+            ones (before ``per_part`` overrides, which are absolute): a limb's centre moves faster than the
+            torso (the swinging foot and hand travel at up to twice the body's speed), so one shared bound
+            either lets the torso jump or rejects the swinging limbs. 1 = the thesis's one shared set.
         predict: where the previous placements are compared (temporal variants): ``none`` (at the previous
             frame's placement, the thesis) or ``torso_velocity`` (shifted by the torso's last displacement, a
             constant-velocity prediction of the whole body, so a fast walker is not penalised for moving).
@@ -122,9 +126,12 @@ class MotionParams:
     kappa: Number = 2.0
     per_part: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     predict: str = "none"
+    limb_scale: Number = 1.0
 
     def __post_init__(self):
         _check(self.model, self.v_max, self.epsilon, self.sigma_x, self.sigma_y, self.kappa, "motion.")
+        if _bad(self.limb_scale, lambda t: (t > 0) & torch.isfinite(t)):
+            raise ConfigError(f"motion.limb_scale must be a finite number > 0, got {self.limb_scale!r}")
         if self.predict not in PREDICTIONS:
             raise ConfigError(f"motion.predict must be one of {', '.join(PREDICTIONS)}, got {self.predict!r}")
         if not isinstance(self.per_part, Mapping):
@@ -149,11 +156,16 @@ class MotionParams:
 
     def for_part(self, part: str) -> "MotionParams":
         """The parameters of one part (a type ``"upper_arm"`` or a name ``"upper_arm_1"``), overrides
-        applied: class entry (``"arm"``) first, then the type entry; ``per_part`` of the result is empty."""
+        applied: ``limb_scale`` for arms and legs first, then the class entry (``"arm"``), then the type
+        entry; ``per_part`` of the result is empty and its ``limb_scale`` 1."""
         t = _part_type(part)
         if t not in PART_TYPES:
             raise ValueError(f"unknown part type {part!r}; types are {', '.join(PART_TYPES)}")
-        changes = {**self.per_part.get(PART_CLASS[t], {}), **self.per_part.get(t, {})}
+        scaled = {}
+        if PART_CLASS[t] in ("arm", "leg") and not (isinstance(self.limb_scale, (int, float)) and self.limb_scale == 1):
+            s = self.limb_scale
+            scaled = {"v_max": self.v_max * s, "sigma_x": self.sigma_x * s, "sigma_y": self.sigma_y * s, "limb_scale": 1.0}
+        changes = {**scaled, **self.per_part.get(PART_CLASS[t], {}), **self.per_part.get(t, {})}
         if not changes and not self.per_part:
             return self
         return dataclasses.replace(self, per_part={}, **changes)
@@ -174,7 +186,8 @@ def _plain(v: Any) -> Any:
 def motion_params(cfg: Mapping | MotionParams | None) -> MotionParams:
     """:class:`MotionParams` from the ``motion`` config group (a mapping or DictConfig; ``None`` = ``none``).
 
-    Keys: ``model``, ``v_max``, ``epsilon``, ``sigma_x``, ``sigma_y``, ``kappa``, ``per_part``, ``predict``; missing keys take
+    Keys: ``model``, ``v_max``, ``epsilon``, ``sigma_x``, ``sigma_y``, ``kappa``, ``per_part``, ``predict``,
+    ``limb_scale``; missing keys take
     the dataclass defaults, unknown keys and out-of-range values raise :class:`ConfigError` (one line).
     Integers are accepted for the floats (``v_max: 8``).
 

@@ -410,6 +410,8 @@ class MotionSchema:
     per_part: Dict[str, Any] = field(default_factory=dict)
     #: none | torso_velocity (where the previous placements are compared)
     predict: str = "none"
+    #: arms' and legs' v_max / sigma_x / sigma_y = limb_scale x the shared ones (before per_part)
+    limb_scale: float = 1.0
 
     def __post_init__(self):
         from .motion import MotionParams

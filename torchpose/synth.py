@@ -57,7 +57,7 @@ __all__ = ["MOTIONS", "DISTRACTORS", "DEFAULT_COLOURS", "SynthConfig", "SynthCli
            "render_clip", "walking_pose", "write_clip"]
 
 MOTIONS: tuple[str, ...] = ("walk", "arm_swing", "jump", "turn", "fast", "mixed")
-DISTRACTORS: tuple[str, ...] = ("none", "puppet", "torso_arms")
+DISTRACTORS: tuple[str, ...] = ("none", "puppet", "torso_arms", "lookalike")
 
 #: Clothing colours (RGB, 0..255) per part type, plus ``"hair"`` (the top and back of the head).
 DEFAULT_COLOURS: dict[str, tuple[int, int, int]] = {
@@ -108,7 +108,11 @@ class SynthConfig:
         motion_blur: blur the person along its velocity (exposure half the frame interval).
         clutter: number of background clutter shapes (rectangles, bars, ellipses, blobs).
         distractor: ``"none"``, ``"puppet"`` (a second, differently dressed person walking the other way,
-            behind the first) or ``"torso_arms"`` (sleeves and forearms the colour of the torso).
+            behind the first), ``"torso_arms"`` (sleeves and forearms the colour of the torso) or
+            ``"lookalike"`` (a team-mate in the same clothes, 0.92 times the height, jumping on the spot
+            behind the first at 3/4 of the frame width, 1/4 when the person starts walking right to left:
+            the walker crosses it, and in a single frame its sharp, still-camera-moving body can outscore the
+            blurred walker; it never takes a lateral walking pose, so model building still finds the walker).
         colours: overrides of :data:`DEFAULT_COLOURS`, ``{part_type or "hair": (r, g, b)}``.
         min_visible: a part counts as ``present`` in the truth only when at least this fraction of its
             in-image area is not hidden by parts drawn in front of it (0 = every part in the image is present;
@@ -748,6 +752,13 @@ def render_clip(cfg: SynthConfig = SynthConfig()) -> SynthClip:
         hip2, dirs2 = _positions(step2, dirs2, m2, W - m2, start=start2)
         rows2 = _grounded(body2, hip2, ground_y - 0.06 * ph, dirs2, ang2, lift2 * body2.person_height)
         others.append((rows2, dirs2, _palette(None, DISTRACTOR_COLOURS)))
+    if cfg.distractor == "lookalike":  # same clothes, jumping on the spot
+        body2 = Body.from_height(0.92 * ph)
+        ang2, lift2, step2, dirs2 = _program(cfg, body2, "jump", -int(cfg.direction), 1.0, 0.3)
+        x2 = (0.75 * W) if cfg.direction > 0 else (0.25 * W)
+        hip2 = np.full(len(step2), x2)
+        rows2 = _grounded(body2, hip2, ground_y - 0.06 * ph, dirs2, ang2, lift2 * body2.person_height)
+        others.append((rows2, dirs2, {k: v.copy() for k, v in pal.items()}))
 
     bg = _background(cfg, ground_y, np.random.default_rng([int(cfg.seed), 1]))
     noise_rng = np.random.default_rng([int(cfg.seed), 2])

@@ -13,6 +13,11 @@ epsilon: 1.0e-3
 # lower_arm, upper_leg, lower_leg) or class (arm, leg), type before class, e.g.
 # per_part: {lower_arm: {v_max: 14.0}}  (thesis future work item 3).
 per_part: {}
+# Arms and legs: v_max, sigma_x and sigma_y times limb_scale (before per_part, whose values are absolute).
+# A limb's centre moves faster than the torso: the swinging foot and hand travel at up to twice the body's
+# speed, so one shared bound either lets the torso jump to a distractor or rejects the swinging limbs
+# (measured in README, Temporal). 1 = the thesis's one set for all parts.
+limb_scale: 2.0
 # Where the previous frame's placements are compared: none (at the previous placement, the thesis) or
 # torso_velocity (moved by the torso's last displacement: a constant-velocity prediction of the whole body).
 # Measured on synthetic fast walks with torso-coloured arms (mode_parent, seeds 0/1): no gain (0.758-0.774 /

@@ -5,6 +5,8 @@
 # hand-set values' 0.258 (experiments/results/tune.md), and on the whole clips 0.282 against 0.243
 # (experiments/results/detection.md). Mode_parent with bounded velocity, v_max 26 px per frame.
 # preset=hand_set: the group files' values without these overrides; preset=thesis: the thesis's method.
+# motion.limb_scale (2, from the motion group) came after the tuning; on the real clips it moves overall PCP
+# by at most 0.004 (README, Temporal pictorial structures).
 defaults:
   - override /variant: mode_parent
   - override /motion: bounded_velocity

@@ -5,7 +5,8 @@
 #   no foreground fusion, no scale search;
 # - thresholds: Table 6.1 (video 3 column; torso exp(-3.0));
 # - joints: the hard joint gap of 0.25 part lengths (this project's earlier default);
-# - modes: the torso length as the mean-shift bandwidth for every part (5.3).
+# - modes: the torso length as the mean-shift bandwidth for every part (5.3);
+# - motion (with motion=...): one parameter set for all parts (6.2.2), so limb_scale 1.
 # The thesis gives no value for the annealing constant k. Measured on the synthetic walk (binary maps, flanks
 # as written) the best torso costs 200-280 (k = 1), heads ~10, arms 10-25, legs 40-90; k = 100 makes
 # Table 6.1's exp(-3) admit only the best few torsos while most leg placements pass exp(-2.5), as in the
@@ -32,3 +33,5 @@ detect:
     lower_arm: -1.7
     upper_leg: -2.5
     lower_leg: -2.0
+motion:
+  limb_scale: 1.0
