@@ -151,6 +151,29 @@ def test_temporal_variants_run_in_order_and_carry_state(clip, oracle, variant, m
     assert r.rates["torso"] == 1.0
 
 
+@pytest.mark.parametrize("variant", ["mode_parent", "sample_marginal"])
+def test_temporal_variant_without_motion_model_equals_single_frame_exactly(oracle, variant):
+    """Each frame's samples come from a generator of its own, so a variant that runs frame by frame draws the
+    same numbers as the batched single-frame structure: without a motion model (potential 1, thesis 6.2.1 rule
+    1) the samples and the track are identical, and a difference in a comparison is the motion prior's."""
+    frames, body, model = oracle
+    none = OmegaConf.load(f"{conf_dir()}/motion/none.yaml")
+    out = {}
+    for v in ("single_frame", variant):
+        det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200), motion=none, variant=v)
+        out[v] = det(frames[:4], None, torch.Generator().manual_seed(3))
+    a, b = out["single_frame"], out[variant]
+    assert torch.equal(a.samples, b.samples)
+    assert torch.equal(a.track.present, b.track.present)
+    torch.testing.assert_close(a.track.rects.center, b.track.rects.center, rtol=0, atol=0)
+    # and a motion model does change them (the comparison is not vacuous)
+    bv = OmegaConf.create({"model": "bounded_velocity", "v_max": 0.5, "epsilon": 1e-6, "per_part": {}})
+    det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200), motion=bv, variant=variant)
+    c = det(frames[:4], None, torch.Generator().manual_seed(3))
+    assert torch.equal(a.samples[0], c.samples[0])  # the first frame has no previous frame
+    assert not torch.equal(a.samples[1:], c.samples[1:])
+
+
 def test_mode_parent_prior_changes_the_posterior(oracle):
     """With a tight motion model and a previous torso far from the true one, the root posterior must move
     towards the candidates near the previous torso (the prior is really applied)."""

@@ -376,6 +376,33 @@ def test_samples_match_brute_force_marginals(device):
     )
 
 
+def test_per_frame_generators_make_a_frame_independent_of_its_batch(device):
+    """With one generator per frame, a frame sampled in a batch or alone (or in another order) gives the same
+    samples (mixture root included); the draws still follow the posterior."""
+    unary, pairwise = random_model(TREE, SIZES, device=device, seed=4)
+    comps = [{1}, {1, 2}]
+
+    def gens(*seeds):
+        return [torch.Generator(device=device).manual_seed(s) for s in seeds]
+
+    both, _, _ = sample_posterior(TREE, unary, pairwise, 300, mixture=comps, generator=gens(11, 12))
+    for b, seed in ((0, 11), (1, 12)):
+        one = {n: t[b:b + 1] for n, t in unary.items()}
+        pw = {n: t[b:b + 1] for n, t in pairwise.items()}
+        alone, _, _ = sample_posterior(TREE, one, pw, 300, mixture=comps, generator=gens(seed))
+        assert torch.equal(alone[0], both[b])
+    swapped, _, _ = sample_posterior(TREE, unary, pairwise, 300, mixture=comps, generator=gens(12, 11))
+    assert not torch.equal(swapped, both)  # the frame's own generator decides
+    samples, _, _ = sample_posterior(TREE, unary, pairwise, S, mixture=comps, generator=gens(1, 2))
+    for b in range(2):
+        _, _, ref = brute_mixture(TREE, SIZES, unary, pairwise, b, comps)
+        emp = empirical(samples, TREE, SIZES, b, absent=True)
+        for n in TREE.nodes:
+            assert (emp[n] - torch.tensor(ref[n], dtype=torch.float64)).abs().max() < 0.02, (b, n)
+    with pytest.raises(ValueError, match="per-frame generators"):
+        sample_posterior(TREE, unary, pairwise, 10, generator=gens(1, 2, 3))
+
+
 def test_samples_with_mixture_match_brute_force(device):
     unary, pairwise = random_model(TREE, SIZES, device=device, seed=4)
     comps = [{1}, {1, 2}]

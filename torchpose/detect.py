@@ -264,13 +264,18 @@ class Detector:
             raise ValueError(f"Detector built for {self.image_size} frames, got {tuple(frames.shape[-2:])}")
         prob = self.probability_maps(frames, foreground)
         preps = [self.prepare(prob, i, generator, keep_potentials) for i in range(len(self.factors))]
+        # One seed per chunk; each frame's (and scale's) samples get a generator of their own from it, so the
+        # single-frame and the temporal variants (frame by frame) draw the same numbers for the same frame:
+        # without a motion model they give identical tracks, and a difference is the motion prior's.
+        seed = None if generator is None else int(torch.randint(0, 2 ** 62, (1,), generator=generator,
+                                                                device=generator.device))
         if self.variant == "single_frame":
             best = None
             for i, prep in enumerate(preps):
-                det = self.infer(prep, i, slice(None), generator)
+                det = self.infer(prep, i, slice(None), _frame_generators(seed, i, range(frames.shape[0]), generator))
                 best = det if best is None else _pick(best, det)
             return best
-        return self._sequential(preps, generator, state)
+        return self._sequential(preps, generator, state, seed)
 
     # -- stage pieces --------------------------------------------------------------------------------------
     def prepare(self, prob: Tensor, i: int, generator=None, keep_potentials: bool = False) -> "Prepared":
@@ -325,7 +330,8 @@ class Detector:
         return Detection(track, samples, cands, unary, root, torch.full((T,), self.factors[i], device=samples.device),
                          pots, evidence)
 
-    def _sequential(self, preps: list["Prepared"], generator, state: "TemporalState | None") -> Detection:
+    def _sequential(self, preps: list["Prepared"], generator, state: "TemporalState | None",
+                    seed: int | None = None) -> Detection:
         """mode_parent / sample_marginal: frames in order, each frame's tree given the previous frame's modes
         (Algorithm 1) or samples (Algorithm 2) as a motion prior (``extra_unary``)."""
         from .temporal import mode_parent_prior, sample_marginal_prior
@@ -346,7 +352,7 @@ class Detector:
                         extra = sample_marginal_prior(prev.sample_rects, prev.sample_present, prev.sample_logw,
                                                       cand, self.motion, tree)
                     extra = {p: _floored(v, self.motion_floor) for p, v in extra.items()}
-                det = self.infer(prep, i, slice(t, t + 1), generator, extra)
+                det = self.infer(prep, i, slice(t, t + 1), _frame_generators(seed, i, [t], generator), extra)
                 best = det if best is None else _pick(best, det)
             dets.append(best)
             new = _state_of(best, tree) if bool(best.track.present[0, _TORSO]) else None
@@ -356,6 +362,19 @@ class Detector:
         out = _cat_detections(dets)
         out.state = state
         return out
+
+
+def _frame_generators(seed: int | None, scale: int, frames, generator) -> list[torch.Generator] | None:
+    """One ``torch.Generator`` per frame of ``frames`` (indices within the chunk) for scale factor ``scale``,
+    seeded from the chunk's ``seed``; ``None`` (the global generator) without one."""
+    if seed is None:
+        return None
+    out = []
+    for t in frames:
+        g = torch.Generator(device=generator.device)
+        g.manual_seed((seed + 7919 * int(scale) + int(t)) % 2 ** 63)
+        out.append(g)
+    return out
 
 
 def _predicted(state: TemporalState) -> TemporalState:

@@ -363,6 +363,18 @@ def root_log_posterior(
 # ----------------------------------------------------------------------------------------------------------
 # sampling
 # ----------------------------------------------------------------------------------------------------------
+def _uniform(n: int, generator, device) -> Tensor:
+    """``(n, 1)`` float32 uniforms in ``[0, 1)``. ``generator``: ``None`` (the global one), a ``torch.Generator``,
+    or a sequence of ``B`` generators, one per frame: then the ``n = B * S`` draws are frame-major and frame
+    ``b``'s ``S`` come from ``generator[b]``, so a frame's samples do not depend on which frames share its batch."""
+    if isinstance(generator, (list, tuple)):
+        B = len(generator)
+        if B == 0 or n % B:
+            raise ValueError(f"{n} draws cannot be split over {B} per-frame generators")
+        return torch.cat([torch.rand((n // B, 1), generator=g, device=device, dtype=torch.float32) for g in generator])
+    return torch.rand((n, 1), generator=generator, device=device, dtype=torch.float32)
+
+
 def _draw(logits: Tensor, row: Tensor | None, generator: torch.Generator | None) -> Tensor:
     """One draw per entry of ``row`` ``(N,)`` from the categorical distribution ``softmax(logits[row])``
     (``row=None``: one draw per row), ``logits`` ``(R, K)``, by inverse CDF (``cumsum`` + ``searchsorted``).
@@ -383,7 +395,7 @@ def _draw(logits: Tensor, row: Tensor | None, generator: torch.Generator | None)
     p = torch.nn.functional.threshold_(p.clamp_(min=EXP_CLAMP).exp_(), _EXP_FLOOR, 0.0)
     cdf = torch.cumsum(p, dim=-1)
     n = R if row is None else row.shape[0]
-    u = 1.0 - torch.rand((n, 1), generator=generator, device=logits.device, dtype=torch.float32)
+    u = 1.0 - _uniform(n, generator, logits.device)
     if row is not None and 4 * R <= n:
         # few distinct rows: lay the normalised CDFs end to end, row r shifted by r, in one float64
         # sequence and search ``row + u`` in it (no copy of a CDF row per draw). Float64 keeps ~1e-11
@@ -439,7 +451,9 @@ def sample_tree(
         messages: from :func:`upward_messages`.
         root: :class:`RootPosterior` from :func:`root_log_posterior`, or a plain ``(B, K_root)`` log posterior.
         num_samples: ``S`` samples per frame.
-        generator: optional ``torch.Generator`` (on the tensors' device) for reproducible draws.
+        generator: optional ``torch.Generator`` (on the tensors' device) for reproducible draws, or a sequence
+            of ``B`` generators, one per frame (a frame's samples then do not depend on the other frames of
+            the batch: the same frame sampled alone or with others gives the same samples).
         extra_unary: the same optional ``{part: (B, K)}`` as given to the messages (temporal priors).
         sibling_pairwise: optional ``{(part_a, part_b): (B, K_b, K_a)}`` log-potentials.
 
@@ -473,6 +487,8 @@ def sample_tree(
         if tuple(t.shape) != want:
             raise ValueError(f"sibling_pairwise[{(a, b)}] must have shape (B, K_b, K_a) = {want}, got {tuple(t.shape)}")
         sib_by_b.setdefault(b, []).append((a, t))
+    if isinstance(generator, (list, tuple)) and len(generator) != B:
+        raise ValueError(f"{len(generator)} per-frame generators for a batch of {B} frames")
     children = _children(tree)
     S = num_samples
     device = root.logp.device
