@@ -111,8 +111,9 @@ class SynthConfig:
             behind the first), ``"torso_arms"`` (sleeves and forearms the colour of the torso) or
             ``"lookalike"`` (a team-mate in the same clothes, 0.92 times the height, jumping on the spot
             behind the first at 3/4 of the frame width, 1/4 when the person starts walking right to left:
-            the walker crosses it, and in a single frame its sharp, still-camera-moving body can outscore the
-            blurred walker; it never takes a lateral walking pose, so model building still finds the walker).
+            the walker crosses it, and in a single frame its sharp (it hardly moves sideways) body can
+            outscore the motion-blurred walker; it moves, so a still-camera background model keeps it; it
+            never takes a lateral walking pose, so model building still finds the walker).
         colours: overrides of :data:`DEFAULT_COLOURS`, ``{part_type or "hair": (r, g, b)}``.
         min_visible: a part counts as ``present`` in the truth only when at least this fraction of its
             in-image area is not hidden by parts drawn in front of it (0 = every part in the image is present;
