@@ -2,10 +2,10 @@
 sample_marginal (Algorithm 2), each temporal variant with every motion model, on synthetic clips with fast
 motion and distractors and on every clip of ../shared/data/clips.
 
-    python experiments/temporal.py -- preset=hand_set       # everything, as in README (model building once per clip)
+    python experiments/temporal.py --jobs 2                 # everything, default settings, as in README
     python experiments/temporal.py --clips synthetic:fast:torso_arms:0 --jobs 2
     python experiments/temporal.py -- detect.k=0.3          # Hydra overrides after "--"
-    python experiments/temporal.py --clips synthetic --out experiments/results/temporal_synthetic   # the 10 synthetic clips
+    python experiments/temporal.py --clips synthetic --out experiments/results/temporal_synthetic   # the 10 synthetic clips (or: real)
 
 Per clip, model building runs once (cached on disk by experiments/cache.py) and every variant reuses it (same seed, same appearance model), so the
 rows differ only by the detection stage. Columns: side-agnostic strict PCP per part; ``jitter``: the mean
@@ -190,6 +190,7 @@ def summarise(rows: list[dict], tol: float = 0.005) -> str:
             lo = sum(r["overall"] < single[r["clip"]] - tol for r in rs)
             lines.append(f"| {g} | {v} | {m} | {len(rs)} | {mean:.3f} | {mean - base:+.3f} | {hi} | {lo} |")
     return "\n".join(lines) + "\n"
+
 
 def plot(rows: list[dict], path: Path) -> None:
     import matplotlib

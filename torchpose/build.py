@@ -374,7 +374,7 @@ def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Te
     t, P, O, H, W = score.shape
     scale = float(scale)
     if scale == 0 or not math.isfinite(scale):
-        raise ValueError(f"sparse_candidates: scale must be finite and non-zero, got {scale}")
+        raise ValueError(f"find_peaks: scale must be finite and non-zero, got {scale}")
     # scale * v >= thr  <=>  v >= thr / scale (scale > 0), v <= thr / scale (scale < 0); s below is in score units
     thr_raw = threshold.to(score) / scale
     ok = (score >= thr_raw[None, :, None, None, None]) if scale > 0 else (score <= thr_raw[None, :, None, None, None])
