@@ -5,7 +5,7 @@ motion and distractors and on every clip of ../shared/data/clips.
     python experiments/temporal.py --jobs 2                 # everything, default settings, as in README
     python experiments/temporal.py --clips synthetic:fast:torso_arms:0 --jobs 2
     python experiments/temporal.py -- detect.k=0.3          # Hydra overrides after "--"
-    python experiments/temporal.py --clips synthetic --out experiments/results/temporal_synthetic   # the 10 synthetic clips (or: real)
+    python experiments/temporal.py --clips synthetic --out experiments/results/temporal_synthetic   # the 18 synthetic clips (or: real)
 
 Per clip, model building runs once (cached on disk by experiments/cache.py) and every variant reuses it (same seed, same appearance model), so the
 rows differ only by the detection stage. Columns: side-agnostic strict PCP per part; ``jitter``: the mean
@@ -35,7 +35,7 @@ from cache import cached_build  # noqa: E402
 from tables import write_rows  # noqa: E402
 
 #: synthetic:<motion>:<distractor>:<seed>
-SYNTHETIC = ([f"synthetic:fast:lookalike:{s}" for s in range(4)] + [f"synthetic:fast:torso_arms:{s}" for s in range(4)]
+SYNTHETIC = ([f"synthetic:fast:lookalike:{s}" for s in range(8)] + [f"synthetic:fast:torso_arms:{s}" for s in range(8)]
              + ["synthetic:fast:puppet:0", "synthetic:fast:puppet:1"])
 COMBOS = [("single_frame", "none"),
           ("mode_parent", "none"), ("mode_parent", "bounded_velocity"), ("mode_parent", "gaussian_von_mises"),

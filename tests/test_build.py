@@ -108,7 +108,47 @@ def test_search_indices():
     assert search_indices(10, cfg) == [0, 3, 6, 9]
 
 
-@pytest.mark.parametrize("scale_by", ["consensus", "chamfer"])
+def test_rank_sum_against_brute_force():
+    """build.scale_by=rank_sum keeps the found row with the smallest rank by frame score plus rank by likelihood,
+    checked against a brute-force count on random rows (ranks by counting, ties to the better score)."""
+    import random
+
+    from omegaconf import OmegaConf
+
+    from torchpose.build import _choose
+
+    rng = random.Random(0)
+    b = OmegaConf.create({"scale_by": "rank_sum", "score_normalised": True})
+    for trial in range(200):
+        n = rng.randint(1, 12)
+        rows = [{"index": i, "person_height": rng.choice([90.0, 120.0, 156.0]), "found": rng.random() < 0.8,
+                 "fraction": rng.choice([0.1, 0.2, 0.3, rng.random()]), "misclassified": 0, "part_mean": 0.0,
+                 "loglik": rng.choice([-30.0, -40.0, -rng.random() * 50])} for i in range(n)]
+        found = [r for r in rows if r["found"]]
+        got = _choose(rows, {}, b)
+        if not found:
+            assert got is None
+            continue
+
+        def rank(r):  # rows strictly better, ties broken by position, in each ordering
+            k = found.index(r)
+            by_score = sum((q["fraction"], j) < (r["fraction"], k) for j, q in enumerate(found))
+            by_lik = sum((-q["loglik"], j) < (-r["loglik"], k) for j, q in enumerate(found))
+            return by_score + by_lik
+
+        want = min(found, key=lambda r: (rank(r), r["fraction"], found.index(r)))
+        assert got == (want["person_height"], want), trial
+    # ranks (score, likelihood): (0, 3), (1, 1), (3, 0), (2, 2): second on both beats first on one
+    rows = [{"index": 0, "person_height": 90.0, "found": True, "fraction": 0.05, "loglik": -60.0},
+            {"index": 1, "person_height": 120.0, "found": True, "fraction": 0.06, "loglik": -31.0},
+            {"index": 2, "person_height": 156.0, "found": True, "fraction": 0.20, "loglik": -30.0},
+            {"index": 3, "person_height": 104.4, "found": True, "fraction": 0.10, "loglik": -50.0}]
+    assert _choose(rows, {}, b)[0] == 120.0
+    b.scale_by = "frame_score"
+    assert _choose(rows, {}, b)[0] == 90.0
+
+
+@pytest.mark.parametrize("scale_by", ["consensus", "chamfer", "rank_sum", "frame_score"])
 def test_scale_choice_options_run(walk_clip, scale_by):
     _, path = walk_clip
     res = build_model(VideoSource(path), _cfg(max_frames=6, scale_factors=[0.87, 1.0], scale_by=scale_by), 1.0)

@@ -170,7 +170,7 @@ BAD = [
     (["processing.person_height=nan"], "processing.person_height must be a finite number > 0 (or null), got nan"),
     (["processing.person_fraction=0"], "processing.person_fraction must be in (0, 1], got 0.0"),
     (["device=tpu"], "device must be auto, cpu, cuda or cuda:N, got 'tpu'"),
-    (["build.scale_by=median"], "build.scale_by must be one of frame_score, chamfer, consensus, got 'median'"),
+    (["build.scale_by=median"], "build.scale_by must be one of frame_score, chamfer, consensus, rank_sum, got 'median'"),
     (["build.chamfer.tolerance_bins=6"], "build.chamfer.tolerance_bins must be in [0, 5] (with build.edges.num_bins=24)"),
     (["build.edges.num_bins=23"], "build.edges.num_bins must be even and >= 2, got 23"),
     (["body.trees.single=[[head,torso],[arm,torso]]"], "body.trees.single: body tree names unknown part 'arm'"),

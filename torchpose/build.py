@@ -105,10 +105,14 @@ def check_build_config(cfg: Any) -> None:
     need(len(cfg.scale_factors) >= 1 and all(float(s) > 0 for s in cfg.scale_factors), "scale_factors must be positive numbers")
     need(cfg.frame_stride is None or int(cfg.frame_stride) >= 1, f"frame_stride must be >= 1 or null, got {cfg.frame_stride}")
     need(int(cfg.max_frames) >= 1, f"max_frames must be >= 1, got {cfg.max_frames}")
-    need(str(cfg.get("scale_by", "frame_score")) in ("frame_score", "chamfer", "consensus"),
-         f"scale_by must be frame_score, chamfer or consensus, got {cfg.get('scale_by')}")
+    need(str(cfg.get("scale_by", "frame_score")) in SCALE_BY,
+         f"scale_by must be {', '.join(SCALE_BY[:-1])} or {SCALE_BY[-1]}, got {cfg.get('scale_by')}")
     need(str(cfg.score_normalised) in ("True", "False", "part_mean"),
          f"score_normalised must be true, false or part_mean, got {cfg.score_normalised}")
+
+
+#: ``build.scale_by`` values: how the (frame, person height) is chosen among the found stylised poses.
+SCALE_BY = ("frame_score", "chamfer", "consensus", "rank_sum")
 
 
 class StylisedDetector:
@@ -565,6 +569,8 @@ def _choose(rows: list[dict], detections: dict, b: Any) -> tuple[float, dict] | 
     if not found:
         return None
     mode = str(b.get("scale_by", "frame_score"))
+    if mode == "rank_sum":
+        return _rank_sum(found, key)
     if mode == "frame_score":
         h = min(found, key=lambda r: r[key])["person_height"]
     elif mode == "consensus":  # the median height of the 5 best-scoring (frame, height) pairs
@@ -578,6 +584,22 @@ def _choose(rows: list[dict], detections: dict, b: Any) -> tuple[float, dict] | 
                 fits[hh] = float(ch.median())
         h = min(fits, key=fits.get)
     return h, min((r for r in found if r["person_height"] == h), key=lambda r: r[key])
+
+
+def _rank_sum(found: list[dict], key: str) -> tuple[float, dict]:
+    """The found (frame, height) row whose rank by frame score (``key``, lower is better) plus its rank by the
+    stylised pose's image likelihood (``loglik``, higher is better) is smallest; ties go to the better frame
+    score, then to the earlier row. Ranks make the two measures' units irrelevant: the frame score says how well
+    the pose's parts separate from their flanks in colour (thesis 4.3.3), the likelihood how well its rectangles
+    fit the edges (4.2)."""
+    by_score = sorted(range(len(found)), key=lambda i: (found[i][key], i))
+    by_lik = sorted(range(len(found)), key=lambda i: (-found[i]["loglik"], i))
+    rank = [0] * len(found)
+    for order in (by_score, by_lik):
+        for r, i in enumerate(order):
+            rank[i] += r
+    best = min(range(len(found)), key=lambda i: (rank[i], found[i][key], i))
+    return found[best]["person_height"], found[best]
 
 
 def _cat_candidates(items: list[Candidates]) -> Candidates:

@@ -7,11 +7,14 @@ max_frames: 48
 # Automatic scale (future-work item 4): person heights tried, as factors of body.person_height; the
 # best-scoring one is kept. [1.0] = use body.person_height as given.
 scale_factors: [0.75, 0.87, 1.0, 1.15, 1.3]
-# How the height is chosen: frame_score (the best frame score over all heights), consensus (the median
-# height of the 5 best-scoring frame-heights, then the best frame at it; measured: walk_wall 0.875,
-# sports2d_run 0.625, but haggui_walk1 0.0 instead of 0.625, so not the default) or chamfer (the height
-# whose found poses have the lowest median chamfer distance, then the best frame score at that height;
-# measured worse: small templates fit edges more easily, walk_wall 0.25, sports2d_run 0.125).
+# How the (frame, height) is chosen among the found stylised poses: frame_score (the best frame score over
+# all heights: the thesis's 4.3.3), rank_sum (beyond the thesis: the smallest sum of its rank by frame score
+# and its rank by the pose's image likelihood; chosen pose right more often, detection on the real clips one
+# up and one down, so not the default: README "Choosing the frame"), consensus (the median height of the 5
+# best-scoring frame-heights, then the best frame at it; measured: walk_wall 0.875, sports2d_run 0.625, but
+# haggui_walk1 0.0 instead of 0.625, so not the default) or chamfer (the height whose found poses have the
+# lowest median chamfer distance, then the best frame score at that height; measured worse: small templates
+# fit edges more easily, walk_wall 0.25, sports2d_run 0.125).
 scale_by: frame_score
 edges:
   sigma: 1.0          # Gaussian derivative scale (pixels)
