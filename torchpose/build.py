@@ -90,6 +90,10 @@ def stylised_orientations(params: StylisedParams, angles: Tensor) -> Tensor:
     return torch.stack([dev <= lim[t] + eps for t in PART_TYPES])
 
 
+#: ``build.scale_by`` values: how the (frame, person height) is chosen among the found stylised poses.
+SCALE_BY = ("frame_score", "chamfer", "consensus", "rank_sum")
+
+
 def check_build_config(cfg: Any) -> None:
     """Raise :class:`ConfigError` naming the first out-of-range value of the ``build`` config."""
     def need(cond, what):
@@ -109,10 +113,6 @@ def check_build_config(cfg: Any) -> None:
          f"scale_by must be {', '.join(SCALE_BY[:-1])} or {SCALE_BY[-1]}, got {cfg.get('scale_by')}")
     need(str(cfg.score_normalised) in ("True", "False", "part_mean"),
          f"score_normalised must be true, false or part_mean, got {cfg.score_normalised}")
-
-
-#: ``build.scale_by`` values: how the (frame, person height) is chosen among the found stylised poses.
-SCALE_BY = ("frame_score", "chamfer", "consensus", "rank_sum")
 
 
 class StylisedDetector:
