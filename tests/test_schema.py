@@ -283,3 +283,19 @@ def test_cli_invalid_value_one_line_exit_2(tmp_path, command, overrides, message
     assert lines == [f"torchpose: error: {message}"], p.stderr
     assert "Traceback" not in p.stdout + p.stderr
     assert not out.exists() or not any(f.is_file() for f in out.rglob("*")), sorted(out.rglob("*"))
+
+
+def test_scale_by_choices_match_model_building():
+    """The schema accepts every ``build.scale_by`` that model building implements, and both stages reject the same
+    unknown value."""
+    from torchpose.build import SCALE_BY, check_build_config
+
+    for v in SCALE_BY:
+        cfg = _compose("track", [f"build.scale_by={v}"])
+        validate(cfg, "track")
+        check_build_config(cfg.build)
+    cfg = _compose("track", ["build.scale_by=best"])
+    with pytest.raises(ConfigError):
+        validate(cfg, "track")
+    with pytest.raises(ConfigError, match="scale_by"):
+        check_build_config(cfg.build)
