@@ -25,9 +25,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cache import cached_build  # noqa: E402
-from detection import DATA, RESULTS, compose  # noqa: E402
+from detection import RESULTS, compose  # noqa: E402
 from tables import write_rows  # noqa: E402
-from temporal import _synthetic  # noqa: E402
+from temporal import all_clips, load_clip  # noqa: E402
 
 SYNTHETIC = ([f"synthetic:walk:none:{s}" for s in range(4)] + [f"synthetic:mixed:none:{s}" for s in range(4)]
              + [f"synthetic:fast:none:{s}" for s in range(2)] + [f"synthetic:walk:puppet:{s}" for s in range(2)]
@@ -58,18 +58,12 @@ def run_clip(name: str) -> dict:
     from omegaconf import OmegaConf
 
     from torchpose.build import _choose
-    from torchpose.datasets import find_reference, load_reference
     from torchpose.errors import TorchposeError
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
         cfg = compose([])
-        if name.startswith("synthetic:"):
-            path, ref, ph = _synthetic(name, Path(tmp))
-            cfg.processing.input_person_height = ph
-        else:
-            path = DATA / "clips" / name
-            ref = load_reference(find_reference(path))
+        path, ref = load_clip(name, cfg, Path(tmp))
         try:
             build = cached_build(path, cfg, name)
         except TorchposeError as e:
@@ -97,8 +91,7 @@ def main(argv=None):
     ap.add_argument("--clips", nargs="*", default=None)
     ap.add_argument("--out", default=str(RESULTS / "frame_choice"))
     a = ap.parse_args(argv)
-    real = sorted(p.name for p in (DATA / "clips").iterdir()) if (DATA / "clips").exists() else []
-    names = a.clips or SYNTHETIC + real
+    names = a.clips or SYNTHETIC + [c for c in all_clips() if not c.startswith("synthetic:")]
     rows = []
     for n in names:
         rows.append(run_clip(n))

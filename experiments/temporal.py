@@ -59,6 +59,19 @@ def _synthetic(spec: str, tmp: Path):
     return path, load_reference(tmp / f"{stem}_truth.json"), float(sc.person_height)
 
 
+def load_clip(name: str, cfg, tmp: Path):
+    """``(path, reference)`` of a clip: a synthetic spec (rendered into ``tmp``; sets
+    ``cfg.processing.input_person_height`` to its true height) or a clip of ../shared/data/clips."""
+    from torchpose.datasets import find_reference, load_reference
+
+    if name.startswith("synthetic:"):
+        path, ref, ph = _synthetic(name, tmp)
+        cfg.processing.input_person_height = ph
+        return path, ref
+    path = DATA / "clips" / name
+    return path, load_reference(find_reference(path))
+
+
 def jitter(track, ref) -> float | None:
     """Mean torso-centre step of the prediction minus that of the reference, over consecutive frame pairs
     where both have a torso (input pixels)."""
@@ -90,7 +103,6 @@ def run_clip(job) -> list[dict]:
 
     if threads:
         torch.set_num_threads(threads)
-    from torchpose.datasets import find_reference, load_reference
     from torchpose.errors import TorchposeError
     from torchpose.metrics import evaluate
     from torchpose.tracker import Tracker
@@ -98,12 +110,7 @@ def run_clip(job) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         cfg = compose(list(overrides))
-        if name.startswith("synthetic:"):
-            path, ref, ph = _synthetic(name, Path(tmp))
-            cfg.processing.input_person_height = ph
-        else:
-            path = DATA / "clips" / name
-            ref = load_reference(find_reference(path))
+        path, ref = load_clip(name, cfg, Path(tmp))
         try:
             build = cached_build(path, cfg, name)
         except TorchposeError as e:
