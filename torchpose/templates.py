@@ -156,7 +156,8 @@ def rect_outline(
 
 
 def rotate_bank(kernels: Tensor, angles: Tensor, supersample: int = 4, mode: str = "bilinear") -> Tensor:
-    """Rotate each of ``N`` square kernels to each of ``O`` angles in ONE :func:`kornia.geometry.rotate` call.
+    """Rotate each of ``N`` square kernels to each of ``O`` angles in ONE :func:`kornia.geometry.rotate` call
+    (the kernels are the channels of one image per angle, so one sampling grid serves all ``N``).
 
     Args:
         kernels: ``(N, k, k)`` (or ``(k, k)``) templates, ``k`` odd, centre ``((k - 1) / 2, (k - 1) / 2)``.
@@ -196,14 +197,16 @@ def rotate_bank(kernels: Tensor, angles: Tensor, supersample: int = 4, mode: str
     if s > 1:
         x = x.repeat_interleave(s, dim=-1).repeat_interleave(s, dim=-2)
     K = x.shape[-1]
-    x = x[:, None].expand(N, O, K, K).reshape(N * O, 1, K, K)
-    deg = (-angles * (180.0 / math.pi)).repeat(N)  # kornia: positive = counter-clockwise on screen
-    centre = torch.full((N * O, 2), (K - 1) / 2.0, device=x.device, dtype=x.dtype)
+    # The N kernels are the channels of one image per angle: one sampling grid per angle, not per kernel
+    # (grid_sample applies a grid to every channel alike, so the result is the same as N x O images).
+    x = x[None].expand(O, N, K, K)
+    deg = -angles * (180.0 / math.pi)  # kornia: positive = counter-clockwise on screen
+    centre = torch.full((O, 2), (K - 1) / 2.0, device=x.device, dtype=x.dtype)
     y = kornia.geometry.rotate(x, deg, center=centre, mode=mode, padding_mode="zeros", align_corners=True)
     if s > 1:
         y = F.avg_pool2d(y, kernel_size=s, stride=s)
-    y = y.reshape(N, O, k, k)
-    return y[0] if squeeze else y
+    y = y.transpose(0, 1)  # (N, O, k, k)
+    return y[0] if squeeze else y.contiguous()
 
 
 def rect_bank(

@@ -1,6 +1,6 @@
 """``torchpose bench``: speed of the tracker against a straightforward OpenCV/numpy baseline.
 
-    torchpose bench [sizes=[[240,320],[480,640]]] [frames=16] [repeats=3] [device=cpu|cuda] [threads=N]
+    torchpose bench [sizes=[[240,320],[480,640]]] [frames=250] [repeats=1] [device=cpu|cuda] [threads=N]
                     [output=PATH.json]
 
 For each frame size ``(H, W)`` a synthetic lateral walk of ``frames`` frames is rendered
@@ -14,7 +14,8 @@ body model matches the person (model building still searches its ``build.scale_f
 Timed, per size, medians over ``repeats`` (wall clock; on CUDA after ``torch.cuda.synchronize``):
 
 * **build** -- :meth:`Tracker.build <torchpose.tracker.Tracker.build>` (stage 1 on the clip) per searched frame
-  (:func:`torchpose.build.search_indices`; every frame of a 16-frame clip);
+  (:func:`torchpose.build.search_indices`: ``build.max_frames`` = 48 of the default 250 frames, every frame of
+  a clip of 48 frames or fewer);
 * **detect** -- :meth:`Tracker.track <torchpose.tracker.Tracker.track>` given that build result (stage 2 on every
   frame, video decoding included) per frame;
 * **track** -- the whole :meth:`Tracker.track <torchpose.tracker.Tracker.track>` (build + detect) per frame.
