@@ -225,6 +225,48 @@ def test_sparse_candidates_match_dense_local_maxima():
     assert (2, 0, 5, 4, 1.0, 3.0) in got and (2, 0, 6, 4, 1.0, 3.0) not in got  # plateau: first pixel only
 
 
+@pytest.mark.parametrize("scale", [1.0, -0.5])
+def test_find_peaks_against_pixel_loop(scale):
+    """find_peaks (rows first, then the 8 neighbours in two rounds) against a loop over every pixel with the
+    raster-order tie rule, on maps with plateaus, a NaN, rows and a whole map of -inf, and both signs of scale."""
+    from torchpose.build import find_peaks
+
+    score, _, thr, _, _ = _sparse_inputs(4)
+    score = score.round(decimals=1)  # many ties between neighbours
+    score[0, 1, 2, 3:5] = -math.inf  # two rows with nothing
+    score[1, 3, 0] = -math.inf  # a whole map
+    score[1, 0, 1, 6, 6] = float("nan")
+    if scale < 0:
+        score = score.neg()  # costs: the smaller the better
+    t, P, O, H, W = score.shape
+    s = score * scale
+    ref = []
+    for f in range(t):
+        for n in range(P):
+            for o in range(O):
+                for y in range(H):
+                    for x in range(W):
+                        v = float(s[f, n, o, y, x])
+                        if not v >= float(thr[n]):
+                            continue
+                        peak = True
+                        for dy in (-1, 0, 1):
+                            for dx in (-1, 0, 1):
+                                yy, xx = y + dy, x + dx
+                                if (dy, dx) == (0, 0) or not (0 <= yy < H and 0 <= xx < W):
+                                    continue
+                                nv = float(s[f, n, o, yy, xx])
+                                earlier = dy < 0 or (dy == 0 and dx < 0)
+                                peak &= (v > nv) if earlier else (v >= nv)
+                        if peak:
+                            ref.append((f, n, o, y, x, v))
+    got = find_peaks(score.contiguous(), thr, scale=scale)
+    rows = list(zip(*(g.tolist() for g in got)))
+    assert [r[:5] for r in rows] == [r[:5] for r in ref]  # the same peaks, in the flat order of score
+    assert [r[5] for r in rows] == pytest.approx([r[5] for r in ref])
+    assert len(ref) > 20
+
+
 def test_sparse_candidates_scale_equals_scaled_copy():
     """Costs passed as they are with ``scale = -1 / k`` give what the negated, divided copy gives (stage 1)."""
     from torchpose.build import sparse_candidates

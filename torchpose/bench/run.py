@@ -48,8 +48,9 @@ second of torchpose's whole track (model building amortised over the clip plus d
 
 Threads: ``threads=N`` sets both torch's and OpenCV's thread counts (default: theirs, here 2 each). On a CPU
 shared with other jobs, oversubscribed torch threads slow small operations down by up to ~10x (a 16-frame
-240x320 track measured 57-105 s with 2 threads next to another job, 12-13 s with ``threads=1``): compare only runs
-made under the same load and thread count.
+240x320 track measured 57-105 s with 2 threads next to another job, 12-13 s with ``threads=1``); on an idle 2-core
+machine 2 threads are 1.6x faster than 1 (16-frame 240x320 track 3.8 s against 6.0 s). Compare only runs made
+under the same load and thread count.
 
 Python entry point: :func:`run_bench` (a composed config, e.g. ``compose(["sizes=[[60,80]]", "frames=4"])``).
 """
