@@ -1,5 +1,6 @@
 """torchpose.candidates: local maxima against a loop, threshold / top-N / padding, seeded sampling, directions."""
 
+import itertools
 import math
 
 import numpy as np
@@ -211,15 +212,10 @@ def test_sparse_candidates_match_dense_local_maxima():
     # slow reference: dense 3x3 maxima of every (frame, type, orientation) map, thresholded, loops over pixels
     peaks = local_maxima(score)
     ref = set()
-    t, P, O, H, W = score.shape
-    for f in range(t):
-        for n in range(P):
-            for o in range(O):
-                for y in range(H):
-                    for x in range(W):
-                        v = float(score[f, n, o, y, x])
-                        if peaks[f, n, o, y, x] and v >= float(thr[n]):
-                            ref.add((n, f, x, y, round(float(angles[o]), 5), round(v, 5)))
+    for f, n, o, y, x in itertools.product(*map(range, score.shape)):
+        v = float(score[f, n, o, y, x])
+        if peaks[f, n, o, y, x] and v >= float(thr[n]):
+            ref.add((n, f, x, y, round(float(angles[o]), 5), round(v, 5)))
     got = _candidate_set(cands)
     assert got == ref and len(ref) > 20
     assert (2, 0, 5, 4, 1.0, 3.0) in got and (2, 0, 6, 4, 1.0, 3.0) not in got  # plateau: first pixel only
@@ -238,28 +234,23 @@ def test_find_peaks_against_pixel_loop(scale):
     score[1, 0, 1, 6, 6] = float("nan")
     if scale < 0:
         score = score.neg()  # costs: the smaller the better
-    t, P, O, H, W = score.shape
+    H, W = score.shape[-2:]
     s = score * scale
     ref = []
-    for f in range(t):
-        for n in range(P):
-            for o in range(O):
-                for y in range(H):
-                    for x in range(W):
-                        v = float(s[f, n, o, y, x])
-                        if not v >= float(thr[n]):
-                            continue
-                        peak = True
-                        for dy in (-1, 0, 1):
-                            for dx in (-1, 0, 1):
-                                yy, xx = y + dy, x + dx
-                                if (dy, dx) == (0, 0) or not (0 <= yy < H and 0 <= xx < W):
-                                    continue
-                                nv = float(s[f, n, o, yy, xx])
-                                earlier = dy < 0 or (dy == 0 and dx < 0)
-                                peak &= (v > nv) if earlier else (v >= nv)
-                        if peak:
-                            ref.append((f, n, o, y, x, v))
+    for f, n, o, y, x in itertools.product(*map(range, score.shape)):
+        v = float(s[f, n, o, y, x])
+        if not v >= float(thr[n]):
+            continue
+        peak = True
+        for dy, dx in itertools.product((-1, 0, 1), repeat=2):
+            yy, xx = y + dy, x + dx
+            if (dy, dx) == (0, 0) or not (0 <= yy < H and 0 <= xx < W):
+                continue
+            nv = float(s[f, n, o, yy, xx])
+            earlier = dy < 0 or (dy == 0 and dx < 0)
+            peak &= (v > nv) if earlier else (v >= nv)
+        if peak:
+            ref.append((f, n, o, y, x, v))
     got = find_peaks(score.contiguous(), thr, scale=scale)
     rows = list(zip(*(g.tolist() for g in got)))
     assert [r[:5] for r in rows] == [r[:5] for r in ref]  # the same peaks, in the flat order of score
