@@ -36,7 +36,9 @@ torchpose's in both.
 
 Peak memory: ``torch.cuda.max_memory_allocated`` of the uninstrumented track on CUDA; on the CPU the process's
 ``ru_maxrss`` after it (a high-water mark of the whole process so far, so it never decreases from one size to
-the next).
+the next). It is read after the first repeat's track, before this size's first instrumented run, so this
+size's baseline arrays (e.g. its full ``(t, N, O, H, W)`` chamfer costs) never count; on the CPU an earlier
+size's can, since ``ru_maxrss`` never decreases.
 
 The output is a table, then exactly one line::
 
@@ -335,7 +337,8 @@ def bench_size(cfg: Any, height: int, width: int, video: Path, repeats: int, bas
         t0 = clock()
         tracker.track(video)
         t_track = clock() - t0
-        peak = max(peak, _peak_mib(dev))
+        if r == 0:  # before this size's first instrumented run: later repeats would count the baseline's arrays
+            peak = _peak_mib(dev)
         # instrumented: the hot stages of torchpose and of the baseline on the same inputs
         with HotStages(dev, baseline=baseline) as hb:
             _, b2 = tracker.build(video)
