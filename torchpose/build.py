@@ -402,7 +402,7 @@ def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Te
     xi = lin % W
     # The 8 neighbours in two rounds (left/right/up/down, then the diagonals), dropping the pixels that
     # fail after each round: most threshold-passing pixels lose to a horizontal or vertical neighbour, so
-    # the diagonals are read for a fraction of them (same peaks, ~1.5x faster).
+    # the diagonals are read for a fraction of them (same peaks; 1.4x faster on stage-1 costs).
     last = flat.numel() - 1
     for offsets in (((0, -1), (0, 1), (-1, 0), (1, 0)), ((-1, -1), (-1, 1), (1, -1), (1, 1))):
         peak = torch.ones_like(s, dtype=torch.bool)

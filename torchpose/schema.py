@@ -266,13 +266,14 @@ class BuildSchema:
 
     def __post_init__(self):
         from .appearance import COLOUR_SPACES
+        from .build import SCALE_BY
 
         _need(_is_num(self.k) and self.k > 0, "build.k", "> 0", self.k)
         _int_ge("build.num_samples", self.num_samples, 1)
         _int_ge("build.max_frames", self.max_frames, 1)
         _need(self.frame_stride is None or self.frame_stride >= 1, "build.frame_stride", ">= 1 or null", self.frame_stride)
         _factors("build.scale_factors", self.scale_factors)
-        _choice("build.scale_by", self.scale_by, ("frame_score", "chamfer", "consensus", "rank_sum"))
+        _choice("build.scale_by", self.scale_by, SCALE_BY)
         _need(self.score_normalised in (True, False, "part_mean"), "build.score_normalised",
               "true, false or part_mean", self.score_normalised)
         e = self.edges

@@ -205,8 +205,8 @@ def rotate_bank(kernels: Tensor, angles: Tensor, supersample: int = 4, mode: str
     y = kornia.geometry.rotate(x, deg, center=centre, mode=mode, padding_mode="zeros", align_corners=True)
     if s > 1:
         y = F.avg_pool2d(y, kernel_size=s, stride=s)
-    y = y.transpose(0, 1)  # (N, O, k, k)
-    return y[0] if squeeze else y.contiguous()
+    y = y.transpose(0, 1).contiguous()  # (N, O, k, k)
+    return y[0] if squeeze else y
 
 
 def rect_bank(
