@@ -12,6 +12,7 @@ and reports which pose each choice rule would keep, using :func:`torchpose.build
 
     python experiments/frame_choice.py            # 30 synthetic clips + every real clip
     python experiments/frame_choice.py --clips synthetic:fast:lookalike:4 haggui_walk1
+    python experiments/frame_choice.py --clips davis_parkour -- build.foreground.moving_camera=off
 
 Writes experiments/results/frame_choice.{csv,md}.
 """
@@ -53,7 +54,7 @@ def pose_pcps(build, ref) -> dict[tuple[int, float], float]:
     return out
 
 
-def run_clip(name: str) -> dict:
+def run_clip(name: str, overrides: list[str] | tuple = ()) -> dict:
     import torch
     from omegaconf import OmegaConf
 
@@ -62,7 +63,7 @@ def run_clip(name: str) -> dict:
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = compose([])
+        cfg = compose(list(overrides))
         path, ref = load_clip(name, cfg, Path(tmp))
         try:
             build = cached_build(path, cfg, name)
@@ -90,11 +91,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--clips", nargs="*", default=None)
     ap.add_argument("--out", default=str(RESULTS / "frame_choice"))
+    ap.add_argument("overrides", nargs="*", help="Hydra overrides (after --), e.g. build.foreground.moving_camera=off")
     a = ap.parse_args(argv)
     names = a.clips or SYNTHETIC + [c for c in all_clips() if not c.startswith("synthetic:")]
     rows = []
     for n in names:
-        rows.append(run_clip(n))
+        rows.append(run_clip(n, a.overrides))
         print(rows[-1], flush=True)
     cols = ["clip", "found", *[c for r in RULES for c in (r, f"{r}_height")], "best", "error"]
     groups = {"synthetic": [r for r in rows if r["clip"].startswith("synthetic:")],

@@ -206,3 +206,60 @@ def test_pruned_orientations_keep_every_possible_candidate(walk_clip):
         assert pruned[t] == kept, t
         assert len(full[t]) > 0
     assert len(pruned["torso"]) < len(full["torso"])  # something was pruned
+
+
+def test_neighbour_indices_mirror_at_the_ends():
+    from torchpose.build import neighbour_indices
+
+    assert neighbour_indices([0, 5, 9], [-4, 4], 10) == [[4, 4], [1, 9], [5, 5]]
+    assert neighbour_indices([1], [-8, 8], 4) == [[3, 0]]  # mirrored past the other end too, then clamped
+
+
+def _panning_clip(tmp_path, pan=2.0):
+    """The synthetic walk seen by a camera that pans ``pan`` px per frame (a moving 320 px window of a wider
+    render): every background pixel moves, so the still-camera background model switches itself off."""
+    import dataclasses
+
+    import cv2
+    import numpy as np
+
+    cfg = SynthConfig(width=320 + int(pan * 48) + 2, num_frames=48, clutter=20)
+    wide = render_clip(cfg)
+    folder = tmp_path / "pan"
+    folder.mkdir()
+    for t, f in enumerate(wide.frames):
+        x0 = pan * t
+        m = np.float32([[1, 0, -x0], [0, 1, 0]])
+        crop = cv2.warpAffine(np.ascontiguousarray(f), m, (320, 240), flags=cv2.INTER_LINEAR)
+        cv2.imwrite(str(folder / f"{t:05d}.png"), cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))
+    r = wide.truth.rects
+    shift = torch.tensor([[pan, 0.0]]) * torch.arange(48, dtype=torch.float32)[:, None]
+    rects = dataclasses.replace(r, center=r.center - shift[:, None, :])
+    return folder, Track(rects, wide.truth.score, wide.truth.present, wide.truth.index)
+
+
+def test_moving_camera_gets_a_local_foreground(tmp_path):
+    """A panning camera: stage 1 weights its edges by the neighbour-registered foreground, finds the walking
+    pose, and hands the foreground config on to stage 2; ``moving_camera=off`` keeps the thesis's unweighted
+    edges."""
+    from torchpose.build import local_weight, read_lookup
+
+    folder, truth = _panning_clip(tmp_path)
+    cfg = _cfg(max_frames=12, scale_factors=[1.0])
+    src = VideoSource(folder)
+    res = build_model(src, cfg, 1.0)
+    assert res.background is not None and res.background.camera_moving
+    assert res.local_foreground is not None and list(res.local_foreground.local_offsets) == [-24, -16, -8, 8, 16, 24]
+    t = res.best_frame
+    pe, pp = sticks_from_track(Track.from_poses([res.pose]))
+    te, tv = sticks_from_track(truth[t:t + 1])
+    assert pcp_one_arm(pe, pp, te, tv).overall >= 0.9
+    # the weight itself: high on the walker, low on the (moving) background
+    from torchpose.raster import rect_masks
+
+    fr = src.read([20], 1.0)
+    w = local_weight(fr.frames, [20], read_lookup(src, 1.0), src.num_frames, cfg.build.foreground)
+    mask = rect_masks(truth.rects[20], 240, 320).any(0)
+    assert w.shape == (1, 240, 320) and float(w[0][mask].mean()) > 0.5 and float(w[0][~mask].mean()) < 0.15
+    off = build_model(src, _cfg(max_frames=12, scale_factors=[1.0], **{"foreground.moving_camera": "off"}), 1.0)
+    assert off.local_foreground is None

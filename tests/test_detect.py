@@ -118,6 +118,7 @@ def test_detect_unary_is_normalised_softmax():
     ("flank_weight", "heavy", "flank_weight"), ("thresholds.torso", -0.5, "thresholds.torso"),
     ("second_mode.arm", 1.5, "second_mode.arm"), ("bandwidth_unit", "pixel", "bandwidth_unit"),
     ("scale_factors", [0.0], "scale_factors"), ("fuse_foreground", "add", "fuse_foreground"),
+    ("scale_prior", -0.1, "scale_prior"),
 ])
 def test_bad_detect_config(key, value, match):
     with pytest.raises(ConfigError, match=match):
@@ -133,6 +134,26 @@ def test_scale_search_picks_the_true_size(clip, oracle):
     assert (out.scale == 4.0 / 3.0).float().mean() >= 0.5
     r = _pcp(out.track, clip.truth)
     assert r.rates["torso"] >= 0.8
+
+
+def test_scale_prior_favours_the_learned_scale(clip, oracle):
+    """detect.scale_prior: a frame keeps the factor with the best evidence less prior * |ln factor|; with
+    prior 0 the evidence alone (the same pick as before), with a large one factor 1 wherever it finds a pose."""
+    frames, _, model = oracle
+    small = Body.from_height(60.0)
+    outs = {}
+    for prior in (0.0, 0.05, 100.0):
+        cfg = _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], scale_prior=prior)
+        outs[prior] = Detector(small, model, frames.shape[-2:], cfg)(frames[:6], None, torch.Generator().manual_seed(0))
+    singles = {f: Detector(small, model, frames.shape[-2:], _detect_cfg(scale_factors=[f]))(
+        frames[:6], None, torch.Generator().manual_seed(0)) for f in (1.0, 4.0 / 3.0)}
+    e1, e2 = singles[1.0].evidence, singles[4.0 / 3.0].evidence
+    assert torch.isfinite(e1).any() and (outs[100.0].scale[torch.isfinite(e1)] == 1.0).all()  # where 1 finds one
+    for prior, out in outs.items():
+        want = torch.where(e2 - prior * math.log(4.0 / 3.0) > e1, 4.0 / 3.0, 1.0)
+        assert torch.equal(out.scale, want.to(out.scale.dtype)), prior
+        assert torch.equal(out.evidence, torch.maximum(e1, e2))  # the raw evidence is reported
+    assert (outs[0.0].scale != 1.0).any()  # the test is not vacuous: the evidence alone prefers 4/3 somewhere
 
 
 @pytest.mark.parametrize("variant,motion", [("mode_parent", "bounded_velocity"),

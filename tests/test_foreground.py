@@ -180,3 +180,140 @@ def test_foreground_weight_only_for_a_still_camera():
     assert torch.equal(w, foreground_probability(probe, bg)) and float(w[:, 5, 5].min()) > 0.9
     assert foreground_weight(probe, None) is None
     assert foreground_weight(probe, dataclasses.replace(bg, camera_moving=True)) is None
+
+
+def _homography_sequence(n=7, h=120, w=160, seed=5):
+    """A textured plane seen by a rotating (panning, slightly zooming) camera, and a red square walking over it.
+
+    Returns uint8 frames (n, 3, h, w), the true homographies H[t] mapping frame-0 coordinates to frame t, and
+    the square's box per frame."""
+    rng = np.random.default_rng(seed)
+    big = cv2.resize(rng.uniform(0, 255, (h // 4, w // 4, 3)).astype(np.float32), (2 * w, 2 * h),
+                     interpolation=cv2.INTER_CUBIC)
+    big = np.clip(big + rng.uniform(-40, 40, big.shape), 0, 255).astype(np.uint8)  # fine texture for features
+    frames, homs, boxes = [], [], []
+    for t in range(n):
+        a = 0.01 * (t - n // 2)
+        hmat = np.array([[1.0 + 0.005 * t, a, 40.0 + 6 * t], [-a, 1.0, 30.0 - 2 * t], [1e-5 * t, 0.0, 1.0]])
+        img = cv2.warpPerspective(big, np.linalg.inv(hmat), (w, h), flags=cv2.INTER_LINEAR)
+        x0 = 10 + 16 * t
+        img[40:75, x0:x0 + 14] = (230, 20, 20)
+        frames.append(img)
+        homs.append(hmat)
+        boxes.append((x0, 40, x0 + 14, 75))
+    x = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).contiguous()
+    return x, homs, boxes
+
+
+def test_neighbour_homographies_recover_the_camera():
+    from torchpose.foreground import neighbour_homographies
+
+    frames, homs, _ = _homography_sequence()
+    t, nbs = 3, [0, 1, 5, 6]
+    est, ok = neighbour_homographies(frames[t:t + 1], frames[nbs][None])
+    assert est.shape == (1, 4, 3, 3) and ok.shape == (1, 4) and bool(ok.all())
+    pts = np.array([[20, 20, 1], [140, 20, 1], [20, 100, 1], [140, 100, 1.0]]).T
+    for k, n in enumerate(nbs):
+        true = np.linalg.inv(homs[t]) @ homs[n]  # neighbour n's pixel -> frame t's pixel
+        a, b = true @ pts, est[0, k].double().numpy() @ pts
+        err = np.abs(a[:2] / a[2] - b[:2] / b[2]).max()
+        assert err < 2.5 and np.abs(a[:2] / a[2] - pts[:2]).max() > 5, (n, err)  # the camera moved more
+    # a blank neighbour has no features: not used, identity returned
+    blank = torch.full_like(frames[:1], 128)
+    est, ok = neighbour_homographies(frames[t:t + 1], blank[None])
+    assert not bool(ok.any()) and torch.equal(est[0, 0], torch.eye(3))
+    with pytest.raises(ValueError, match="uint8"):
+        neighbour_homographies(frames[t:t + 1].float(), frames[nbs][None])
+
+
+def _local_foreground_loop(frame, neighbours, homs, ok, radius, sigma):
+    """Slow reference: a bilinear inverse warp per pixel and neighbour, then a median and a displacement search
+    per pixel (numpy; OpenCV's warpPerspective quantises its interpolation weights to 1/32)."""
+    c, h, w = frame.shape
+    warped, cover = [], []
+    for n in range(neighbours.shape[0]):
+        if not ok[n]:
+            continue
+        src = neighbours[n].permute(1, 2, 0).numpy().astype(np.float64)
+        inv = np.linalg.inv(homs[n].numpy().astype(np.float64))
+        wp, cv = np.zeros((h, w, c)), np.zeros((h, w), bool)
+        for y in range(h):
+            for x in range(w):
+                q = inv @ np.array([x, y, 1.0])
+                sx, sy = q[0] / q[2], q[1] / q[2]
+                if 0 <= sx <= w - 1 and 0 <= sy <= h - 1:
+                    x0, y0 = min(int(sx), w - 2), min(int(sy), h - 2)
+                    ax, ay = sx - x0, sy - y0
+                    wp[y, x] = ((1 - ay) * ((1 - ax) * src[y0, x0] + ax * src[y0, x0 + 1])
+                                + ay * ((1 - ax) * src[y0 + 1, x0] + ax * src[y0 + 1, x0 + 1]))
+                    cv[y, x] = True
+        warped.append(wp)
+        cover.append(cv)
+    f = frame.permute(1, 2, 0).numpy().astype(np.float64)
+    med = f.copy()
+    known = np.zeros((h, w), bool)
+    for y in range(h):
+        for x in range(w):
+            vals = [wp[y, x] for wp, cv in zip(warped, cover) if cv[y, x]]
+            if vals:
+                known[y, x] = True
+                v = np.sort(np.array(vals), axis=0)
+                med[y, x] = v[(len(vals) - 1) // 2]  # the lower middle value, as torch.median
+    p = np.ones((h, w))
+    for y in range(h):
+        for x in range(w):
+            if not known[y, x]:
+                continue
+            best = min(((f[y, x] - med[min(max(y + dy, 0), h - 1), min(max(x + dx, 0), w - 1)]) ** 2).sum()
+                       for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1))
+            p[y, x] = 1 - np.exp(-best / (2 * sigma**2))
+    return p, known
+
+
+@pytest.mark.parametrize("radius", [0, 1])
+def test_local_foreground_against_pixel_loop(radius):
+    from torchpose.foreground import local_foreground
+
+    g = torch.Generator().manual_seed(1)
+    h, w = 14, 18
+    frame = torch.rand(3, h, w, generator=g, dtype=torch.float64)
+    nb = torch.rand(4, 3, h, w, generator=g, dtype=torch.float64)
+    homs = torch.tensor([[[1, 0, 1.5], [0, 1, -0.5], [0, 0, 1]],
+                         [[0.98, 0.03, 0.2], [-0.02, 1.01, 0.7], [0.001, 0, 1]],
+                         [[1, 0, -2.0], [0, 1, 1.0], [0, 0, 1]],
+                         [[1, 0, 0.0], [0, 1, 0.0], [0, 0, 1]]], dtype=torch.float64)
+    ok = torch.tensor([True, True, True, False])
+    p = local_foreground(frame[None], nb[None], homs[None], ok[None], radius=radius, sigma=0.2)
+    ref, known = _local_foreground_loop(frame, nb, homs, ok, radius, 0.2)
+    assert p.shape == (1, h, w)
+    # the warp's bilinear weights at the coverage border differ between kornia and OpenCV by rounding: compare
+    # where the reference's coverage is the same one pixel around
+    inner = known & (cv2.erode(known.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0) | ~known
+    assert inner.sum() > 0.5 * h * w
+    assert np.abs(p[0].numpy()[inner] - ref[inner]).max() < 1e-6
+
+
+def test_local_foreground_finds_the_walker_on_a_panning_camera():
+    from torchpose.foreground import local_foreground, neighbour_homographies
+
+    frames, homs, boxes = _homography_sequence()
+    t, nbs = 3, [0, 1, 5, 6]
+    hom, ok = neighbour_homographies(frames[t:t + 1], frames[nbs][None])
+    f = frames.float() / 255
+    p = local_foreground(f[t:t + 1], f[nbs][None], hom, ok, radius=2, sigma=0.15)[0]
+    x0, y0, x1, y1 = boxes[t]
+    inside = torch.zeros_like(p, dtype=torch.bool)
+    inside[y0:y1, x0:x1] = True
+    assert p[inside].mean() > 0.9
+    assert p[~inside].mean() < 0.1
+    # frames are warped in blocks for memory: the result does not depend on the block size
+    many = local_foreground(f[[t, t, t]], f[nbs][None].expand(3, -1, -1, -1, -1), hom.expand(3, -1, -1, -1),
+                            ok.expand(3, -1), radius=2, sigma=0.15, block=2)
+    assert torch.equal(many, p[None].expand(3, -1, -1))
+    # without registration the pan itself reads as foreground
+    plain = local_foreground(f[t:t + 1], f[nbs][None], torch.eye(3).repeat(1, 4, 1, 1), ok, radius=2, sigma=0.15)[0]
+    assert plain[~inside].mean() > 0.5
+    with pytest.raises(ValueError, match="radius"):
+        local_foreground(f[t:t + 1], f[nbs][None], hom, ok, radius=-1)
+    with pytest.raises(ValueError, match="neighbours"):
+        local_foreground(f[t:t + 1], f[nbs], hom, ok)

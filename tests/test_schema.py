@@ -174,6 +174,12 @@ BAD = [
     (["build.chamfer.tolerance_bins=6"], "build.chamfer.tolerance_bins must be in [0, 5] (with build.edges.num_bins=24)"),
     (["build.edges.num_bins=23"], "build.edges.num_bins must be even and >= 2, got 23"),
     (["body.trees.single=[[head,torso],[arm,torso]]"], "body.trees.single: body tree names unknown part 'arm'"),
+    (["build.foreground.moving_camera=yes"], "build.foreground.moving_camera must be one of local, off, got 'yes'"),
+    (["build.foreground.local_offsets=[-8,0]"], "build.foreground.local_offsets must be a list of non-zero frame offsets"),
+    (["build.foreground.local_radius=-1"], "build.foreground.local_radius must be >= 0, got -1"),
+    (["build.foreground.local_sigma=0"], "build.foreground.local_sigma must be a finite number > 0, got 0.0"),
+    (["build.foreground.local_min_inliers=3"], "build.foreground.local_min_inliers must be >= 4, got 3"),
+    (["detect.fuse_moving_foreground=maybe"], "detect.fuse_moving_foreground must be true or false, got 'maybe'"),
 ]
 
 
@@ -195,6 +201,8 @@ GOOD = [  # the edges of each allowed range, and values of the other types a key
     ["build.score_normalised=false", "detect.fuse_foreground=off", "build.appearance.space=lab", "device=cuda:1"],
     ["video=3", "seed=-1", "chunk_size=1", "detect.thresholds.torso=1.5"],
     ["preset=thesis", "detect.thresholds.torso=0"],
+    ["build.foreground.moving_camera=off", "build.foreground.local_offsets=[5]", "build.foreground.local_radius=0",
+     "detect.fuse_moving_foreground=true"],
 ]
 
 

@@ -110,3 +110,27 @@ def test_write_overlay_draws_parts(tmp_path):
     draw_pose(img, t, 0)
     # torso outline drawn in the torso colour around (48, 32): a vertical 20x40 rectangle
     assert img[12:53, 36:61].any() and not img[:, :30].any()
+
+
+def test_windowed_chunks_hold_their_neighbours():
+    """tracker.windowed: each chunk comes with the decoded frames from `back` before to `ahead` after it, in
+    order, with no frame twice, and the window never holds more than the chunk plus back + ahead frames."""
+    from torchpose.io.video import Chunk
+    from torchpose.tracker import windowed
+
+    def chunks(n, size):
+        for a in range(0, n, size):
+            idx = list(range(a, min(n, a + size)))
+            yield Chunk(torch.tensor(idx, dtype=torch.uint8)[:, None, None, None].expand(-1, 3, 2, 2).clone(),
+                        torch.tensor(idx))
+
+    for n, size, back, ahead in [(23, 4, 5, 7), (10, 16, 3, 3), (9, 2, 0, 0), (30, 5, 12, 1)]:
+        seen = []
+        for ch, win in windowed(chunks(n, size), back, ahead):
+            idx = ch.index.tolist()
+            seen += idx
+            want = set(range(max(0, idx[0] - back), min(n, idx[-1] + ahead + 1)))
+            assert want <= set(win), (n, size, idx, sorted(win))
+            assert len(win) <= len(idx) + back + ahead + size
+            assert all(int(win[i][0, 0, 0]) == i for i in want)
+        assert seen == list(range(n))

@@ -31,7 +31,7 @@ from .chamfer import ChamferMatcher
 from .templates import orientations
 from .edges import oriented_edges
 from .errors import ConfigError, NotFoundError
-from .foreground import Background, background_model, foreground_weight
+from .foreground import Background, background_model, foreground_weight, local_foreground, neighbour_homographies
 from .inference import best_sample, sample_posterior
 from .potentials import StylisedParams, stylised_pairwise, stylised_sibling
 from .types import Candidates, Pose, Rects, Track
@@ -475,6 +475,8 @@ class BuildResult:
         frame_scores: ``[{"index", "person_height", "found", "misclassified", "fraction", "loglik"}]``.
         background: the clip's :class:`Background` (or None).
         detections: ``{person_height: (index (T,), StylisedDetection)}`` of the searched frames.
+        local_foreground: the ``build.foreground`` config when stage 1 weighted its edges by
+            :func:`local_weight` (a moving camera), else None; stage 2 then fuses the same foreground.
     """
 
     best_frame: int
@@ -486,6 +488,7 @@ class BuildResult:
     frame_scores: list[dict]
     background: Background | None = None
     detections: dict = field(default_factory=dict)
+    local_foreground: Any = None
 
 
 def to_float(frames_u8: Tensor, device) -> Tensor:
@@ -510,6 +513,58 @@ def clip_background(read: Callable[[list[int]], Tensor], num_searched: int, b: A
     return background_model(to_float(read(pos), device), moving_threshold=float(b.foreground.moving_threshold),
                             align=bool(b.foreground.get("align", False)),
                             max_shift=float(b.foreground.get("max_shift", 0.1)))
+
+
+def neighbour_indices(index: list[int], offsets: list[int], num_frames: int) -> list[list[int]]:
+    """The neighbours ``t + o`` of each frame index ``t``; an offset that leaves the clip is mirrored (``t - o``),
+    then clamped, so the frames at the clip's ends still get neighbours on one side."""
+    out = []
+    for t in index:
+        row = []
+        for o in offsets:
+            j = t + o if 0 <= t + o < num_frames else t - o
+            row.append(min(max(j, 0), num_frames - 1))
+        out.append(row)
+    return out
+
+
+def local_weight(frames_u8: Tensor, index: list[int], lookup: Callable[[list[int]], dict[int, Tensor]],
+                 num_frames: int, g: Any, device: torch.device | str = "cpu", cache: dict | None = None) -> Tensor:
+    """``build.foreground.moving_camera=local``: the foreground probability ``(T, H, W)`` of the frames
+    ``frames_u8`` (``(T, 3, H, W)`` uint8, video frames ``index``) against their own neighbours
+    (``g.local_offsets``, mirrored at the clip's ends) registered onto them
+    (:func:`~torchpose.foreground.local_foreground`).
+
+    ``lookup(indices)`` returns ``{index: (3, H, W) uint8}`` for the neighbours it can read (a missing one is not
+    used); ``cache`` keeps the frames' ORB features between calls (keyed by frame index)."""
+    nb = neighbour_indices(index, [int(o) for o in g.local_offsets], num_frames)
+    got = lookup(sorted({j for row in nb for j in row}))
+    if not got:
+        return torch.ones(frames_u8.shape[0], *frames_u8.shape[-2:], device=device)
+    blank = next(iter(got.values()))
+    neighbours = torch.stack([torch.stack([got.get(j, blank) for j in row]) for row in nb])  # (T, N, 3, H, W)
+    usable = torch.tensor([[j != t and j in got for j in row] for t, row in zip(index, nb)])
+    keys = [[t] + row for t, row in zip(index, nb)]
+    hom, ok = neighbour_homographies(frames_u8, neighbours, min_inliers=int(g.local_min_inliers), keys=keys,
+                                     cache=cache)
+    return local_foreground(to_float(frames_u8, device), to_float(neighbours, device), hom, ok & usable,
+                            radius=int(g.local_radius), sigma=float(g.local_sigma))
+
+
+def read_lookup(source, scale: float) -> Callable[[list[int]], dict[int, Tensor]]:
+    """A :func:`local_weight` lookup that reads the frames from ``source`` (unreadable ones left out)."""
+    def lookup(indices: list[int]) -> dict[int, Tensor]:
+        got = source.read(indices, scale)
+        return {int(i): f for i, f in zip(got.index, got.frames)}
+    return lookup
+
+
+def local_foreground_on(b: Any, background: Background | None) -> bool:
+    """Whether stage 1 (and stage 2's fusion) use :func:`local_weight`: ``build.foreground`` on,
+    ``moving_camera=local``, and no still-camera background (the camera moves, or too few frames for one)."""
+    g = b.foreground
+    return bool(g.enabled) and str(g.get("moving_camera", "off")) == "local" and (
+        background is None or background.camera_moving)
 
 
 def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cpu", seed: int = 0) -> BuildResult:
@@ -540,10 +595,18 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
     bodies = [Body.from_config(cfg.body, person_height=h) for h in heights]
     detector = StylisedDetector(bodies, (H, W), b, device)
     cs = max(1, int(cfg.get("chunk_size", 16)))
+    local = local_foreground_on(b, background)
+    if local:
+        log.info("moving camera: foreground from each searched frame's neighbours %s", list(b.foreground.local_offsets))
+    lookup, cache = read_lookup(source, scale), {}
     parts: list[list[StylisedDetection]] = []
     for t0 in range(0, T, cs):
         fr = to_float(frames_u8[t0:t0 + cs], device)
-        parts.append(detector(fr, foreground_weight(fr, background), gen))
+        w = foreground_weight(fr, background)
+        if local:
+            w = local_weight(frames_u8[t0:t0 + cs], [int(i) for i in index[t0:t0 + cs]], lookup, source.num_frames,
+                             b.foreground, device, cache)
+        parts.append(detector(fr, w, gen))
     detections, rows = {}, []
     for hi, h in enumerate(heights):
         det = _cat([p[hi] for p in parts])
@@ -575,7 +638,8 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
     model = fit_appearance(fr, pose.rects, pose.present, space=str(ap.space), negatives=str(ap.negatives),
                            max_negatives=int(ap.max_negatives), generator=gen)
     log.info("best frame %d (person height %.1f px, %.3f misclassified)", row["index"], h, row["fraction"])
-    return BuildResult(int(index[t]), h, scale, pose, model, body, rows, background, detections)
+    return BuildResult(int(index[t]), h, scale, pose, model, body, rows, background, detections,
+                       b.foreground if local else None)
 
 
 def _choose(rows: list[dict], detections: dict, b: Any) -> tuple[float, dict] | None:

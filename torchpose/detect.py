@@ -179,6 +179,7 @@ def check_detect_config(cfg: Any) -> None:
     need(0.0 <= float(cfg.first_mode) <= 1.0, f"first_mode must be in [0, 1], got {cfg.first_mode}")
     sf = list(cfg.get("scale_factors", [1.0]))
     need(len(sf) >= 1 and all(float(s) > 0 for s in sf), "scale_factors must be positive numbers")
+    need(float(cfg.get("scale_prior", 0.0)) >= 0, f"scale_prior must be >= 0, got {cfg.get('scale_prior')}")
     need(str(cfg.get("fuse_foreground", "multiply")) in ("off", "multiply"),
          f"fuse_foreground must be off or multiply, got {cfg.get('fuse_foreground')}")
 
@@ -218,6 +219,7 @@ class Detector:
         self.k = float(cfg.k)
         self.params = general_params(cfg)
         self.factors = [float(s) for s in cfg.get("scale_factors", [1.0])]
+        self.scale_prior = float(cfg.get("scale_prior", 0.0))
         self.bodies = [body if f == 1.0 else _scaled_body(body, f) for f in self.factors]
         self.filters = [
             PartFilters(b, self.image_size, num_orient=int(cfg.num_orient), flank_weight=str(cfg.flank_weight),
@@ -273,7 +275,7 @@ class Detector:
             best = None
             for i, prep in enumerate(preps):
                 det = self.infer(prep, i, slice(None), _frame_generators(seed, i, range(frames.shape[0]), generator))
-                best = det if best is None else _pick(best, det)
+                best = det if best is None else _pick(best, det, self.scale_prior)
             return best
         return self._sequential(preps, generator, state, seed)
 
@@ -353,7 +355,7 @@ class Detector:
                                                       cand, self.motion, tree)
                     extra = {p: _floored(v, self.motion_floor) for p, v in extra.items()}
                 det = self.infer(prep, i, slice(t, t + 1), _frame_generators(seed, i, [t], generator), extra)
-                best = det if best is None else _pick(best, det)
+                best = det if best is None else _pick(best, det, self.scale_prior)
             dets.append(best)
             new = _state_of(best, tree) if bool(best.track.present[0, _TORSO]) else None
             if new is not None and state is not None:
@@ -423,11 +425,15 @@ def _sample_evidence(tree, samples: Tensor, raw: dict[int, Tensor]) -> Tensor:
     return (total / present).amax(1)
 
 
-def _pick(a: Detection, b: Detection) -> Detection:
-    """Per frame, the detection with the higher evidence. Candidates and samples of different scales have
-    different shapes, so only the track, scale and evidence are merged per frame; samples, candidates, unary,
-    root and potentials are those of the detection that wins most frames."""
-    win = b.evidence > a.evidence  # (T,)
+def _pick(a: Detection, b: Detection, scale_prior: float = 0.0) -> Detection:
+    """Per frame, the detection with the higher evidence, less ``scale_prior * |ln factor|`` (a prior for the
+    learned scale; ``detect.scale_prior``). Candidates and samples of different scales have different shapes,
+    so only the track, scale and evidence are merged per frame; samples, candidates, unary, root and potentials
+    are those of the detection that wins most frames."""
+    if scale_prior:
+        win = b.evidence - scale_prior * b.scale.log().abs() > a.evidence - scale_prior * a.scale.log().abs()
+    else:
+        win = b.evidence > a.evidence  # (T,)
     ta, tb = a.track, b.track
     w2 = win[:, None]
     rects = Rects(torch.where(w2[..., None], tb.rects.center, ta.rects.center), torch.where(w2, tb.rects.angle, ta.rects.angle),

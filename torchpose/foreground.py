@@ -25,8 +25,16 @@ haggui_walk1 0.06, haggui_walk2 0.04, sports2d_walk_wall 0.03 (0 px), davis_danc
 0.62, jhmdb_goalkeeper 0.18. It is off by default in model building: with it (and moving_threshold 0.2)
 haggui_walk3 gets a foreground and 83 stylised poses instead of 2, but none of them is right.
 
+For a moving camera, :func:`local_foreground` builds each frame's own background instead: the median of its
+neighbour frames registered onto it by homographies (:func:`neighbour_homographies`: ORB + RANSAC), with a
+small displacement tolerance for parallax. Model building uses it where the clip's model finds the camera
+moving (``build.foreground.moving_camera=local``); on the real moving-camera clips it lifts the chosen pose of
+davis_parkour from 0.0 to 0.625 and of jhmdb_goalkeeper from 0.0 to 0.5 (README, "Moving cameras").
+
 References:
     A. Elgammal, D. Harwood, L. Davis. Non-parametric Model for Background Subtraction. ECCV 2000.
+    R. Hartley, A. Zisserman. Multiple View Geometry in Computer Vision, 2nd ed., 2004 (a camera that
+    rotates about its centre maps one image onto the next by a homography).
     P. J. Rousseeuw, C. Croux. Alternatives to the Median Absolute Deviation. JASA 88(424), 1993.
 """
 
@@ -39,6 +47,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 __all__ = ["Background", "background_model", "foreground_probability", "foreground_weight", "frame_shifts",
+           "local_foreground", "neighbour_homographies",
            "shift_images"]
 
 _MAD_TO_SIGMA = 1.4826  # MAD of a Gaussian times this is its standard deviation
@@ -233,3 +242,140 @@ def foreground_weight(frames: Tensor, bg: Background | None) -> Tensor | None:
     if bg is None or bg.camera_moving:
         return None
     return foreground_probability(frames, bg)
+
+
+def _orb_features(orb, img_u8: Tensor):
+    import cv2
+    import numpy as np
+
+    grey = cv2.cvtColor(np.ascontiguousarray(img_u8.permute(1, 2, 0).cpu().numpy()), cv2.COLOR_RGB2GRAY)
+    kp, desc = orb.detectAndCompute(grey, None)
+    return np.float32([k.pt for k in kp]).reshape(-1, 2), desc
+
+
+def neighbour_homographies(frames_u8: Tensor, neighbours_u8: Tensor, num_features: int = 1500,
+                           min_inliers: int = 40, reproj_threshold: float = 3.0,
+                           keys: list[list[int]] | None = None, cache: dict | None = None) -> tuple[Tensor, Tensor]:
+    """Homographies that map each neighbour frame onto its frame (ORB features, RANSAC; OpenCV).
+
+    A panning or hand-held camera that mostly rotates moves the background by a homography; the moving person
+    gives outlier matches that RANSAC rejects.
+
+    Args:
+        frames_u8: ``(T, 3, H, W)`` uint8 RGB.
+        neighbours_u8: ``(T, N, 3, H, W)`` uint8 RGB, ``N`` neighbours of each frame.
+        num_features: ORB keypoints per image.
+        min_inliers: a neighbour whose homography has fewer RANSAC inliers is not used.
+        reproj_threshold: RANSAC inlier distance in pixels.
+        keys, cache: optional feature cache: ``keys[t] = [frame t's id, neighbour ids...]`` (e.g. video frame
+            indices) and a dict that keeps each id's keypoints across calls (the caller prunes it).
+
+    Returns:
+        ``(H (T, N, 3, 3) float32, ok (T, N) bool)``: ``H[t, n]`` maps pixel coordinates of neighbour ``n`` to
+        those of frame ``t`` (identity where ``ok`` is False).
+
+    References:
+        E. Rublee, V. Rabaud, K. Konolige, G. Bradski. ORB: an efficient alternative to SIFT or SURF. ICCV 2011.
+        M. A. Fischler, R. C. Bolles. Random sample consensus. CACM 24(6), 1981.
+    """
+    import cv2
+    import numpy as np
+
+    if frames_u8.dtype != torch.uint8 or neighbours_u8.dtype != torch.uint8 or neighbours_u8.dim() != 5 \
+            or neighbours_u8.shape[0] != frames_u8.shape[0]:
+        raise ValueError("neighbour_homographies: frames (T, 3, H, W) and neighbours (T, N, 3, H, W) must be uint8")
+    T, N = neighbours_u8.shape[:2]
+    orb = cv2.ORB_create(int(num_features))
+    matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
+    cache = {} if cache is None else cache
+
+    def feats(img, key):
+        if key is None:
+            return _orb_features(orb, img)
+        if key not in cache:
+            cache[key] = _orb_features(orb, img)
+        return cache[key]
+
+    out = torch.eye(3).repeat(T, N, 1, 1)
+    ok = torch.zeros(T, N, dtype=torch.bool)
+    for t in range(T):  # one keypoint set per image: OpenCV's detector, not a per-pixel loop
+        pa, da = feats(frames_u8[t], keys[t][0] if keys else None)
+        if da is None or len(pa) < min_inliers:
+            continue
+        for n in range(N):
+            pb, db = feats(neighbours_u8[t, n], keys[t][1 + n] if keys else None)
+            if db is None or len(pb) < min_inliers:
+                continue
+            m = matcher.match(db, da)
+            if len(m) < min_inliers:
+                continue
+            src = pb[[x.queryIdx for x in m]]
+            dst = pa[[x.trainIdx for x in m]]
+            h, inl = cv2.findHomography(src, dst, cv2.RANSAC, float(reproj_threshold))
+            if h is None or inl is None or int(inl.sum()) < min_inliers or not np.isfinite(h).all():
+                continue
+            out[t, n] = torch.from_numpy(h.astype(np.float32))
+            ok[t, n] = True
+    return out, ok
+
+
+def local_foreground(frames: Tensor, neighbours: Tensor, homographies: Tensor, ok: Tensor, radius: int = 2,
+                     sigma: float = 0.15, block: int = 4) -> Tensor:
+    """Foreground probability of each frame against a background made from its own neighbours, registered onto it.
+
+    Beyond the thesis, for a camera that moves (where :func:`background_model` switches itself off): every
+    neighbour frame is warped onto the frame by its homography (kornia, batched), the per-pixel median of the
+    warped neighbours is the background, and a pixel's distance ``d`` to it is the smallest RGB (L2) distance to
+    the background within ``radius`` pixels, so that a residual misregistration of up to ``radius`` pixels
+    (parallax, rolling shutter) does not read as foreground while a colour the background lacks nearby still
+    does. ``p = 1 - exp(-d^2 / (2 sigma^2))``; pixels no neighbour covers get 1
+    (unknown counts as foreground, as in :func:`foreground_probability`). The neighbours must lie far enough in
+    time that the person has moved off their own pixels (a median of 6 neighbours tolerates the person in 2).
+
+    Args:
+        frames: ``(T, 3, H, W)`` float RGB in ``[0, 1]``.
+        neighbours: ``(T, N, 3, H, W)`` float RGB in ``[0, 1]``.
+        homographies, ok: from :func:`neighbour_homographies` (``(T, N, 3, 3)``, ``(T, N)``).
+        radius: misregistration tolerance in pixels (``>= 0``).
+        sigma: colour distance (``[0, 1]`` units, L2 over channels) that reads as a soft "changed".
+        block: frames warped at a time (memory; the result does not depend on it).
+
+    Returns:
+        ``(T, H, W)`` in ``[0, 1]``.
+    """
+    from kornia.geometry.transform import warp_perspective
+
+    _check_frames(frames)
+    T, _, H, W = frames.shape
+    if neighbours.dim() != 5 or tuple(neighbours.shape[:1]) + tuple(neighbours.shape[2:]) != (T, 3, H, W):
+        raise ValueError(f"local_foreground: neighbours must be (T, N, 3, H, W) with T, H, W of frames "
+                         f"{(T, H, W)}, got {tuple(neighbours.shape)}")
+    N = neighbours.shape[1]
+    if tuple(homographies.shape) != (T, N, 3, 3) or tuple(ok.shape) != (T, N):
+        raise ValueError(f"local_foreground: homographies must be {(T, N, 3, 3)} and ok {(T, N)}, got "
+                         f"{tuple(homographies.shape)} and {tuple(ok.shape)}")
+    if radius < 0 or sigma <= 0 or block < 1:
+        raise ValueError(f"local_foreground: radius must be >= 0, sigma > 0 and block >= 1, got {radius}, {sigma}, "
+                         f"{block}")
+    if T > block:  # bounds the (t, N, 4, H, W) warped stack: ~200 MB for 16 frames of 6 neighbours at 474x267
+        return torch.cat([local_foreground(frames[t:t + block], neighbours[t:t + block], homographies[t:t + block],
+                                           ok[t:t + block], radius, sigma, block) for t in range(0, T, block)])
+    dev, dt = frames.device, frames.dtype
+    src = torch.cat([neighbours.reshape(T * N, 3, H, W).to(dt),
+                     torch.ones(T * N, 1, H, W, device=dev, dtype=dt)], 1)
+    warped = warp_perspective(src, homographies.reshape(T * N, 3, 3).to(device=dev, dtype=dt), (H, W),
+                              align_corners=True).reshape(T, N, 4, H, W)
+    cover = (warped[:, :, 3] > 0.999) & ok.to(dev)[:, :, None, None]  # (T, N, H, W)
+    vals = torch.where(cover[:, :, None], warped[:, :, :3], torch.full_like(warped[:, :, :3], float("nan")))
+    med = vals.nanmedian(1).values  # (T, 3, H, W), NaN where no neighbour covers the pixel
+    known = cover.any(1)  # (T, H, W)
+    med = torch.where(known[:, None], med, frames)
+    r = int(radius)
+    pad = F.pad(med, (r, r, r, r), mode="replicate")
+    d2 = None
+    for dy in range(2 * r + 1):  # the (2r+1)^2 displacements (filter taps), not pixels
+        for dx in range(2 * r + 1):
+            e = (frames - pad[..., dy:dy + H, dx:dx + W]).square().sum(1)
+            d2 = e if d2 is None else torch.minimum(d2, e)
+    p = -torch.expm1(-d2 / (2.0 * float(sigma) ** 2))
+    return torch.where(known, p, torch.ones_like(p))

@@ -241,6 +241,11 @@ class ForegroundSchema:
     moving_threshold: float = 0.15
     align: bool = False
     max_shift: float = 0.1
+    moving_camera: str = "local"
+    local_offsets: List[int] = field(default_factory=lambda: [-24, -16, -8, 8, 16, 24])
+    local_radius: int = 2
+    local_sigma: float = 0.15
+    local_min_inliers: int = 40
 
 
 @dataclass
@@ -304,6 +309,12 @@ class BuildSchema:
         _int_ge("build.foreground.num_frames", g.num_frames, 1)
         _in01("build.foreground.moving_threshold", g.moving_threshold)
         _in01("build.foreground.max_shift", g.max_shift)
+        _choice("build.foreground.moving_camera", g.moving_camera, ("local", "off"))
+        _need(len(g.local_offsets) >= 1 and all(isinstance(o, int) and o != 0 for o in g.local_offsets),
+              "build.foreground.local_offsets", "a list of non-zero frame offsets", g.local_offsets)
+        _int_ge("build.foreground.local_radius", g.local_radius, 0)
+        _gt0("build.foreground.local_sigma", g.local_sigma)
+        _int_ge("build.foreground.local_min_inliers", g.local_min_inliers, 4)
 
 
 # -- detect (stage 2) ----------------------------------------------------------------------------------------
@@ -358,6 +369,8 @@ class DetectSchema:
     motion_floor: float = 0.3
     temporal_smoothing: bool = False
     fuse_foreground: str = "multiply"
+    fuse_moving_foreground: bool = False
+    scale_prior: float = 0.0
     scale_factors: List[float] = field(default_factory=lambda: [1.0])
     frame_chunk: int = 4
     constraints: GeneralConstraintsSchema = field(default_factory=GeneralConstraintsSchema)
@@ -387,6 +400,7 @@ class DetectSchema:
         _in01("detect.first_mode", self.first_mode)
         _factors("detect.scale_factors", self.scale_factors)
         _choice("detect.fuse_foreground", self.fuse_foreground, ("off", "multiply"))
+        _ge0("detect.scale_prior", self.scale_prior)
         _int_ge("detect.frame_chunk", self.frame_chunk, 1)
         _finite_fields("detect.constraints", self.constraints,
                        nonneg=("joint_tol", "joint_weight", "head_tol", "head_weight", "away_weight",

@@ -10,20 +10,22 @@ from __future__ import annotations
 
 import logging
 import os
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable, Iterator
 
 import torch
+from torch import Tensor
 
 from tqdm.auto import tqdm
 
-from .build import BuildResult, build_model, to_float
+from .build import BuildResult, build_model, local_weight, to_float
 from .detect import Detection, Detector
 from .errors import ConfigError
 from .foreground import foreground_weight
 from .io.poses import PosesFile, write_poses
-from .io.video import VideoSource, write_overlay
+from .io.video import Chunk, VideoSource, write_overlay
 from .types import Track
 
 log = logging.getLogger(__name__)
@@ -131,12 +133,25 @@ class Tracker:
         detector, state = None, None
         bg = build.background
         chunks = source.chunks(int(self.cfg.get("chunk_size", 16)), scale)
+        g = getattr(build, "local_foreground", None)  # a moving camera: the foreground of local_weight
+        d = self.cfg.detect
+        if str(d.get("fuse_foreground", "multiply")) == "off" or not bool(d.get("fuse_moving_foreground", False)):
+            g = None
+        offsets = [int(o) for o in g.local_offsets] if g is not None else [0]
+        windows = windowed(chunks, max(0, -min(offsets)), max(0, max(offsets)))
+        cache: dict = {}
         with tqdm(total=source.num_frames, desc="frames", unit="frame", disable=None, leave=False) as bar:
-            for chunk in chunks:
+            for chunk, window in windows:
                 frames = to_float(chunk.frames, self.device)
                 if detector is None:
                     detector = self.detector(build, tuple(frames.shape[-2:]))
                 fg = foreground_weight(frames, bg)
+                if g is not None:
+                    for k in [k for k in cache if k not in window]:
+                        del cache[k]
+                    fg = local_weight(chunk.frames, chunk.index.tolist(),
+                                      lambda ids: {i: window[i] for i in ids if i in window}, source.num_frames, g,
+                                      self.device, cache)
                 det = detector(frames, fg, gen, keep_potentials=keep_potentials, state=state)
                 state = det.state
                 t = det.track
@@ -160,6 +175,33 @@ class Tracker:
         if overlay:
             files["overlay"] = write_overlay(result.source, result.track, out / "overlay.mp4")
         return files
+
+
+def windowed(chunks: Iterable[Chunk], back: int, ahead: int) -> Iterator[tuple[Chunk, dict[int, Tensor]]]:
+    """Each chunk with a window ``{frame index: (3, H, W) uint8}`` of the decoded frames from ``back`` frames
+    before its first to ``ahead`` frames after its last (those the video has), for
+    :func:`~torchpose.build.local_weight`. Chunks are delayed until their look-ahead is decoded; the window holds
+    at most ``back + ahead`` frames besides the chunk and the next one, so memory does not grow with the video.
+    With ``back = ahead = 0`` each chunk comes at once with its own frames."""
+    window: dict[int, Tensor] = {}
+    pending: deque[Chunk] = deque()
+
+    def release():
+        c = pending.popleft()
+        yield c, window
+        keep = int(pending[0].index[0]) if pending else int(c.index[-1]) + 1
+        for k in [k for k in window if k < keep - back]:
+            del window[k]
+
+    for ch in chunks:
+        for i, f in zip(ch.index.tolist(), ch.frames):
+            window[int(i)] = f
+        pending.append(ch)
+        newest = int(ch.index[-1])
+        while pending and int(pending[0].index[-1]) + ahead <= newest:
+            yield from release()
+    while pending:
+        yield from release()
 
 
 def _to_cpu(det: Detection) -> Detection:

@@ -74,3 +74,11 @@ foreground:
   moving_threshold: 0.15   # median fraction of changed pixels above which the camera counts as moving
   align: false             # register frames by a translation first (hand-held drift), see foreground.py
   max_shift: 0.1           # largest translation alignment absorbs, fraction of the frame side
+  # Where the camera moves (the clip-wide model switches itself off): local = each searched frame's foreground
+  # against the median of its neighbours (these frame offsets), registered onto it by homographies
+  # (foreground.local_foreground); off = no foreground weighting on a moving camera (the thesis).
+  moving_camera: local
+  local_offsets: [-24, -16, -8, 8, 16, 24]
+  local_radius: 2          # misregistration (parallax) tolerance, processing pixels
+  local_sigma: 0.15        # colour distance ([0, 1] units, L2 over RGB) that reads as changed
+  local_min_inliers: 40    # RANSAC inliers a neighbour's homography needs to be used

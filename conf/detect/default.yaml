@@ -47,8 +47,14 @@ motion_floor: 0.3
 temporal_smoothing: false
 # Fuse model building's foreground probability into the part maps (still camera only): off | multiply.
 fuse_foreground: multiply
+# On a moving camera, also fuse model building's neighbour-registered foreground (build.foreground.moving_camera
+# = local) into the part maps (with fuse_foreground=multiply). Measured (README "Moving cameras"): off by default.
+fuse_moving_foreground: false
 # Per-frame scale search: person-height factors around the learned one (each frame keeps its best).
 scale_factors: [1.0]
+# With several factors: a frame keeps the factor whose evidence less scale_prior * |ln factor| is highest
+# (0 = the evidence alone; a prior for the scale that model building learned).
+scale_prior: 0.0
 # Frames per batch of the (t, 6, O, H, W) potentials (memory).
 frame_chunk: 4
 # Kinematic constraints of the general pose (thesis 5.2): hard joints plus soft preferences; degrees.
