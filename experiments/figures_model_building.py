@@ -34,6 +34,11 @@ def make_figures(clip: Path, cfg, out: Path) -> Path:
     chunk = src.read([res.best_frame], scale)
     fr = to_float(chunk.frames, "cpu")
     weight = foreground_weight(fr, res.background)
+    if res.local_foreground is not None:  # a moving camera: the neighbour-registered foreground stage 1 used
+        from torchpose.build import local_weight, read_lookup
+
+        weight = local_weight(chunk.frames, chunk.index.tolist(), read_lookup(src, scale), src.num_frames,
+                              res.local_foreground)
     e = cfg.build.edges
     edges = oriented_edges(fr, sigma=float(e.sigma), elongation=float(e.elongation), threshold=float(e.threshold), weight=weight)
     det = StylisedDetector([res.body], fr.shape[-2:], cfg.build)(fr, weight, torch.Generator().manual_seed(0), keep_cost=True)[0]
@@ -42,7 +47,7 @@ def make_figures(clip: Path, cfg, out: Path) -> Path:
     hue = ((edges.bins[0].clamp(min=0).numpy() * 180) // int(e.num_bins)).astype(np.uint8)
     hsv = np.stack([hue, np.full_like(hue, 255), (edges.mask[0].numpy() * 255).astype(np.uint8)], -1)
     edge_img = cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
-    draw_label(edge_img, "edges (hue = orientation)")
+    draw_label(edge_img, "edges (hue = orientation)" + (", moving-camera foreground" if res.local_foreground else ""))
     # chamfer cost of the upper leg template, best orientation (dark = good)
     cost = det.cost[0, PART_TYPES.index("upper_leg")].numpy()
     c = np.clip(1 - cost / float(cfg.build.chamfer.max_distance), 0, 1) ** 3
