@@ -561,10 +561,11 @@ def read_lookup(source, scale: float) -> Callable[[list[int]], dict[int, Tensor]
 
 def local_foreground_on(b: Any, background: Background | None) -> bool:
     """Whether stage 1 (and stage 2's fusion) use :func:`local_weight`: ``build.foreground`` on,
-    ``moving_camera=local``, and no still-camera background (the camera moves, or too few frames for one)."""
+    ``moving_camera=local``, and the clip's background model finds the camera moving (a clip with fewer than 3
+    searched frames has no model, and no foreground of either kind)."""
     g = b.foreground
     return bool(g.enabled) and str(g.get("moving_camera", "off")) == "local" and (
-        background is None or background.camera_moving)
+        background is not None and background.camera_moving)
 
 
 def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cpu", seed: int = 0) -> BuildResult:
