@@ -306,6 +306,9 @@ def test_local_foreground_finds_the_walker_on_a_panning_camera():
     inside[y0:y1, x0:x1] = True
     assert p[inside].mean() > 0.9
     assert p[~inside].mean() < 0.1
+    # uint8 neighbours (converted a block at a time) give the same result as floats
+    as_u8 = local_foreground(f[t:t + 1], frames[nbs][None], hom, ok, radius=2, sigma=0.15)[0]
+    assert torch.allclose(as_u8, p, atol=1e-6)
     # frames are warped in blocks for memory: the result does not depend on the block size
     many = local_foreground(f[[t, t, t]], f[nbs][None].expand(3, -1, -1, -1, -1), hom.expand(3, -1, -1, -1),
                             ok.expand(3, -1), radius=2, sigma=0.15, block=2)

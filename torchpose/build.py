@@ -547,7 +547,7 @@ def local_weight(frames_u8: Tensor, index: list[int], lookup: Callable[[list[int
     keys = [[t] + row for t, row in zip(index, nb)]
     hom, ok = neighbour_homographies(frames_u8, neighbours, min_inliers=int(g.local_min_inliers), keys=keys,
                                      cache=cache)
-    return local_foreground(to_float(frames_u8, device), to_float(neighbours, device), hom, ok & usable,
+    return local_foreground(to_float(frames_u8, device), neighbours, hom, ok & usable,
                             radius=int(g.local_radius), sigma=float(g.local_sigma))
 
 
@@ -599,7 +599,11 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
     local = local_foreground_on(b, background)
     if local:
         log.info("moving camera: foreground from each searched frame's neighbours %s", list(b.foreground.local_offsets))
-    lookup, cache = read_lookup(source, scale), {}
+    if local:  # every searched frame's neighbours in one pass over the video (not one pass per chunk)
+        offsets = [int(o) for o in b.foreground.local_offsets]
+        want = sorted({j for row in neighbour_indices([int(i) for i in index], offsets, source.num_frames) for j in row})
+        near = read_lookup(source, scale)(want)
+        lookup, cache = (lambda ids: {i: near[i] for i in ids if i in near}), {}
     parts: list[list[StylisedDetection]] = []
     for t0 in range(0, T, cs):
         fr = to_float(frames_u8[t0:t0 + cs], device)

@@ -430,10 +430,7 @@ def _pick(a: Detection, b: Detection, scale_prior: float = 0.0) -> Detection:
     learned scale; ``detect.scale_prior``). Candidates and samples of different scales have different shapes,
     so only the track, scale and evidence are merged per frame; samples, candidates, unary, root and potentials
     are those of the detection that wins most frames."""
-    if scale_prior:
-        win = b.evidence - scale_prior * b.scale.log().abs() > a.evidence - scale_prior * a.scale.log().abs()
-    else:
-        win = b.evidence > a.evidence  # (T,)
+    win = b.evidence - scale_prior * b.scale.log().abs() > a.evidence - scale_prior * a.scale.log().abs()  # (T,)
     ta, tb = a.track, b.track
     w2 = win[:, None]
     rects = Rects(torch.where(w2[..., None], tb.rects.center, ta.rects.center), torch.where(w2, tb.rects.angle, ta.rects.angle),

@@ -334,7 +334,8 @@ def local_foreground(frames: Tensor, neighbours: Tensor, homographies: Tensor, o
 
     Args:
         frames: ``(T, 3, H, W)`` float RGB in ``[0, 1]``.
-        neighbours: ``(T, N, 3, H, W)`` float RGB in ``[0, 1]``.
+        neighbours: ``(T, N, 3, H, W)`` float RGB in ``[0, 1]``, or uint8 (converted a block at a time, so a
+            caller need not hold all of them as floats).
         homographies, ok: from :func:`neighbour_homographies` (``(T, N, 3, 3)``, ``(T, N)``).
         radius: misregistration tolerance in pixels (``>= 0``).
         sigma: colour distance (``[0, 1]`` units, L2 over channels) that reads as a soft "changed".
@@ -357,12 +358,14 @@ def local_foreground(frames: Tensor, neighbours: Tensor, homographies: Tensor, o
     if radius < 0 or sigma <= 0 or block < 1:
         raise ValueError(f"local_foreground: radius must be >= 0, sigma > 0 and block >= 1, got {radius}, {sigma}, "
                          f"{block}")
-    if T > block:  # bounds the (t, N, 4, H, W) warped stack: ~200 MB for 16 frames of 6 neighbours at 474x267
+    if T > block:  # bounds the (t, N, 4, H, W) warped stack (computed: 194 MB for 16 frames x 6 neighbours at 474x267)
         return torch.cat([local_foreground(frames[t:t + block], neighbours[t:t + block], homographies[t:t + block],
                                            ok[t:t + block], radius, sigma, block) for t in range(0, T, block)])
     dev, dt = frames.device, frames.dtype
-    src = torch.cat([neighbours.reshape(T * N, 3, H, W).to(dt),
-                     torch.ones(T * N, 1, H, W, device=dev, dtype=dt)], 1)
+    nb = neighbours.reshape(T * N, 3, H, W).to(device=dev, dtype=dt)
+    if neighbours.dtype == torch.uint8:
+        nb = nb.div_(255.0)
+    src = torch.cat([nb, torch.ones(T * N, 1, H, W, device=dev, dtype=dt)], 1)
     warped = warp_perspective(src, homographies.reshape(T * N, 3, 3).to(device=dev, dtype=dt), (H, W),
                               align_corners=True).reshape(T, N, 4, H, W)
     cover = (warped[:, :, 3] > 0.999) & ok.to(dev)[:, :, None, None]  # (T, N, H, W)
