@@ -156,7 +156,7 @@ def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
     from torchpose.types import Rects
 
     det = make_detector(clip, cfg)
-    body = det.bodies[0]
+    body = det.bodies[det.base]
     tree = body.trees["single"]
     gen = torch.Generator().manual_seed(int(cfg.get("seed", 0)) + 1)
     ref = sub_reference(clip.ref, clip.frame_index)
@@ -176,7 +176,7 @@ def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
         fg = None if clip.foreground is None else clip.foreground[a:b]
         with torch.no_grad():
             prob = det.probability_maps(to_float(clip.frames[a:b], det.device), fg)
-            prep = det.prepare(prob, 0, gen, keep_potentials=True)
+            prep = det.prepare(prob, det.base, gen, keep_potentials=True)
         refr = reference_rects(ends, body, "body", HEAD_ANGLE)
         B = b - a
         rects = {t: {} for t in TARGETS}
@@ -189,7 +189,7 @@ def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
             sv, si = _topk(s, top)
             sides = real + [real[0]] * (2 - len(real))
             r_side = refr[:, sides]  # (B, 2)
-            r_score = potential_at(prep.potentials, PART_TYPES.index(t), r_side, det.filters[0].angles)
+            r_score = potential_at(prep.potentials, PART_TYPES.index(t), r_side, det.filters[det.base].angles)
             r_ok = vis[:, sides].clone()
             if len(real) == 1:
                 r_ok[:, 1] = False

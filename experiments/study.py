@@ -264,8 +264,8 @@ def appearance_rows(cfg, path, ref, name: str) -> list[dict]:
         if source_kind == "reference":
             det = Detector(bodies[j], model, tuple(frames.shape[-2:]), cfg.detect, device)
         prob = det.probability_maps(frames[j:j + 1], None if fg is None else fg[j:j + 1])
-        pot = det.potentials(prob, 0)
-        cands = candidates_from_potentials(pot, det.filters[0].angles, det.bodies[0], det.log_thresholds,
+        pot = det.potentials(prob)
+        cands = candidates_from_potentials(pot, det.filters[det.base].angles, det.bodies[det.base], det.log_thresholds,
                                            int(cfg.detect.max_candidates), gen)
         thresholds = {t: float(cfg.detect.thresholds[t]) for t in PART_TYPES}
         for t in PART_TYPES:

@@ -119,6 +119,7 @@ def test_detect_unary_is_normalised_softmax():
     ("second_mode.arm", 1.5, "second_mode.arm"), ("bandwidth_unit", "pixel", "bandwidth_unit"),
     ("scale_factors", [0.0], "scale_factors"), ("fuse_foreground", "add", "fuse_foreground"),
     ("scale_prior", -0.1, "scale_prior"),
+    ("scale_search_below", "low", "scale_search_below"),
 ])
 def test_bad_detect_config(key, value, match):
     with pytest.raises(ConfigError, match=match):
@@ -128,7 +129,7 @@ def test_bad_detect_config(key, value, match):
 def test_scale_search_picks_the_true_size(clip, oracle):
     frames, _, model = oracle
     small = Body.from_height(60.0)  # the learned height is 25 % too small; factor 80/60 recovers it
-    cfg = _detect_cfg(scale_factors=[1.0, 4.0 / 3.0])
+    cfg = _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], scale_search_below=None)  # every frame at both factors
     out = Detector(small, model, frames.shape[-2:], cfg)(frames, None, torch.Generator().manual_seed(0))
     assert out.scale.shape == (frames.shape[0],)
     assert (out.scale == 4.0 / 3.0).float().mean() >= 0.5
@@ -143,7 +144,7 @@ def test_scale_prior_favours_the_learned_scale(clip, oracle):
     small = Body.from_height(60.0)
     outs = {}
     for prior in (0.0, 0.05, 100.0):
-        cfg = _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], scale_prior=prior)
+        cfg = _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], scale_prior=prior, scale_search_below=None)
         outs[prior] = Detector(small, model, frames.shape[-2:], cfg)(frames[:6], None, torch.Generator().manual_seed(0))
     singles = {f: Detector(small, model, frames.shape[-2:], _detect_cfg(scale_factors=[f]))(
         frames[:6], None, torch.Generator().manual_seed(0)) for f in (1.0, 4.0 / 3.0)}
@@ -154,6 +155,75 @@ def test_scale_prior_favours_the_learned_scale(clip, oracle):
         assert torch.equal(out.scale, want.to(out.scale.dtype)), prior
         assert torch.equal(out.evidence, torch.maximum(e1, e2))  # the raw evidence is reported
     assert (outs[0.0].scale != 1.0).any()  # the test is not vacuous: the evidence alone prefers 4/3 somewhere
+
+
+def test_gated_scale_search_needs_factor_one():
+    with pytest.raises(ConfigError, match="1.0 among scale_factors"):
+        check_detect_config(_detect_cfg(scale_factors=[0.8, 1.25], scale_search_below=-1.0))
+    check_detect_config(_detect_cfg(scale_factors=[0.8, 1.0, 1.25], scale_search_below=-1.0))
+
+
+class _CountingDetector(Detector):
+    """Records, per call of prepare, the scale factor index and the number of frames prepared."""
+
+    def prepare(self, prob, i, generator=None, keep_potentials=False):
+        self.calls.append((i, prob.shape[0]))
+        return super().prepare(prob, i, generator, keep_potentials)
+
+
+def _gated(body, model, size, below, variant="single_frame", **over):
+    motion = OmegaConf.load(f"{conf_dir()}/motion/bounded_velocity.yaml") if variant != "single_frame" else None
+    det = _CountingDetector(body, model, size, _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], scale_search_below=below,
+                                                           max_candidates=100000, **over), motion=motion,
+                            variant=variant)
+    det.calls = []
+    return det
+
+
+@pytest.mark.parametrize("variant", ["single_frame", "mode_parent"])
+def test_gated_scale_search_tries_other_factors_only_where_evidence_is_low(clip, oracle, variant):
+    """detect.scale_search_below: factor 1.0 on every frame; the others only on frames whose evidence at 1.0 is
+    below the gate (prepared for those frames alone). A gate above every evidence gives the full search's
+    track; one below every evidence gives factor 1.0's."""
+    frames, _, model = oracle
+    small = Body.from_height(60.0)  # too small: factor 4/3 is the true size
+    size, T = frames.shape[-2:], frames.shape[0]
+    run = lambda det: det(frames, None, torch.Generator().manual_seed(0))
+    full = run(Detector(small, model, size, _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], max_candidates=100000,
+                                                        scale_search_below=None),
+                        motion=OmegaConf.load(f"{conf_dir()}/motion/bounded_velocity.yaml") if variant != "single_frame"
+                        else None, variant=variant))
+    motion = OmegaConf.load(f"{conf_dir()}/motion/bounded_velocity.yaml") if variant != "single_frame" else None
+    one = run(Detector(small, model, size, _detect_cfg(scale_factors=[1.0], max_candidates=100000), motion=motion,
+                       variant=variant))  # factor 1.0 alone: the gate's reference
+    never = _gated(small, model, size, -1e9, variant)  # below every finite evidence
+    out = run(never)
+    nothing = torch.isneginf(one.evidence)  # frames where factor 1.0 finds no pose are always searched
+    assert never.calls[0] == (0, T)
+    if variant == "single_frame":
+        assert sum(n for i, n in never.calls if i == 1) == int(nothing.sum())
+    assert (out.scale[~nothing] == 1.0).all()
+    # the other factor's filter bank (kernels, spectra) is built only when a frame is searched
+    assert never.filters.built() == ([0, 1] if any(i == 1 for i, _ in never.calls) else [0])
+    assert _gated(small, model, size, -1e9, variant).filters.built() == [0]
+    base = one
+    every = _gated(small, model, size, 1e9, variant)
+    out = run(every)
+    assert torch.equal(out.scale, full.scale) and torch.equal(out.track.rects.center, full.track.rects.center)
+    assert (out.scale != 1.0).any()  # not vacuous: the full search changes the size somewhere
+    # a gate between: the frames whose evidence at 1.0 is below it are searched at 4/3, the others keep 1.0's pose
+    gate = float(base.evidence[~nothing].median())
+    mid = _gated(small, model, size, gate, variant)
+    got = run(mid)
+    searched = [n for i, n in mid.calls if i == 1]
+    if variant == "single_frame":
+        low = int((base.evidence < gate).sum())
+        assert sum(searched) == low and 0 < low < T
+        keep = base.evidence >= gate
+        assert (got.scale[keep] == 1.0).all()
+        assert torch.equal(got.track.rects.center[keep], base.track.rects.center[keep])
+    else:  # frame by frame, after the motion prior: one single-frame prepare per searched frame
+        assert all(n == 1 for n in searched) and 0 < len(searched) < T
 
 
 @pytest.mark.parametrize("variant,motion", [("mode_parent", "bounded_velocity"),
@@ -206,7 +276,7 @@ def test_mode_parent_prior_changes_the_posterior(oracle):
     det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200), motion=mcfg, variant="mode_parent")
     gen = torch.Generator().manual_seed(0)
     free = det(frames[:1], None, gen)
-    prep = det.prepare(det.probability_maps(frames[:1]), 0)
+    prep = det.prepare(det.probability_maps(frames[:1]), det.base)
     torso = prep.rects[0]
     valid = prep.candidates["torso"].valid[0]
     best = int(free.root.logp[0].argmax())

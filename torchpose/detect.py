@@ -180,6 +180,11 @@ def check_detect_config(cfg: Any) -> None:
     sf = list(cfg.get("scale_factors", [1.0]))
     need(len(sf) >= 1 and all(float(s) > 0 for s in sf), "scale_factors must be positive numbers")
     need(float(cfg.get("scale_prior", 0.0)) >= 0, f"scale_prior must be >= 0, got {cfg.get('scale_prior')}")
+    below = cfg.get("scale_search_below", None)
+    need(below is None or (isinstance(below, (int, float)) and math.isfinite(float(below))),
+         f"scale_search_below must be null or a number, got {below}")
+    need(below is None or len(sf) == 1 or any(float(s) == 1.0 for s in sf),
+         "scale_search_below needs 1.0 among scale_factors (the factor every frame is searched at)")
     need(str(cfg.get("fuse_foreground", "multiply")) in ("off", "multiply"),
          f"fuse_foreground must be off or multiply, got {cfg.get('fuse_foreground')}")
 
@@ -195,7 +200,11 @@ class Detector:
     """Stage 2 for one appearance model and one image size: ``Detector(body, model, (H, W), cfg.detect)``.
 
     Filters and FFT spectra are built once per person-height factor (``detect.scale_factors``; several give
-    a per-frame scale search: each frame keeps the factor whose best sample scores highest).
+    a per-frame scale search: each frame keeps the factor whose best sample scores highest). With
+    ``detect.scale_search_below`` set (the default, -1.0) the search is gated: every frame is detected at the
+    factor 1.0 (:attr:`base`, its index), and the other factors' potentials are computed, and their trees run,
+    only for the frames whose evidence there is below the gate (:attr:`Detection.evidence`; ``-inf`` where no
+    pose is found), so a clip the learned size fits pays for one factor.
 
     Args:
         body: part sizes at the learned person height (processing pixels).
@@ -220,13 +229,19 @@ class Detector:
         self.params = general_params(cfg)
         self.factors = [float(s) for s in cfg.get("scale_factors", [1.0])]
         self.scale_prior = float(cfg.get("scale_prior", 0.0))
+        below = cfg.get("scale_search_below", None)
+        # gated search: the other factors only in frames whose evidence at factor 1.0 is below this
+        self.search_below = None if below is None or len(self.factors) == 1 else float(below)
+        # the learned size: what potentials() gives by default and where the gated search looks first
+        self.base = self.factors.index(1.0) if 1.0 in self.factors else 0
         self.bodies = [body if f == 1.0 else _scaled_body(body, f) for f in self.factors]
-        self.filters = [
-            PartFilters(b, self.image_size, num_orient=int(cfg.num_orient), flank_weight=str(cfg.flank_weight),
-                        k=(self.k if self.units == "thesis" else 1.0), spread=str(cfg.get("spread", "variance")),
-                        binarize=cfg.binarize, device=self.device)
-            for b in self.bodies
-        ]
+        # one filter bank (kernels and FFT spectra) per factor, built on first use: with the gated search a clip
+        # that the learned size fits never builds the other factors' banks (time and memory)
+        self.filters = _Lazy(lambda b: PartFilters(
+            b, self.image_size, num_orient=int(cfg.num_orient), flank_weight=str(cfg.flank_weight),
+            k=(self.k if self.units == "thesis" else 1.0), spread=str(cfg.get("spread", "variance")),
+            binarize=cfg.binarize, device=self.device), self.bodies)
+        self.filters[self.base]  # noqa: B018 - the learned size's bank now (every frame uses it)
         from .motion import motion_params
         from .temporal import check_variant
 
@@ -244,9 +259,10 @@ class Detector:
             prob = prob * foreground[:, None]
         return prob
 
-    def potentials(self, prob: Tensor, which: int = 0) -> Tensor:
-        """``(T, 6, O, H, W)`` scores in ``detect.units`` (higher is better) for scale factor ``which``."""
-        pf = self.filters[which]
+    def potentials(self, prob: Tensor, which: int | None = None) -> Tensor:
+        """``(T, 6, O, H, W)`` scores in ``detect.units`` (higher is better) for scale factor index ``which``
+        (default :attr:`base`, the factor 1.0: the learned size)."""
+        pf = self.filters[self.base if which is None else which]
         pot = pf(prob)
         if self.units == "relative":
             c = pf.constant.to(pot).clamp_min(1e-12)  # (6, O) = interior weight (k = 1)
@@ -265,19 +281,36 @@ class Detector:
         if tuple(frames.shape[-2:]) != self.image_size:
             raise ValueError(f"Detector built for {self.image_size} frames, got {tuple(frames.shape[-2:])}")
         prob = self.probability_maps(frames, foreground)
-        preps = [self.prepare(prob, i, generator, keep_potentials) for i in range(len(self.factors))]
+        gated = self.search_below is not None
+        # gated: only the base factor's potentials for every frame; the others per frame, where needed
+        preps = [self.prepare(prob, i, generator, keep_potentials) if (not gated or i == self.base) else None
+                 for i in range(len(self.factors))]
         # One seed per chunk; each frame's (and scale's) samples get a generator of their own from it, so the
         # single-frame and the temporal variants (frame by frame) draw the same numbers for the same frame:
         # without a motion model they give identical tracks, and a difference is the motion prior's.
         seed = None if generator is None else int(torch.randint(0, 2 ** 62, (1,), generator=generator,
                                                                 device=generator.device))
         if self.variant == "single_frame":
+            T = frames.shape[0]
+            if gated:
+                b = self.base
+                best = self.infer(preps[b], b, slice(None), _frame_generators(seed, b, range(T), generator))
+                rows = (best.evidence < self.search_below).nonzero().squeeze(1)
+                if rows.numel():
+                    sub, idx = _rows_of(best, rows), rows.tolist()
+                    for i in range(len(self.factors)):
+                        if i != b:
+                            prep = self.prepare(prob[rows], i, generator)
+                            sub = _pick(sub, self.infer(prep, i, slice(None), _frame_generators(seed, i, idx, generator)),
+                                        self.scale_prior)
+                    best = _set_rows(best, rows, sub)
+                return best
             best = None
             for i, prep in enumerate(preps):
-                det = self.infer(prep, i, slice(None), _frame_generators(seed, i, range(frames.shape[0]), generator))
+                det = self.infer(prep, i, slice(None), _frame_generators(seed, i, range(T), generator))
                 best = det if best is None else _pick(best, det, self.scale_prior)
             return best
-        return self._sequential(preps, generator, state, seed)
+        return self._sequential(preps, generator, state, seed, prob)
 
     # -- stage pieces --------------------------------------------------------------------------------------
     def prepare(self, prob: Tensor, i: int, generator=None, keep_potentials: bool = False) -> "Prepared":
@@ -332,21 +365,30 @@ class Detector:
         return Detection(track, samples, cands, unary, root, torch.full((T,), self.factors[i], device=samples.device),
                          pots, evidence)
 
-    def _sequential(self, preps: list["Prepared"], generator, state: "TemporalState | None",
-                    seed: int | None = None) -> Detection:
+    def _sequential(self, preps: list["Prepared | None"], generator, state: "TemporalState | None",
+                    seed: int | None = None, prob: Tensor | None = None) -> Detection:
         """mode_parent / sample_marginal: frames in order, each frame's tree given the previous frame's modes
-        (Algorithm 1) or samples (Algorithm 2) as a motion prior (``extra_unary``)."""
+        (Algorithm 1) or samples (Algorithm 2) as a motion prior (``extra_unary``). A ``None`` entry of
+        ``preps`` (gated scale search) is prepared from ``prob`` for a frame only when the base factor's
+        evidence there is below ``detect.scale_search_below``."""
         from .temporal import mode_parent_prior, sample_marginal_prior
 
         tree = self.bodies[0].trees["single"]
-        T = preps[0].unary[_TORSO].shape[0]
+        gated = self.search_below is not None
+        order = [self.base] + [i for i in range(len(preps)) if i != self.base] if gated else range(len(preps))
+        T = preps[self.base if gated else 0].unary[_TORSO].shape[0]
         dets = []
         for t in range(T):
             best = None
-            for i, prep in enumerate(preps):
+            for i in order:
+                prep, r = preps[i], slice(t, t + 1)
+                if prep is None:
+                    if float(best.evidence[0]) >= self.search_below:
+                        break  # the base factor is good enough here (base first in order)
+                    prep, r = self.prepare(prob[t:t + 1], i, generator), slice(0, 1)
                 extra = None
                 if state is not None and self.motion.model != "none":
-                    cand = {p: r[t:t + 1] for p, r in prep.rects.items()}
+                    cand = {p: v[r] for p, v in prep.rects.items()}
                     prev = _predicted(state) if self.motion.predict == "torso_velocity" else state
                     if self.variant == "mode_parent":
                         extra = mode_parent_prior(prev.modes, cand, self.motion, tree)
@@ -354,7 +396,7 @@ class Detector:
                         extra = sample_marginal_prior(prev.sample_rects, prev.sample_present, prev.sample_logw,
                                                       cand, self.motion, tree)
                     extra = {p: _floored(v, self.motion_floor) for p, v in extra.items()}
-                det = self.infer(prep, i, slice(t, t + 1), _frame_generators(seed, i, [t], generator), extra)
+                det = self.infer(prep, i, r, _frame_generators(seed, i, [t], generator), extra)
                 best = det if best is None else _pick(best, det, self.scale_prior)
             dets.append(best)
             new = _state_of(best, tree) if bool(best.track.present[0, _TORSO]) else None
@@ -364,6 +406,29 @@ class Detector:
         out = _cat_detections(dets)
         out.state = state
         return out
+
+
+class _Lazy:
+    """A read-only sequence whose item ``i`` is ``make(args[i])``, computed on first access and kept."""
+
+    def __init__(self, make, args):
+        self._make, self._args = make, list(args)
+        self._items: list = [None] * len(self._args)
+
+    def __len__(self) -> int:
+        return len(self._args)
+
+    def __getitem__(self, i: int):
+        if self._items[i] is None:
+            self._items[i] = self._make(self._args[i])
+        return self._items[i]
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def built(self) -> list[int]:
+        """Indices built so far."""
+        return [i for i, v in enumerate(self._items) if v is not None]
 
 
 def _frame_generators(seed: int | None, scale: int, frames, generator) -> list[torch.Generator] | None:
@@ -423,6 +488,32 @@ def _sample_evidence(tree, samples: Tensor, raw: dict[int, Tensor]) -> Tensor:
         total = total + v
     present = (samples >= 0).sum(-1).clamp_min(1)
     return (total / present).amax(1)
+
+
+def _rows_of(det: Detection, rows: Tensor) -> Detection:
+    """The track, scale and evidence of the frames ``rows`` of ``det`` (what :func:`_pick` merges); the
+    per-candidate fields stay ``det``'s (whole chunk)."""
+    t = det.track
+    track = Track(Rects(t.rects.center[rows], t.rects.angle[rows], t.rects.length[rows], t.rects.width[rows]),
+                  t.score[rows], t.present[rows], t.index[rows] if t.index is not None else None)
+    return Detection(track, det.samples, det.candidates, det.unary, det.root, det.scale[rows], det.potentials,
+                     det.evidence[rows])
+
+
+def _set_rows(det: Detection, rows: Tensor, sub: Detection) -> Detection:
+    """``det`` with the track, scale and evidence of the frames ``rows`` replaced by ``sub``'s."""
+    t, u = det.track, sub.track
+
+    def put(a, b):
+        a = a.clone()
+        a[rows] = b
+        return a
+
+    rects = Rects(put(t.rects.center, u.rects.center), put(t.rects.angle, u.rects.angle),
+                  put(t.rects.length, u.rects.length), put(t.rects.width, u.rects.width))
+    track = Track(rects, put(t.score, u.score), put(t.present, u.present), t.index)
+    return Detection(track, det.samples, det.candidates, det.unary, det.root, put(det.scale, sub.scale),
+                     det.potentials, put(det.evidence, sub.evidence), det.state)
 
 
 def _pick(a: Detection, b: Detection, scale_prior: float = 0.0) -> Detection:

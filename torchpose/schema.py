@@ -371,7 +371,8 @@ class DetectSchema:
     fuse_foreground: str = "multiply"
     fuse_moving_foreground: bool = False
     scale_prior: float = 0.0
-    scale_factors: List[float] = field(default_factory=lambda: [1.0])
+    scale_search_below: Optional[float] = -1.0
+    scale_factors: List[float] = field(default_factory=lambda: [0.7, 0.85, 1.0, 1.2, 1.4])
     frame_chunk: int = 4
     constraints: GeneralConstraintsSchema = field(default_factory=GeneralConstraintsSchema)
 
@@ -401,6 +402,11 @@ class DetectSchema:
         _factors("detect.scale_factors", self.scale_factors)
         _choice("detect.fuse_foreground", self.fuse_foreground, ("off", "multiply"))
         _ge0("detect.scale_prior", self.scale_prior)
+        if self.scale_search_below is not None:
+            _need(_is_num(self.scale_search_below) and math.isfinite(self.scale_search_below),
+                  "detect.scale_search_below", "null or a finite number", self.scale_search_below)
+            _need(len(self.scale_factors) == 1 or 1.0 in [float(v) for v in self.scale_factors],
+                  "detect.scale_factors", "to contain 1.0 when detect.scale_search_below is set", self.scale_factors)
         _int_ge("detect.frame_chunk", self.frame_chunk, 1)
         _finite_fields("detect.constraints", self.constraints,
                        nonneg=("joint_tol", "joint_weight", "head_tol", "head_weight", "away_weight",

@@ -51,10 +51,14 @@ fuse_foreground: multiply
 # = local) into the part maps (with fuse_foreground=multiply). Measured (README "Moving cameras"): off by default.
 fuse_moving_foreground: false
 # Per-frame scale search: person-height factors around the learned one (each frame keeps its best).
-scale_factors: [1.0]
+scale_factors: [0.7, 0.85, 1.0, 1.2, 1.4]
 # With several factors: a frame keeps the factor whose evidence less scale_prior * |ln factor| is highest
 # (0 = the evidence alone; a prior for the scale that model building learned).
 scale_prior: 0.0
+# Gated scale search: every frame is detected at factor 1.0, and the other scale_factors are tried only in
+# frames whose evidence there (the best sample's mean part score, in detect.units) is below this; null = every
+# frame. -1.0 in relative units: the best pose found at the learned size scores no better than empty parts.
+scale_search_below: -1.0
 # Frames per batch of the (t, 6, O, H, W) potentials (memory).
 frame_chunk: 4
 # Kinematic constraints of the general pose (thesis 5.2): hard joints plus soft preferences; degrees.
