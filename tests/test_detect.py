@@ -226,6 +226,26 @@ def test_gated_scale_search_tries_other_factors_only_where_evidence_is_low(clip,
         assert all(n == 1 for n in searched) and 0 < len(searched) < T
 
 
+def test_gated_search_without_motion_model_is_the_same_in_every_variant(clip, oracle):
+    """With the search on every frame (gate above all evidence) and no motion model, the frame-by-frame
+    variant (one-frame potentials for the searched factors) gives the batched single-frame track and sizes."""
+    frames, _, model = oracle
+    small = Body.from_height(60.0)
+    none = OmegaConf.load(f"{conf_dir()}/motion/none.yaml")
+    out = {}
+    for v in ("single_frame", "mode_parent"):
+        det = Detector(small, model, frames.shape[-2:], _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], scale_search_below=1e9,
+                                                                    max_candidates=100000, num_samples=200),
+                       motion=none, variant=v)
+        out[v] = det(frames, None, torch.Generator().manual_seed(3))
+    a, b = out["single_frame"], out["mode_parent"]
+    assert (a.scale != 1.0).any()  # the search changed the size somewhere
+    assert torch.equal(a.scale, b.scale) and torch.equal(a.track.present, b.track.present)
+    # batched against one-frame potentials and modes: equal up to float rounding (1e-5 px seen)
+    torch.testing.assert_close(a.track.rects.center, b.track.rects.center, rtol=0, atol=1e-3)
+    torch.testing.assert_close(a.evidence, b.evidence, rtol=0, atol=1e-5)
+
+
 @pytest.mark.parametrize("variant,motion", [("mode_parent", "bounded_velocity"),
                                             ("sample_marginal", "gaussian_von_mises")])
 def test_temporal_variants_run_in_order_and_carry_state(clip, oracle, variant, motion):
