@@ -597,9 +597,8 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
     detector = StylisedDetector(bodies, (H, W), b, device)
     cs = max(1, int(cfg.get("chunk_size", 16)))
     local = local_foreground_on(b, background)
-    if local:
-        log.info("moving camera: foreground from each searched frame's neighbours %s", list(b.foreground.local_offsets))
     if local:  # every searched frame's neighbours in one pass over the video (not one pass per chunk)
+        log.info("moving camera: foreground from each searched frame's neighbours %s", list(b.foreground.local_offsets))
         offsets = [int(o) for o in b.foreground.local_offsets]
         want = sorted({j for row in neighbour_indices([int(i) for i in index], offsets, source.num_frames) for j in row})
         near = read_lookup(source, scale)(want)

@@ -297,10 +297,10 @@ class Detector:
                 best = self.infer(preps[b], b, slice(None), _frame_generators(seed, b, range(T), generator))
                 rows = (best.evidence < self.search_below).nonzero().squeeze(1)
                 if rows.numel():
-                    sub, idx = _rows_of(best, rows), rows.tolist()
+                    sub, idx, low = _rows_of(best, rows), rows.tolist(), prob[rows]
                     for i in range(len(self.factors)):
                         if i != b:
-                            prep = self.prepare(prob[rows], i, generator)
+                            prep = self.prepare(low, i, generator)
                             sub = _pick(sub, self.infer(prep, i, slice(None), _frame_generators(seed, i, idx, generator)),
                                         self.scale_prior)
                     best = _set_rows(best, rows, sub)
@@ -423,9 +423,6 @@ class _Lazy:
             self._items[i] = self._make(self._args[i])
         return self._items[i]
 
-    def __iter__(self):
-        return (self[i] for i in range(len(self)))
-
     def built(self) -> list[int]:
         """Indices built so far."""
         return [i for i, v in enumerate(self._items) if v is not None]
@@ -493,10 +490,7 @@ def _sample_evidence(tree, samples: Tensor, raw: dict[int, Tensor]) -> Tensor:
 def _rows_of(det: Detection, rows: Tensor) -> Detection:
     """The track, scale and evidence of the frames ``rows`` of ``det`` (what :func:`_pick` merges); the
     per-candidate fields stay ``det``'s (whole chunk)."""
-    t = det.track
-    track = Track(Rects(t.rects.center[rows], t.rects.angle[rows], t.rects.length[rows], t.rects.width[rows]),
-                  t.score[rows], t.present[rows], t.index[rows] if t.index is not None else None)
-    return Detection(track, det.samples, det.candidates, det.unary, det.root, det.scale[rows], det.potentials,
+    return Detection(det.track[rows], det.samples, det.candidates, det.unary, det.root, det.scale[rows], det.potentials,
                      det.evidence[rows])
 
 
