@@ -50,6 +50,8 @@ def make_figures(clip: Path, cfg, out: Path) -> Path:
     draw_label(edge_img, "edges (hue = orientation)" + (", moving-camera foreground" if res.local_foreground else ""))
     # chamfer cost of the upper leg template, best orientation (dark = good)
     cost = det.cost[0, PART_TYPES.index("upper_leg")].numpy()
+    if cost.shape != tuple(fr.shape[-2:]):  # build.chamfer.stride > 1: costs on a coarser grid
+        cost = cv2.resize(cost, (fr.shape[-1], fr.shape[-2]), interpolation=cv2.INTER_NEAREST)
     c = np.clip(1 - cost / float(cfg.build.chamfer.max_distance), 0, 1) ** 3
     cost_img = cv2.applyColorMap((c * 255).astype(np.uint8), cv2.COLORMAP_INFERNO)[..., ::-1].copy()
     draw_label(cost_img, "chamfer score, upper leg")

@@ -189,7 +189,8 @@ def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
             sv, si = _topk(s, top)
             sides = real + [real[0]] * (2 - len(real))
             r_side = refr[:, sides]  # (B, 2)
-            r_score = potential_at(prep.potentials, PART_TYPES.index(t), r_side, det.filters[det.base].angles)
+            r_score = potential_at(prep.potentials, PART_TYPES.index(t), r_side, det.filters[det.base].angles,
+                                   det.filters[det.base].stride)
             r_ok = vis[:, sides].clone()
             if len(real) == 1:
                 r_ok[:, 1] = False

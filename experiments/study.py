@@ -266,7 +266,7 @@ def appearance_rows(cfg, path, ref, name: str) -> list[dict]:
         prob = det.probability_maps(frames[j:j + 1], None if fg is None else fg[j:j + 1])
         pot = det.potentials(prob)
         cands = candidates_from_potentials(pot, det.filters[det.base].angles, det.bodies[det.base], det.log_thresholds,
-                                           int(cfg.detect.max_candidates), gen)
+                                           int(cfg.detect.max_candidates), gen, stride=det.filters[det.base].stride)
         thresholds = {t: float(cfg.detect.thresholds[t]) for t in PART_TYPES}
         for t in PART_TYPES:
             c = one_direction(cands[t], doubled=t != "head")

@@ -144,12 +144,14 @@ def test_summary_line_nearest_sizes():
 LINE = re.compile(r"^speedup (\S+) fps240 (\S+) fps480 (\S+)$")
 
 
-def test_bench_tiny_run(capsys):
+@pytest.mark.parametrize("strides", [[], ["build.chamfer.stride=2", "detect.stride=2"]])
+def test_bench_tiny_run(capsys, strides):
     from torchpose.bench.run import compose, run_bench
 
-    # plumbing only: one thread, one person height in model building and fewer samples keep it fast on a busy CPU
+    # plumbing only: one thread, one person height in model building and fewer samples keep it fast on a busy CPU;
+    # with strides, the baseline's full-size outputs are compared at the strided pixels
     cfg = compose(["sizes=[[60,80]]", "frames=4", "repeats=1", "device=cpu", "warmup=false", "threads=1",
-                   "build.scale_factors=[1.0]", "build.num_samples=200", "detect.num_samples=200"])
+                   "build.scale_factors=[1.0]", "build.num_samples=200", "detect.num_samples=200"] + strides)
     threads_before = torch.get_num_threads()
     res = run_bench(cfg)
     printed = capsys.readouterr().out.strip().splitlines()

@@ -35,9 +35,10 @@ def walk_clip(tmp_path_factory):
     return clip, path
 
 
-def test_detector_finds_walking_pose(walk_clip):
+@pytest.mark.parametrize("stride", [1, 2])
+def test_detector_finds_walking_pose(walk_clip, stride):
     clip, _ = walk_clip
-    cfg = _cfg()
+    cfg = _cfg(**{"chamfer.stride": stride})
     frames = to_float(torch.from_numpy(clip.frames[:6]).permute(0, 3, 1, 2), "cpu")
     det = StylisedDetector([Body.from_config(cfg.body)], frames.shape[-2:], cfg.build)(frames, None, torch.Generator().manual_seed(0))[0]
     assert det.track.rects.shape == (6, 10) and det.found.shape == (6,)
@@ -54,6 +55,8 @@ def test_detector_finds_walking_pose(walk_clip):
     te, tv = sticks_from_track(clip.truth[:6])
     r = pcp_one_arm(pe[det.found], pp[det.found], te[det.found], tv[det.found])
     assert r.overall >= 0.85
+    c = det.candidates["torso"]
+    assert bool((torch.remainder(c.rects.center[c.valid], stride) == 0).all())  # on the stride's grid
 
 
 def test_build_model_on_synthetic_walk(walk_clip):
@@ -94,7 +97,8 @@ def test_no_pose_is_a_clear_error(tmp_path):
 
 @pytest.mark.parametrize("key,value", [("k", 0), ("num_samples", 0), ("chamfer.max_candidates", 0),
                                        ("chamfer.thresholds.torso", -1), ("scale_factors", [0.0]), ("max_frames", 0),
-                                       ("scale_by", "best"), ("score_normalised", "sometimes")])
+                                       ("scale_by", "best"), ("score_normalised", "sometimes"),
+                                       ("chamfer.stride", 0)])
 def test_bad_config(key, value):
     with pytest.raises(ConfigError, match=key.split(".")[0]):
         check_build_config(_cfg(**{key: value}).build)
@@ -263,3 +267,4 @@ def test_moving_camera_gets_a_local_foreground(tmp_path):
     assert w.shape == (1, 240, 320) and float(w[0][mask].mean()) > 0.5 and float(w[0][~mask].mean()) < 0.15
     off = build_model(src, _cfg(max_frames=12, scale_factors=[1.0], **{"foreground.moving_camera": "off"}), 1.0)
     assert off.local_foreground is None
+

@@ -385,3 +385,28 @@ def test_active_pairs_and_orientation_stream_match_loop_reference(short_sides):
     assert n == 12 and m2.active is None
     with pytest.raises(ValueError, match="active"):
         ChamferMatcher(lengths, widths, (60, 72), active=torch.ones(2, 12, dtype=torch.bool))
+
+
+@pytest.mark.parametrize("short_sides", [False, True])
+def test_strided_matcher_is_the_loop_reference_at_every_other_pixel(short_sides):
+    """``stride=2``: every path (reduced, full, streamed, with and without active pairs) gives the slow reference's
+    costs at (2 y, 2 x); the distance maps stay full size."""
+    e = oriented_edges(textured_frames(H=61, W=72), threshold=0.05)
+    lengths, widths = [24.0, 15.0], [10.0, 6.0]
+    ref = chamfer_reference(e, lengths, widths, short_sides=short_sides)[..., ::2, ::2]  # (T, N, O, 31, 36)
+    active = torch.ones(2, 12, dtype=torch.bool)
+    active[0, :6] = False
+    for act in (None, active):
+        m = ChamferMatcher(lengths, widths, (61, 72), short_sides=short_sides, active=act, stride=2)
+        assert m.out_size == (31, 36)
+        full = m(e, reduce=False).cost.numpy()
+        a = np.ones(ref.shape, bool) if act is None else act.numpy()[None, :, :, None, None].repeat(2, 0).repeat(31, 3).repeat(36, 4)
+        assert full.shape == ref.shape
+        np.testing.assert_allclose(full[a], ref[a], atol=2e-4)
+        best = m(e, reduce=True).cost.numpy()
+        np.testing.assert_allclose(best, np.where(a, ref, np.inf).min(axis=2), atol=2e-4)
+        for o, idx, cost in m.orientation_costs(e):
+            assert cost.shape == (2, len(idx), 31, 36)
+            np.testing.assert_allclose(cost.numpy(), ref[:, idx.numpy(), o], atol=2e-4)
+    with pytest.raises(ValueError, match="stride"):
+        ChamferMatcher(lengths, widths, (61, 72), stride=0)

@@ -167,3 +167,43 @@ def test_used_filters_match_the_full_bank(method):
     with pytest.raises(ValueError, match="used"):
         FilterBank(kernels, (20, 23), channels=3, used=[5, 1, 0])
     assert FilterBank(kernels, (20, 23), channels=3, used=[4, 4, 4]).used is None
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("stride", [2, 3])
+@pytest.mark.parametrize("layout", ["depthwise", "grouped", "full"])
+def test_strided_bank_is_the_full_output_at_every_stride_th_pixel(method, stride, layout):
+    """A strided bank (the FFT spectrum folded onto itself) gives cv2.filter2D's output at (s y, s x)."""
+    g = torch.Generator().manual_seed(5)
+    H, W = 23, 30  # sizes that are not multiples of the stride
+    if layout == "depthwise":
+        images, kernels = torch.rand(2, 3, H, W, generator=g), torch.randn(6, 9, 7, generator=g)
+    elif layout == "grouped":
+        images, kernels = torch.rand(2, 4, H, W, generator=g), torch.randn(4, 2, 5, 5, generator=g)
+    else:
+        images, kernels = torch.rand(2, 3, H, W, generator=g), torch.randn(2, 3, 11, 11, generator=g)
+    bank = FilterBank(kernels, (H, W), channels=images.shape[1], method=method, stride=stride)
+    out = bank(images)
+    ref = filter2d_reference(images, kernels)[..., ::stride, ::stride]
+    assert out.shape == ref.shape == (2, kernels.shape[0], -(-H // stride), -(-W // stride))
+    np.testing.assert_allclose(out.numpy(), ref, atol=3e-5, rtol=1e-4)
+    if method == "fft":
+        P, Q = bank.fft_shape
+        assert P % stride == 0 and Q % stride == 0
+
+
+def test_strided_bank_keeps_used_fill_out_and_checks_stride():
+    g = torch.Generator().manual_seed(6)
+    images = torch.rand(3, 3, 20, 23, generator=g)
+    kernels = torch.rand(3 * 4, 15, 15, generator=g)
+    full = FilterBank(kernels, (20, 23), channels=3, method="fft")(images)
+    bank = FilterBank(kernels, (20, 23), channels=3, method="fft", used=[4, 1, 0], fill=-math.inf, stride=2,
+                      max_elements=1 << 10)  # a small budget: several chunks of frames and filters
+    out = torch.empty(3, 12, 10, 12)
+    assert bank(images, out=out) is out
+    assert torch.allclose(out[:, :5], full[:, :5, ::2, ::2], atol=1e-5)
+    assert torch.isneginf(out[:, 5:]).all()
+    with pytest.raises(ValueError, match="out"):
+        bank(images, out=torch.empty(3, 12, 20, 23))
+    with pytest.raises(ValueError, match="stride"):
+        FilterBank(kernels, (20, 23), channels=3, stride=0)

@@ -63,6 +63,24 @@ def test_detector_tracks_synthetic_walk(clip, oracle):
     assert torch.isfinite(out.track.rects.center).all() and torch.isfinite(out.track.score).all()
 
 
+def test_strided_detector_tracks_synthetic_walk(clip, oracle):
+    """``detect.stride=2``: potentials at every other pixel; the candidates sit on that grid, in image pixels,
+    and the walk is still tracked."""
+    frames, body, model = oracle
+    det = Detector(body, model, frames.shape[-2:], _detect_cfg(stride=2))
+    assert det.filters[det.base].stride == 2
+    pot = det.potentials(det.probability_maps(frames[:1]))
+    assert pot.shape[-2:] == (80, 100)
+    out = det(frames, None, torch.Generator().manual_seed(0))
+    c = out.candidates["torso"]
+    centres = c.rects.center[c.valid]
+    assert centres.numel() and bool((torch.remainder(centres, 2) == 0).all())
+    assert float(centres[:, 0].max()) > 100  # image pixels, not grid cells
+    r = _pcp(out.track, clip.truth)
+    assert r.rates["torso"] == 1.0
+    assert r.overall >= 0.7, r.rates
+
+
 def test_empty_scene_reports_no_torso(clip, oracle):
     _, body, model = oracle
     # a flat grey scene: no person pixels anywhere
@@ -80,7 +98,7 @@ def test_relative_units_are_potentials_over_interior_weight(oracle):
     det = Detector(body, model, frames.shape[-2:], cfg)
     prob = det.probability_maps(frames[:1])
     rel = det.potentials(prob)
-    pf = PartFilters(body, frames.shape[-2:], flank_weight="balanced")
+    pf = PartFilters(body, frames.shape[-2:], flank_weight="balanced", stride=int(cfg.stride))
     ref = pf(prob)
     c = pf.constant
     for t in range(6):
@@ -88,7 +106,8 @@ def test_relative_units_are_potentials_over_interior_weight(oracle):
             torch.testing.assert_close(rel[0, t, o], ref[0, t, o] / (c[t, o] * 0.25), rtol=1e-4, atol=1e-4)
     # an empty part (I = 0 everywhere) scores -1 / k in relative units
     zero = det.potentials(torch.zeros_like(prob))
-    torch.testing.assert_close(zero[0, 0, 0, 80, 100], torch.tensor(-1.0 / 0.25), rtol=1e-3, atol=1e-3)
+    torch.testing.assert_close(zero[0, 0, 0, 80 // cfg.stride, 100 // cfg.stride], torch.tensor(-1.0 / 0.25),
+                               rtol=1e-3, atol=1e-3)
 
 
 def test_thesis_units_and_threshold_signs(oracle):
@@ -99,7 +118,7 @@ def test_thesis_units_and_threshold_signs(oracle):
     det = Detector(body, model, frames.shape[-2:], cfg)
     prob = det.probability_maps(frames[:1])
     pot = det.potentials(prob)
-    ref = PartFilters(body, frames.shape[-2:], flank_weight="thesis", k=100.0, binarize=0.5)(prob)
+    ref = PartFilters(body, frames.shape[-2:], flank_weight="thesis", k=100.0, binarize=0.5, stride=int(cfg.stride))(prob)
     torch.testing.assert_close(pot, ref)
     with pytest.raises(ConfigError, match="thresholds.torso"):
         check_detect_config(_detect_cfg(units="thesis"))  # relative (positive) thresholds in thesis units
@@ -120,6 +139,7 @@ def test_detect_unary_is_normalised_softmax():
     ("scale_factors", [0.0], "scale_factors"), ("fuse_foreground", "add", "fuse_foreground"),
     ("scale_prior", -0.1, "scale_prior"),
     ("scale_search_below", "low", "scale_search_below"),
+    ("stride", 0, "stride"), ("stride", 1.5, "stride"),
 ])
 def test_bad_detect_config(key, value, match):
     with pytest.raises(ConfigError, match=match):
@@ -293,7 +313,9 @@ def test_mode_parent_prior_changes_the_posterior(oracle):
     from torchpose.types import Track
 
     mcfg = OmegaConf.create({"model": "bounded_velocity", "v_max": 0.5, "epsilon": 1e-6, "per_part": {}})
-    det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200), motion=mcfg, variant="mode_parent")
+    # every pixel (stride 1): this clip's torso map then has distinct placements farther apart than v_max
+    det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200, stride=1), motion=mcfg,
+                   variant="mode_parent")
     gen = torch.Generator().manual_seed(0)
     free = det(frames[:1], None, gen)
     prep = det.prepare(det.probability_maps(frames[:1]), det.base)

@@ -383,3 +383,48 @@ def test_candidates_from_potentials(body):
         candidates_from_potentials(pot, pf.angles[:6], body, thr, 50)
     with pytest.raises(ValueError):
         candidates_from_potentials(pot, pf.angles, body, thr[:3], 50)
+
+
+@pytest.mark.parametrize("method", ["fft", "direct"])
+def test_strided_potentials_are_the_full_ones_at_every_other_pixel(body, method):
+    """``stride=2``: the potentials at (2 y, 2 x) of the full ones (exact, not a resampling), gradient included."""
+    g = torch.Generator().manual_seed(3)
+    I = torch.rand(2, 6, 41, 53, generator=g)
+    full = PartFilters(body, (41, 53), flank_weight="balanced", k=2.0, method=method)(I)
+    pf = PartFilters(body, (41, 53), flank_weight="balanced", k=2.0, method=method, stride=2)
+    assert pf.stride == 2 and pf.out_size == (21, 27)
+    pot = pf(I)
+    ref = full[..., ::2, ::2]
+    assert pot.shape == ref.shape == (2, 6, 12, 21, 27)
+    np.testing.assert_array_equal(torch.isfinite(pot).numpy(), torch.isfinite(ref).numpy())
+    fin = torch.isfinite(ref)
+    torch.testing.assert_close(pot[fin], ref[fin], atol=1e-4, rtol=1e-5)
+    if method == "fft":  # the differentiable path folds the same way
+        Ig = I[:1].clone().requires_grad_(True)
+        pg = pf(Ig)
+        torch.testing.assert_close(pg.detach()[fin[:1]], pot[:1][fin[:1]], atol=1e-4, rtol=1e-5)
+        pg[0, 0, 3, 10, 12].backward()
+        If = I[:1].clone().requires_grad_(True)
+        PartFilters(body, (41, 53), flank_weight="balanced", k=2.0)(If)[0, 0, 3, 20, 24].backward()
+        torch.testing.assert_close(Ig.grad, If.grad, atol=1e-6, rtol=1e-5)
+
+
+def test_strided_candidates_are_in_image_pixels(body):
+    """Candidates of strided potentials: the local maxima on the coarse grid, centres scaled back by the stride."""
+    H, W = 80, 96
+    lengths, widths = type_sizes(body)
+    n = PART_TYPES.index("upper_leg")
+    I = torch.zeros(1, 6, H, W)
+    I[0, n] = torch.from_numpy(_draw((H, W), Rects(torch.tensor([50.0, 40.0]), torch.tensor(math.pi / 2), lengths[n], widths[n])))
+    pf = PartFilters(body, (H, W), flank_weight="balanced", stride=2)
+    pot = pf(I)
+    thr = torch.full((6,), -5.0)
+    coarse = candidates_from_potentials(pot, pf.angles, body, thr, 50, torch.Generator().manual_seed(0))
+    fine = candidates_from_potentials(pot, pf.angles, body, thr, 50, torch.Generator().manual_seed(0), stride=2)
+    for t in PART_TYPES:
+        torch.testing.assert_close(fine[t].rects.center, coarse[t].rects.center * 2)
+        torch.testing.assert_close(fine[t].logscore, coarse[t].logscore)
+    leg = fine["upper_leg"]
+    best = int(leg.logscore[0].argmax())
+    assert leg.valid[0].any()
+    assert math.dist(leg.rects.center[0, best].tolist(), [50.0, 40.0]) <= 2.0

@@ -103,6 +103,8 @@ def check_build_config(cfg: Any) -> None:
     need(int(cfg.num_samples) >= 1, f"num_samples must be >= 1, got {cfg.num_samples}")
     need(int(cfg.chamfer.max_candidates) >= 1, f"chamfer.max_candidates must be >= 1, got {cfg.chamfer.max_candidates}")
     need(int(cfg.chamfer.num_orient) >= 2, f"chamfer.num_orient must be >= 2, got {cfg.chamfer.num_orient}")
+    st = cfg.chamfer.get("stride", 1)
+    need(isinstance(st, int) and not isinstance(st, bool) and st >= 1, f"chamfer.stride must be an integer >= 1, got {st}")
     need(float(cfg.edges.threshold) >= 0, f"edges.threshold must be >= 0, got {cfg.edges.threshold}")
     for k, v in cfg.chamfer.thresholds.items():
         need(float(v) > 0, f"chamfer.thresholds.{k} must be > 0 (pixels), got {v}")
@@ -150,6 +152,7 @@ class StylisedDetector:
         self.matcher = ChamferMatcher(
             self.lengths, self.widths, image_size, num_orient=int(ch.num_orient), tolerance_bins=int(ch.tolerance_bins),
             max_distance=float(ch.max_distance), short_sides=bool(ch.short_sides), device=self.device, active=active,
+            stride=int(ch.get("stride", 1)),
         )
 
     def __call__(self, frames: Tensor, weight: Tensor | None = None, generator: torch.Generator | None = None,
@@ -224,9 +227,9 @@ class StylisedDetector:
         else:
             z = torch.zeros(0, dtype=torch.long, device=thr.device)
             peaks = (z, z, z, z, z, torch.zeros(0, device=thr.device))
-        shape = (edges.bins.shape[0], int(self.matcher.angles.shape[0]), *self.matcher.image_size)
+        shape = (edges.bins.shape[0], int(self.matcher.angles.shape[0]), *self.matcher.out_size)
         out = _sample_blocks(peaks, B, shape, self.matcher.angles, self.lengths, self.widths,
-                             int(cfg.chamfer.max_candidates), generator, peaks[-1].dtype)
+                             int(cfg.chamfer.max_candidates), generator, peaks[-1].dtype, self.matcher.stride)
         return out, best
 
     def _candidates(self, cost, angle, lengths, widths, generator) -> dict[str, Candidates]:
@@ -240,6 +243,10 @@ class StylisedDetector:
         for n, t in enumerate(PART_TYPES):
             c = extract_candidates(-cost[:, n] / k, angle[:, n], lengths[n], widths[n], threshold=float(-thr[n] / k),
                                    max_candidates=N, sample=True, generator=generator)
+            st = self.matcher.stride
+            if st != 1:  # costs at every st-th pixel: centres back in image pixels
+                c = Candidates(Rects(c.rects.center * st, c.rects.angle, c.rects.length, c.rects.width), c.logscore,
+                               c.valid)
             out[t] = expand_directions(c)
         return out
 
@@ -325,7 +332,8 @@ class StylisedDetector:
 
 def sparse_candidates(score: Tensor, angles: Tensor, threshold: Tensor, lengths: Tensor, widths: Tensor,
                       max_candidates: int, generator: torch.Generator | None = None,
-                      scale: float = 1.0, blocks: int = 1) -> dict[str, Candidates] | list[dict[str, Candidates]]:
+                      scale: float = 1.0, blocks: int = 1,
+                      stride: int = 1) -> dict[str, Candidates] | list[dict[str, Candidates]]:
     """Candidates of every part type and orientation from scores ``scale * score`` ``(t, P, O, H, W)`` (higher
     is better; ``threshold`` ``(P,)`` is in the same units as ``scale * score``).
 
@@ -339,7 +347,9 @@ def sparse_candidates(score: Tensor, angles: Tensor, threshold: Tensor, lengths:
     ``scale`` (non-zero) lets a caller pass costs as they are (``score = cost``, ``scale = -1 / k``) instead of a
     negated copy of the whole array: only the visited pixels are scaled. ``blocks``: ``P = blocks x 6`` (e.g. the
     part types of several person heights, one contiguous array): the peak search is one pass, and each block is
-    sampled as a separate call on it would be (same random stream), giving one dict per block.
+    sampled as a separate call on it would be (same random stream), giving one dict per block. ``stride``: the
+    scores are sampled every ``stride`` pixels (``score[..., y, x]`` is at image pixel ``(stride x, stride y)``),
+    so the candidates' centres are in image pixels.
 
     Returns:
         ``{part_type: Candidates (t, K)}`` with both directions of every rectangle (``K`` = twice the count), or a
@@ -350,12 +360,12 @@ def sparse_candidates(score: Tensor, angles: Tensor, threshold: Tensor, lengths:
     if int(blocks) < 1 or P != int(blocks) * n:
         raise ValueError(f"sparse_candidates: score must have blocks x {n} = {int(blocks) * n} parts, got {P}")
     out = _sample_blocks(find_peaks(score, threshold, scale), int(blocks), (t, O, H, W), angles, lengths, widths,
-                         max_candidates, generator, score.dtype)
+                         max_candidates, generator, score.dtype, stride)
     return out if blocks > 1 else out[0]
 
 
 def _sample_blocks(peaks, blocks: int, shape, angles, lengths, widths, max_candidates, generator,
-                   dtype) -> list[dict[str, Candidates]]:
+                   dtype, stride: int = 1) -> list[dict[str, Candidates]]:
     """:func:`find_peaks`'s ``(frame, part, orientation, y, x, score)`` over ``blocks x 6`` parts -> one dict of
     sampled candidates per block, each sampled as a call on that block alone would be (same random stream).
     ``shape`` = ``(t, O, H, W)``; ``lengths``, ``widths`` ``(blocks x 6,)``."""
@@ -367,7 +377,7 @@ def _sample_blocks(peaks, blocks: int, shape, angles, lengths, widths, max_candi
         m = (pi // n) == bi if blocks > 1 else slice(None)
         out.append(_sample_peaks(ti[m], pi[m] - bi * n, oi[m], yi[m], xi[m], s[m], (t, n, O, H, W), angles,
                                  lengths[bi * n:(bi + 1) * n], widths[bi * n:(bi + 1) * n], max_candidates, generator,
-                                 dtype))
+                                 dtype, stride))
     return out
 
 
@@ -419,8 +429,9 @@ def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Te
 
 
 def _sample_peaks(ti, pi, oi, yi, xi, s, shape, angles, lengths, widths, max_candidates, generator,
-                  dtype) -> dict[str, Candidates]:
-    """The peaks of one block (frame ``ti``, part ``pi`` < 6, orientation, y, x, score ``s``) -> sampled candidates."""
+                  dtype, stride: int = 1) -> dict[str, Candidates]:
+    """The peaks of one block (frame ``ti``, part ``pi`` < 6, orientation, y, x, score ``s``, on a grid of
+    ``stride`` pixels) -> sampled candidates, centres ``stride x (x, y)``."""
     t, P, O, H, W = shape
     device = s.device
     # pad the peaks of each (frame, part) group into one row, then sample rows as extract_candidates does
@@ -452,6 +463,8 @@ def _sample_peaks(ti, pi, oi, yi, xi, s, shape, angles, lengths, widths, max_can
         sl = slice(n, None, P)
         v = valid[:, n]
         centre = torch.stack([x[sl], y[sl]], -1).to(dtype)
+        if stride != 1:
+            centre = centre * stride
         centre = torch.where(v[..., None], centre, z)
         rects = Rects(centre, torch.where(v, ang[sl], z), torch.where(v, lengths[n].to(dtype), z),
                       torch.where(v, widths[n].to(dtype), z))

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .conv import FilterBank
+from .conv import FilterBank, out_size
 from .edges import Edges
 from .templates import canvas_size, orientations, rect_outline, rotate_bank
 from .types import Rects, _TensorData
@@ -244,6 +244,8 @@ class ChamferMatcher:
         method: correlation method (``"auto"`` | ``"fft"`` | ``"direct"``).
         backend: distance transform backend (``"auto"`` | ``"cv2"`` | ``"torch"``).
         device, dtype: of the templates and spectra (use the edges' device).
+        stride: the costs at every ``stride``-th pixel only, ``(..., ceil(H / s), ceil(W / s))`` (exact there: the
+            distance maps stay full size, the correlation's spectrum is folded; :class:`~torchpose.conv.FilterBank`).
 
     Attributes:
         templates: ``(N, O, k, k)`` the long-side outlines (plus the short sides' in ``short_templates``).
@@ -275,6 +277,7 @@ class ChamferMatcher:
         device=None,
         dtype=torch.float32,
         active: Tensor | None = None,
+        stride: int = 1,
     ):
         L = [float(v) for v in torch.as_tensor(lengths, dtype=torch.float64).reshape(-1).tolist()]
         Wd = [float(v) for v in torch.as_tensor(widths, dtype=torch.float64).reshape(-1).tolist()]
@@ -286,6 +289,10 @@ class ChamferMatcher:
             raise ValueError(f"chamfer: max_distance must be > 0 or None, got {max_distance}")
         H, W = (int(v) for v in image_size)
         self.image_size = (H, W)
+        self.stride = int(stride)
+        if self.stride < 1:
+            raise ValueError(f"chamfer: stride must be >= 1, got {stride}")
+        self.out_size = out_size((H, W), self.stride)
         self.tolerance_bins = int(tolerance_bins)
         self.max_distance = None if max_distance is None else float(max_distance)
         self.fill = self.max_distance if max_distance is not None else math.hypot(H, W)
@@ -320,7 +327,7 @@ class ChamferMatcher:
         self._kern, self._channels, self._method = kern, channels, method
         self.banks = None
         if self.active is None:
-            self.bank = FilterBank(kern, (H, W), channels=channels, method=method)
+            self.bank = FilterBank(kern, (H, W), channels=channels, method=method, stride=self.stride)
         else:
             self._make_banks()
 
@@ -331,7 +338,8 @@ class ChamferMatcher:
         self.banks = []
         for o in range(O):
             idx = torch.arange(N, device=kern.device) if self.active is None else self.active[:, o].nonzero().squeeze(1)
-            bank = FilterBank(kern[o, idx], self.image_size, channels=self._channels // O, method=self._method) \
+            bank = FilterBank(kern[o, idx], self.image_size, channels=self._channels // O, method=self._method,
+                              stride=self.stride) \
                 if idx.numel() else None
             self.banks.append((idx, bank))
 
@@ -346,7 +354,7 @@ class ChamferMatcher:
         yield from self._stream(self.distance_maps(edges) - self.fill)
 
     def _stream(self, dist: Tensor):
-        """``(o, idx, cost (T, n_o, H, W))`` per orientation from shifted distance maps ``dist`` (``d - fill``)."""
+        """``(o, idx, cost (T, n_o, H, W))`` (``out_size`` with a stride) per orientation from shifted distance maps ``dist`` (``d - fill``)."""
         if self.banks is None:
             self._make_banks()
         O = self.mass.shape[1]
@@ -385,6 +393,7 @@ class ChamferMatcher:
             raise ValueError(f"chamfer: matcher built for {self.image_size} images, got edges of {(H, W)}")
         dist = self.distance_maps(edges) - self.fill  # zero padding of (d - fill) = padding d with fill
         N, O = self.mass.shape
+        H, W = self.out_size
         mass = self.mass.to(dist).transpose(0, 1)[None, :, :, None, None]  # (1, O, N, 1, 1)
         costs, index = [], []
         step = T if not reduce else max(1, int(frame_chunk))

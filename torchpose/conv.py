@@ -22,6 +22,12 @@ Kernel layouts (``images`` is ``(T, C, H, W)``):
 The FFT path computes each input channel's spectrum once, multiplies by the kernel spectra (computed once per
 :class:`FilterBank`) and inverts in chunks of filters (one huge call page-faults on the temporaries). The direct
 path calls ``conv2d`` once per group (grouped ``conv2d`` with large kernels is pathologically slow on CPUs).
+
+``stride=s`` gives the output at every ``s``-th pixel only, ``out[..., y, x]`` = the full output at ``(s y, s x)``,
+exactly: with ``P``, ``Q`` multiples of ``s``, ``y[s m, s n] = IDFT_{P/s, Q/s}(sum_{a, b < s} Z[u + a P/s, v + b Q/s])
+/ s^2`` for ``Z = X conj(K)``, so the kernel spectra are kept as their ``s x s`` aliases (read from the stored
+half spectrum, conjugated past ``Q/2``), each output sums one product per alias (the work of one full product)
+and its inverse FFT is ``s^2`` times smaller. The direct path uses ``conv2d(stride=s)``.
 """
 
 from __future__ import annotations
@@ -42,24 +48,59 @@ AUTO_FFT_MIN_TAPS = 13 * 13
 _METHODS = ("auto", "fft", "direct")
 
 
-def _good_size(n: int) -> int:
-    """Smallest integer >= n whose prime factors are 2, 3, 5 (fast FFT lengths)."""
+def _good_size(n: int, multiple: int = 1) -> int:
+    """Smallest integer >= n, a multiple of ``multiple``, whose prime factors are 2, 3, 5 (fast FFT lengths)."""
     n = max(int(n), 1)
     while True:
         m = n
         for p in (2, 3, 5):
             while m % p == 0:
                 m //= p
-        if m == 1:
+        if m == 1 and n % multiple == 0:
             return n
         n += 1
 
 
-def fft_size(image_size: tuple[int, int], kernel_size: tuple[int, int]) -> tuple[int, int]:
-    """Padded FFT size ``(P, Q)`` with no wrap-around in the 'same' output: ``P >= H + max(ch, kh - 1 - ch)``."""
+def fft_size(image_size: tuple[int, int], kernel_size: tuple[int, int], stride: int = 1) -> tuple[int, int]:
+    """Padded FFT size ``(P, Q)`` with no wrap-around in the 'same' output: ``P >= H + max(ch, kh - 1 - ch)``
+    (multiples of ``stride``, so a strided output folds the spectrum exactly)."""
     (H, W), (kh, kw) = image_size, kernel_size
     ch, cw = (kh - 1) // 2, (kw - 1) // 2
-    return _good_size(H + max(ch, kh - 1 - ch)), _good_size(W + max(cw, kw - 1 - cw))
+    return (_good_size(H + max(ch, kh - 1 - ch), stride), _good_size(W + max(cw, kw - 1 - cw), stride))
+
+
+def out_size(image_size: tuple[int, int], stride: int = 1) -> tuple[int, int]:
+    """Output size of a correlation sampled every ``stride`` pixels: ``(ceil(H / s), ceil(W / s))``."""
+    H, W = image_size
+    return -(-int(H) // int(stride)), -(-int(W) // int(stride))
+
+
+def _fold_index(P: int, Q: int, s: int, device) -> tuple[Tensor, Tensor]:
+    """Gather indices into a flattened ``(P, Q/2 + 1)`` half spectrum for the ``s x s`` aliases of every entry of
+    the folded half spectrum ``(P/s, (Q/s)/2 + 1)``, and where the alias must be conjugated (an entry past
+    ``Q/2`` read from its Hermitian mirror). Shapes ``(s*s, P/s, (Q/s)//2 + 1)``."""
+    Ps, Qs = P // s, Q // s
+    u = torch.arange(Ps, device=device)[:, None]
+    v = torch.arange(Qs // 2 + 1, device=device)[None, :]
+    Q2 = Q // 2 + 1
+    idx, conj = [], []
+    for a in range(s):
+        for b in range(s):
+            r = u + a * Ps
+            c = v + b * Qs
+            mirror = c > Q // 2
+            rr = torch.where(mirror, (P - r) % P, r)
+            cc = torch.where(mirror, Q - c, c)
+            idx.append((rr * Q2 + cc).expand(Ps, Qs // 2 + 1))
+            conj.append(mirror.expand(Ps, Qs // 2 + 1))
+    return torch.stack(idx), torch.stack(conj)
+
+
+def _fold(X: Tensor, index: Tensor, conj: Tensor) -> Tensor:
+    """``X`` ``(..., P, Q/2 + 1)`` half spectra -> ``(..., s*s, P/s, (Q/s)//2 + 1)`` aliases (see :func:`_fold_index`)."""
+    flat = X.reshape(*X.shape[:-2], -1)
+    g = flat[..., index.reshape(-1)].reshape(*X.shape[:-2], *index.shape)
+    return torch.where(conj, g.conj(), g)
 
 
 def _layout(kernels: Tensor, C: int) -> tuple[Tensor, int, int]:
@@ -104,6 +145,7 @@ class FilterBank:
         used: optional ``(G,)``: only the first ``used[g]`` filters of each channel group are computed; the
             others are set to ``fill`` (e.g. the head's potentials, defined at one orientation of 12).
         fill: the value of the filters ``used`` leaves out.
+        stride: output at every ``stride``-th pixel, ``(T, F, ceil(H / s), ceil(W / s))`` (see the module docstring).
 
     Example:
         >>> bank = FilterBank(torch.ones(4, 5, 5), (32, 40), channels=2)
@@ -120,6 +162,7 @@ class FilterBank:
         max_elements: int = 1 << 19,
         used: Sequence[int] | None = None,
         fill: float = 0.0,
+        stride: int = 1,
     ):
         if method not in _METHODS:
             raise ValueError(f"correlate: method must be one of {_METHODS}, got {method!r}")
@@ -142,6 +185,10 @@ class FilterBank:
         self.max_elements = int(max_elements)
         self.used = None
         self.fill = float(fill)
+        self.stride = int(stride)
+        if self.stride < 1:
+            raise ValueError(f"correlate: stride must be >= 1, got {stride}")
+        self.out_size = out_size((H, W), self.stride)
         if used is not None:
             u = [int(v) for v in used]
             if len(u) != self.groups or any(not 0 <= v <= self.per_group for v in u):
@@ -150,7 +197,7 @@ class FilterBank:
             self.used = None if all(v == self.per_group for v in u) else u
         self.spectra: Tensor | None = None
         if method == "fft":
-            P, Q = fft_size(self.image_size, self.kernel_size)
+            P, Q = fft_size(self.image_size, self.kernel_size, self.stride)
             self.fft_shape = (P, Q)
             ch, cw = (kh - 1) // 2, (kw - 1) // 2
             k = self.kernels
@@ -159,9 +206,22 @@ class FilterBank:
             # Kernel anchor (ch, cw) to the origin; correlation = IFFT(X * conj(K)).
             padded = torch.roll(padded, shifts=(-ch, -cw), dims=(-2, -1))
             self.spectra = torch.fft.rfft2(padded).conj_physical()
+            self.fold_index = self.fold_conj = None
+            if self.stride > 1:
+                # a correlation sampled every s pixels = the (P/s, Q/s) inverse of the spectrum folded onto
+                # itself (its s x s aliases summed): the kernel spectra are kept as their aliases, so each
+                # output needs one product per alias (the same work as one full product) and an s^2 times
+                # smaller inverse FFT
+                s2 = self.stride
+                self.fold_index, self.fold_conj = _fold_index(P, Q, s2, self.spectra.device)
+                F_, Cg = self.spectra.shape[:2]
+                self.spectra = _fold(self.spectra, self.fold_index, self.fold_conj).reshape(
+                    F_, Cg * s2 * s2, P // s2, (Q // s2) // 2 + 1).contiguous() / float(s2 * s2)
 
     def __call__(self, images: Tensor, out: Tensor | None = None) -> Tensor:
-        """Correlate ``images`` ``(T, C, H, W)`` with the bank: ``(T, F, H, W)`` (written into ``out`` if given)."""
+        """Correlate ``images`` ``(T, C, H, W)`` with the bank: ``(T, F, H, W)`` (written into ``out`` if given);
+        with ``stride`` s, the correlation at every s-th pixel, ``(T, F, ceil(H / s), ceil(W / s))``
+        (``out[..., y, x]`` = the full output at ``(s y, s x)``)."""
         _check_images(images)
         T, C, H, W = images.shape
         if C != self.channels or (H, W) != self.image_size:
@@ -169,10 +229,11 @@ class FilterBank:
                 f"correlate: bank built for (T, {self.channels}, {self.image_size[0]}, {self.image_size[1]}) images, "
                 f"got {tuple(images.shape)}"
             )
+        Ho, Wo = self.out_size
         if out is None:
-            out = images.new_empty(T, self.num_filters, H, W)
-        elif out.shape != (T, self.num_filters, H, W) or not out.is_contiguous():
-            raise ValueError(f"correlate: out must be contiguous {(T, self.num_filters, H, W)}, got {tuple(out.shape)}")
+            out = images.new_empty(T, self.num_filters, Ho, Wo)
+        elif out.shape != (T, self.num_filters, Ho, Wo) or not out.is_contiguous():
+            raise ValueError(f"correlate: out must be contiguous {(T, self.num_filters, Ho, Wo)}, got {tuple(out.shape)}")
         if T == 0 or self.num_filters == 0:
             return out
         kernels = self.kernels.to(device=images.device, dtype=images.dtype)
@@ -188,7 +249,8 @@ class FilterBank:
         for g in range(self.groups):  # one plain conv2d per channel group (never groups=G with large kernels)
             n = Fg if self.used is None else self.used[g]
             if n:
-                out[:, g * Fg:g * Fg + n] = F.conv2d(x[:, g * Cg:(g + 1) * Cg], kernels[g * Fg:g * Fg + n])
+                out[:, g * Fg:g * Fg + n] = F.conv2d(x[:, g * Cg:(g + 1) * Cg], kernels[g * Fg:g * Fg + n],
+                                                     stride=self.stride)
             if n < Fg:
                 out[:, g * Fg + n:(g + 1) * Fg] = self.fill
         return out
@@ -196,21 +258,30 @@ class FilterBank:
     def _fft(self, images: Tensor, out: Tensor) -> Tensor:
         T, C, H, W = images.shape
         P, Q = self.fft_shape
-        Q2 = Q // 2 + 1
+        st = self.stride
+        Ps, Qs = P // st, Q // st  # the inverse transforms' size (the full one without a stride)
+        Q2 = Qs // 2 + 1
+        Ho, Wo = self.out_size
         spectra = self.spectra
         ctype = torch.complex128 if images.dtype == torch.float64 else torch.complex64
         if spectra.device != images.device or spectra.dtype != ctype:
             spectra = self.spectra = spectra.to(device=images.device, dtype=ctype)
-        G, Fg, Cg = self.groups, self.per_group, self.kernels.shape[1]
-        S = spectra.view(G, Fg, Cg, P, Q2)
-        per_map = P * Q2
+        G, Fg = self.groups, self.per_group
+        Cm = self.kernels.shape[1] * st * st  # products summed per output: channel members x spectrum aliases
+        S = spectra.view(G, Fg, Cm, Ps, Q2)
+        per_map = Ps * Q2
         budget = self.max_elements
-        t_chunk = max(1, min(T, budget // (per_map * max(1, C))))
+        t_chunk = max(1, min(T, budget // (P * (Q // 2 + 1) * max(1, C))))
         used = self.used
+        if st > 1 and self.fold_index.device != images.device:
+            self.fold_index, self.fold_conj = self.fold_index.to(images.device), self.fold_conj.to(images.device)
         for t0 in range(0, T, t_chunk):
             t1 = min(T, t0 + t_chunk)
             nt = t1 - t0
-            X = torch.fft.rfft2(images[t0:t1], s=(P, Q)).view(nt, G, Cg, P, Q2)  # each channel once
+            X = torch.fft.rfft2(images[t0:t1], s=(P, Q))  # each channel once
+            if st > 1:
+                X = _fold(X, self.fold_index, self.fold_conj)
+            X = X.reshape(nt, G, Cm, Ps, Q2)
             # Chunks of (groups x filters) within the budget; buffers reused across chunks.
             if Fg * nt * per_map <= budget:
                 g_chunk, f_chunk = max(1, min(G, budget // (Fg * nt * per_map))), Fg
@@ -219,8 +290,8 @@ class FilterBank:
             if used is not None:  # groups with fewer computed filters: one group at a time
                 g_chunk = 1
             ybuf = X.new_empty(nt * g_chunk * f_chunk * per_map)
-            rbuf = images.new_empty(nt * g_chunk * f_chunk * P * Q)
-            dst = out[t0:t1].view(nt, G, Fg, H, W)
+            rbuf = images.new_empty(nt * g_chunk * f_chunk * Ps * Qs)
+            dst = out[t0:t1].view(nt, G, Fg, Ho, Wo)
             for g0 in range(0, G, g_chunk):
                 g1 = min(G, g0 + g_chunk)
                 n_used = Fg if used is None else used[g0]
@@ -230,13 +301,13 @@ class FilterBank:
                     f1 = min(n_used, f0 + f_chunk)
                     shape = (nt, g1 - g0, f1 - f0)
                     n = nt * (g1 - g0) * (f1 - f0)
-                    y = ybuf[: n * per_map].view(*shape, P, Q2)
+                    y = ybuf[: n * per_map].view(*shape, Ps, Q2)
                     torch.mul(X[:, g0:g1, None, 0], S[None, g0:g1, f0:f1, 0], out=y)
-                    for c in range(1, Cg):  # members of the channel group (small: e.g. 3 colours)
+                    for c in range(1, Cm):  # channel-group members (e.g. 3 colours) x spectrum aliases
                         y.addcmul_(X[:, g0:g1, None, c], S[None, g0:g1, f0:f1, c])
-                    r = rbuf[: n * P * Q].view(*shape, P, Q)
-                    torch.fft.irfft2(y, s=(P, Q), out=r)
-                    dst[:, g0:g1, f0:f1] = r[..., :H, :W]
+                    r = rbuf[: n * Ps * Qs].view(*shape, Ps, Qs)
+                    torch.fft.irfft2(y, s=(Ps, Qs), out=r)
+                    dst[:, g0:g1, f0:f1] = r[..., :Ho, :Wo]
         return out
 
 

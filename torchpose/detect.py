@@ -60,7 +60,8 @@ class Detection:
         unary: ``{part: (T, K)}`` the tree's log image likelihoods (normalised over candidates).
         root: the :class:`~torchpose.inference.RootPosterior` of the torso.
         scale: ``(T,)`` the person-height factor each frame was detected at (1 without a scale search).
-        potentials: ``(T, 6, O, H, W)`` log-potentials when asked for (``keep_potentials``), else ``None``.
+        potentials: ``(T, 6, O, H, W)`` log-potentials when asked for (``keep_potentials``), else ``None`` (with
+            ``detect.stride`` s, ``(T, 6, O, ceil(H / s), ceil(W / s))``: image pixel ``(s x, s y)``).
     """
 
     track: Track
@@ -158,6 +159,8 @@ def check_detect_config(cfg: Any) -> None:
     need(float(cfg.k) > 0, f"k must be > 0, got {cfg.k}")
     need(int(cfg.num_samples) >= 1, f"num_samples must be >= 1, got {cfg.num_samples}")
     need(int(cfg.max_candidates) >= 1, f"max_candidates must be >= 1, got {cfg.max_candidates}")
+    st = cfg.get("stride", 1)
+    need(isinstance(st, int) and not isinstance(st, bool) and st >= 1, f"stride must be an integer >= 1, got {st}")
     need(int(cfg.num_orient) >= 1, f"num_orient must be >= 1, got {cfg.num_orient}")
     need(str(cfg.flank_weight) in ("thesis", "balanced"), f"flank_weight must be thesis or balanced, got {cfg.flank_weight}")
     need(cfg.binarize is None or 0.0 <= float(cfg.binarize) < 1.0, f"binarize must be null or in [0, 1), got {cfg.binarize}")
@@ -240,7 +243,7 @@ class Detector:
         self.filters = _Lazy(lambda b: PartFilters(
             b, self.image_size, num_orient=int(cfg.num_orient), flank_weight=str(cfg.flank_weight),
             k=(self.k if self.units == "thesis" else 1.0), spread=str(cfg.get("spread", "variance")),
-            binarize=cfg.binarize, device=self.device), self.bodies)
+            binarize=cfg.binarize, device=self.device, stride=int(cfg.get("stride", 1))), self.bodies)
         self.filters[self.base]  # noqa: B018 - the learned size's bank now (every frame uses it)
         from .motion import motion_params
         from .temporal import check_variant
@@ -261,7 +264,8 @@ class Detector:
 
     def potentials(self, prob: Tensor, which: int | None = None) -> Tensor:
         """``(T, 6, O, H, W)`` scores in ``detect.units`` (higher is better) for scale factor index ``which``
-        (default :attr:`base`, the factor 1.0: the learned size)."""
+        (default :attr:`base`, the factor 1.0: the learned size); with ``detect.stride`` s, at every s-th pixel,
+        ``(T, 6, O, ceil(H / s), ceil(W / s))`` (``[..., y, x]`` is image pixel ``(s x, s y)``)."""
         pf = self.filters[self.base if which is None else which]
         pot = pf(prob)
         if self.units == "relative":
@@ -323,7 +327,8 @@ class Detector:
         for t0 in range(0, T, step):  # bounds the (t, 6, O, H, W) potentials
             pot = self.potentials(prob[t0:t0 + step], i)
             cands_parts.append(candidates_from_potentials(pot, self.filters[i].angles, body, self.log_thresholds,
-                                                          int(cfg.max_candidates), generator))
+                                                          int(cfg.max_candidates), generator,
+                                                          stride=self.filters[i].stride))
             if keep_potentials:
                 pots.append(pot)
         from .build import _cat_candidates

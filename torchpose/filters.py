@@ -96,7 +96,7 @@ from torch import Tensor
 
 from .body import PART_TYPES, PARTS, Body
 from .build import sparse_candidates
-from .conv import FilterBank
+from .conv import FilterBank, _fold
 from .templates import canvas_size, orientations, rect_filled, rotate_bank
 from .types import Candidates, Rects
 
@@ -366,6 +366,7 @@ class PartFilters:
         binarize: ``None`` (use the probabilities, default) or a threshold: ``I = (p > binarize)``
             (the thesis's binary indicator, eq. 5.1.1: 0.5).
         method: :class:`~torchpose.conv.FilterBank` method (``"auto"`` picks the FFT for these kernel sizes).
+        stride: compute the potentials at every ``stride``-th pixel only (exact there; ``detect.stride``).
         max_elements: FFT chunking budget of :class:`~torchpose.conv.FilterBank` (``2^19``: on this 2-core CPU,
             faster than ``2^18`` and ``2^20`` for 72 kernels at 240x320, 267x474 and 480x640).
         device, dtype: where the filters and spectra live.
@@ -395,6 +396,7 @@ class PartFilters:
         max_elements: int = 1 << 19,
         device=None,
         dtype=torch.float32,
+        stride: int = 1,
     ):
         if binarize is not None and not 0.0 <= float(binarize) < 1.0:
             raise ValueError(f"binarize must be None or a threshold in [0, 1), got {binarize}")
@@ -409,10 +411,13 @@ class PartFilters:
         # the head is defined at orientation 0 only: its other 11 correlations are never run (-inf there)
         used = [1 if i == _HEAD else self.num_orient for i in range(len(PART_TYPES))]
         self.conv = FilterBank(comb.reshape(-1, *comb.shape[-2:]), (H, W), channels=len(PART_TYPES), method=method,
-                               max_elements=max_elements, used=used, fill=-math.inf)
+                               max_elements=max_elements, used=used, fill=-math.inf, stride=stride)
+        self.stride = self.conv.stride
+        self.out_size = self.conv.out_size
 
     def __call__(self, prob_maps: Tensor) -> Tensor:
-        """Log-potentials ``(T, 6, O, H, W)`` of ``prob_maps`` ``(T, 6, H, W)``; see :func:`part_potentials`."""
+        """Log-potentials ``(T, 6, O, H, W)`` of ``prob_maps`` ``(T, 6, H, W)`` (``(T, 6, O, ceil(H / s),
+        ceil(W / s))`` with ``stride`` s); see :func:`part_potentials`."""
         return part_potentials(prob_maps, self)
 
 
@@ -421,11 +426,17 @@ def _fft_autograd(images: Tensor, conv: FilterBank) -> Tensor:
     so autograd can differentiate it: ``(T, C, H, W)`` -> ``(T, F, H, W)`` (``F / C`` kernels per channel)."""
     T, C, H, W = images.shape
     P, Q = conv.fft_shape
+    st = conv.stride
+    Ps, Qs = P // st, Q // st
+    Ho, Wo = conv.out_size
     ctype = torch.complex128 if images.dtype == torch.float64 else torch.complex64
-    S = conv.spectra.to(device=images.device, dtype=ctype).reshape(C, -1, P, Q // 2 + 1)
+    S = conv.spectra.to(device=images.device, dtype=ctype).reshape(C, -1, st * st, Ps, Qs // 2 + 1)
     X = torch.fft.rfft2(images, s=(P, Q))  # (T, C, P, Q/2+1)
-    r = torch.fft.irfft2(X[:, :, None] * S[None], s=(P, Q))[..., :H, :W]
-    return r.reshape(T, -1, H, W)
+    if st > 1:  # the aliases of the folded spectrum (FilterBank's strided path)
+        X = _fold(X, conv.fold_index.to(images.device), conv.fold_conj.to(images.device))
+    X = X.reshape(T, C, 1, st * st, Ps, Qs // 2 + 1)
+    r = torch.fft.irfft2((X * S[None]).sum(3), s=(Ps, Qs))[..., :Ho, :Wo]
+    return r.reshape(T, -1, Ho, Wo)
 
 
 def part_potentials(prob_maps: Tensor, bank: PartFilters) -> Tensor:
@@ -442,7 +453,8 @@ def part_potentials(prob_maps: Tensor, bank: PartFilters) -> Tensor:
     Differentiable in ``prob_maps`` (when it requires grad, the FFT runs without preallocated buffers).
 
     Returns:
-        ``(T, 6, O, H, W)``, higher is better, ``0`` = perfect match; candidates of type ``i`` pass the thesis's
+        ``(T, 6, O, H, W)`` (``bank.out_size`` = ``(ceil(H / s), ceil(W / s))`` for a bank of ``stride`` s: the
+        values at pixels ``(s y, s x)``), higher is better, ``0`` = perfect match; candidates of type ``i`` pass the thesis's
         threshold ``Phi >= thresh_i`` where ``log Phi >= log(thresh_i)``. The head (index 1) is defined at
         orientation 0 only; ``[:, 1, 1:]`` is ``-inf``.
     """
@@ -457,6 +469,7 @@ def part_potentials(prob_maps: Tensor, bank: PartFilters) -> Tensor:
         raise ValueError(f"part_potentials: bank built for {bank.image_size} maps, got {(H, W)}")
     I = prob_maps if bank.binarize is None else (prob_maps > bank.binarize).to(prob_maps.dtype)
     O = bank.num_orient
+    H, W = bank.out_size
     if I.requires_grad and bank.conv.method == "fft":
         out = _fft_autograd(I, bank.conv).view(T, P, O, H, W)
     else:
@@ -480,6 +493,7 @@ def candidates_from_potentials(
     max_candidates: int,
     generator: torch.Generator | None = None,
     head_angle: float = HEAD_ANGLE,
+    stride: int = 1,
 ) -> dict[str, Candidates]:
     """Candidates of every part type from :func:`part_potentials` (thesis 5.1: ``Phi_i >= thresh_i``).
 
@@ -502,6 +516,8 @@ def candidates_from_potentials(
         max_candidates: at most this many per frame and type (before the limbs' direction doubling).
         generator: random generator of the sampling.
         head_angle: angle of head candidates (radians).
+        stride: ``pot`` is sampled every ``stride`` pixels (:class:`PartFilters` ``stride``); the candidates'
+            centres are in image pixels.
 
     Returns:
         ``{part_type: Candidates (T, K)}``.
@@ -521,7 +537,8 @@ def candidates_from_potentials(
         pot = pot.clone()
         pot[:, _HEAD, 1:] = -math.inf
     lengths, widths = type_sizes(body)
-    out = sparse_candidates(pot, angles, thr, lengths.to(pot), widths.to(pot), int(max_candidates), generator)
+    out = sparse_candidates(pot, angles, thr, lengths.to(pot), widths.to(pot), int(max_candidates), generator,
+                            stride=int(stride))
     head = out["head"]
     K = head.shape[1] // 2  # sparse_candidates appends the reversed copies after the first K
     r = head.rects[:, :K]

@@ -311,13 +311,14 @@ def reference_rects(ends: Tensor, body: Body, length: str = "body", head_angle: 
     return Rects(centre, angle, L.contiguous(), body.width.to(ends)[None].expand(B, -1).contiguous())
 
 
-def potential_at(pot: Tensor, ptype: int, rects: Rects, angles: Tensor) -> Tensor:
+def potential_at(pot: Tensor, ptype: int, rects: Rects, angles: Tensor, stride: int = 1) -> Tensor:
     """``(B, R)`` the potential ``pot`` ``(B, 6, O, H, W)`` of part type index ``ptype`` at ``rects`` ``(B, R)``:
     the nearest pixel of the centre and the nearest orientation modulo pi (orientation 0 for the head, whose
-    filter has one orientation)."""
+    filter has one orientation). ``stride``: ``pot`` is sampled every ``stride`` pixels (``detect.stride``), so
+    the nearest sampled pixel is read."""
     B, _, O, H, W = pot.shape
-    x = rects.center[..., 0].round().long().clamp(0, W - 1)
-    y = rects.center[..., 1].round().long().clamp(0, H - 1)
+    x = (rects.center[..., 0] / stride).round().long().clamp(0, W - 1)
+    y = (rects.center[..., 1] / stride).round().long().clamp(0, H - 1)
     if PART_TYPES[ptype] == "head":
         o = torch.zeros_like(x)
     else:

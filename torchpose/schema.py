@@ -210,6 +210,7 @@ class ChamferSchema:
     per_orientation: bool = True
     prune_orientations: bool = True
     frame_chunk: int = 4
+    stride: int = 1
 
 
 @dataclass
@@ -297,6 +298,7 @@ class BuildSchema:
             _gt0(f"build.chamfer.thresholds.{f.name}", v, " (pixels)", finite=False)
         _int_ge("build.chamfer.max_candidates", c.max_candidates, 1)
         _int_ge("build.chamfer.frame_chunk", c.frame_chunk, 1)
+        _int_ge("build.chamfer.stride", c.stride, 1)
         _finite_fields("build.constraints", self.constraints,
                        nonneg=("joint_tol", "torso_tol", "head_tol", "elbow_tol", "upper_leg_max", "lower_leg_max",
                                "same_side_tol", "knee_sep", "ankle_sep"))
@@ -373,6 +375,7 @@ class DetectSchema:
     scale_prior: float = 0.0
     scale_search_below: Optional[float] = -1.0
     scale_factors: List[float] = field(default_factory=lambda: [0.7, 0.85, 1.0, 1.2, 1.4])
+    stride: int = 2
     frame_chunk: int = 4
     constraints: GeneralConstraintsSchema = field(default_factory=GeneralConstraintsSchema)
 
@@ -408,6 +411,7 @@ class DetectSchema:
             _need(len(self.scale_factors) == 1 or 1.0 in [float(v) for v in self.scale_factors],
                   "detect.scale_factors", "to contain 1.0 when detect.scale_search_below is set", self.scale_factors)
         _int_ge("detect.frame_chunk", self.frame_chunk, 1)
+        _int_ge("detect.stride", self.stride, 1)
         _finite_fields("detect.constraints", self.constraints,
                        nonneg=("joint_tol", "joint_weight", "head_tol", "head_weight", "away_weight",
                                "lower_leg_away_weight", "wrist_radius", "wrist_weight"))

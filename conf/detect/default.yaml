@@ -59,6 +59,10 @@ scale_prior: 0.0
 # frames whose evidence there (the best sample's mean part score, in detect.units) is below this; null = every
 # frame. -1.0 in relative units: the best pose found at the learned size scores no better than empty parts.
 scale_search_below: -1.0
+# The potentials are computed at every `stride`-th pixel in x and y (1 = every pixel, the thesis); candidates
+# are the local maxima on that grid. Exact there (the FFT spectrum folded onto itself): stride 2 computes a
+# quarter of the outputs, 2-3x faster, same accuracy measured (README "Strided correlations").
+stride: 2
 # Frames per batch of the (t, 6, O, H, W) potentials (memory).
 frame_chunk: 4
 # Kinematic constraints of the general pose (thesis 5.2): hard joints plus soft preferences; degrees.

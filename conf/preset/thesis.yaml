@@ -2,7 +2,7 @@
 # preset=thesis: the thesis's detection method and constants (chapter 5), without this project's additions.
 # - eq. 5.1.3 as written: log Phi = -cost / (L W k) with the binary indicator Y_i (p > 0.5, eq. 5.1.1),
 #   flanks weighted as written (exterior ~2.9x the interior), appearance learned against the background only,
-#   no foreground fusion, no scale search;
+#   no foreground fusion, no scale search, the potentials at every pixel (detect.stride 1);
 # - thresholds: Table 6.1 (video 3 column; torso exp(-3.0));
 # - joints: the hard joint gap of 0.25 part lengths (this project's earlier default);
 # - modes: the torso length as the mean-shift bandwidth for every part (5.3);
@@ -21,6 +21,7 @@ detect:
   flank_weight: thesis
   fuse_foreground: "off"
   scale_factors: [1.0]
+  stride: 1
   bandwidth: 1.0
   bandwidth_unit: torso
   constraints:

@@ -156,6 +156,8 @@ class HotStages:
                 cost = bl.chamfer_costs(*args, active=active)
                 if reduce:
                     cost = cost.min(axis=2)
+                st = matcher.stride
+                cost = cost[..., ::st, ::st]  # a strided matcher: the full-size costs at its pixels
                 self.base["chamfer"] += time.perf_counter() - t0
                 if self.check and cost.shape[0]:
                     self._err("chamfer", cost[0], _np(res.cost[0]))
@@ -189,7 +191,8 @@ class HotStages:
                     return
                 self.torch["chamfer"] += self.clock() - t0
                 if base is not None and self.check and cost.shape[0]:
-                    self._err("chamfer", base[0][_np(idx), o], _np(cost[0]))
+                    st = matcher.stride
+                    self._err("chamfer", base[0][_np(idx), o][..., ::st, ::st], _np(cost[0]))
                 yield o, idx, cost
 
         return wrapped
@@ -205,7 +208,7 @@ class HotStages:
             if self.baseline:
                 args = (_np(prob_maps), _np(bank.bank.combined), _np(bank.constant), bank.binarize)
                 t0 = time.perf_counter()
-                pot = bl.part_potentials(*args)
+                pot = bl.part_potentials(*args)[..., ::bank.stride, ::bank.stride]  # strided: at its pixels
                 self.base["potentials"] += time.perf_counter() - t0
                 if self.check and pot.shape[0]:
                     self._err("potentials", pot[0], _np(out[0]))
