@@ -66,28 +66,24 @@ def bench_potentials(H: int, W: int, frames: int, strides, repeats: int) -> list
 
 def bench_chamfer(H: int, W: int, frames: int, strides, repeats: int) -> list[dict]:
     import torch
+    from omegaconf import OmegaConf
 
-    from torchpose.build import StylisedDetector, stylised_orientations, stylised_params
     from torchpose.body import Body
-    from torchpose.chamfer import ChamferMatcher
+    from torchpose.build import StylisedDetector
     from torchpose.cli import conf_dir
     from torchpose.edges import oriented_edges
     from torchpose.synth import SynthConfig, render_clip
-    from torchpose.templates import orientations
-    from omegaconf import OmegaConf
 
     b = OmegaConf.load(f"{conf_dir()}/build/default.yaml")
     bodies = [Body.from_height(H / 2 * float(f)) for f in b.scale_factors]
-    det = StylisedDetector(bodies, None, b)  # its part sizes and pruned orientations, as model building
-    active = stylised_orientations(stylised_params(b), orientations(int(b.chamfer.num_orient), half_turn=True))
-    active = active.repeat(len(bodies), 1)
     clip = render_clip(SynthConfig(height=H, width=W, num_frames=frames, person_height=H / 2, min_visible=0.5))
     fr = torch.from_numpy(clip.frames).permute(0, 3, 1, 2).float() / 255
-    edges = oriented_edges(fr, threshold=float(b.edges.threshold))
+    e = b.edges
+    edges = oriented_edges(fr, sigma=float(e.sigma), elongation=float(e.elongation), threshold=float(e.threshold),
+                           num_bins=int(e.num_bins))
 
-    def make(s):
-        return ChamferMatcher(det.lengths, det.widths, (H, W), num_orient=int(b.chamfer.num_orient),
-                              max_distance=float(b.chamfer.max_distance), active=active, stride=s)
+    def make(s):  # model building's own matcher (part sizes, pruned orientations) at this stride
+        return StylisedDetector(bodies, (H, W), OmegaConf.merge(b, {"chamfer": {"stride": s}})).matcher
 
     def run(m):
         return {o: c for o, _, c in m.orientation_costs(edges)}

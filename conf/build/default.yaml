@@ -34,7 +34,7 @@ chamfer:
   per_orientation: true
   frame_chunk: 4      # frames per correlation call when keeping every orientation (memory bound)
   # Chamfer costs at every `stride`-th pixel in x and y (1 = every pixel, the thesis); candidates are the local
-  # maxima on that grid. Exact there (the distance maps stay full size). 2 is 2-3x faster but changes which
+  # maxima on that grid. Exact there (the distance maps stay full size). 2 is about 2x faster but changes which
   # frame wins (sports2d_walk_wall's chosen legs go wrong): README "Strided correlations".
   stride: 1
   # Skip the (part, orientation) pairs that the strict constraints rule out for every pose (torso within
