@@ -19,6 +19,10 @@ device: auto
 chunk_size: 16
 # Seed of every random choice (candidate sampling, tree sampling).
 seed: 0
+# glibc only: large freed blocks stay in the process for the next chunk instead of going back to the kernel
+# (no page faults on every new array; about 20 % faster on the CPU, peak RSS about 20 % higher). Process-wide,
+# applied by the commands and by Tracker: torchpose/runtime.py.
+retain_freed_memory: true
 # Processing scale: frames are resized so that the person is about this many pixels tall
 # (body.person_height is given at this scale). null = process at the input resolution.
 processing:

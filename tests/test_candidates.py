@@ -256,6 +256,18 @@ def test_find_peaks_against_pixel_loop(scale):
     assert [r[:5] for r in rows] == [r[:5] for r in ref]  # the same peaks, in the flat order of score
     assert [r[5] for r in rows] == pytest.approx([r[5] for r in ref])
     assert len(ref) > 20
+    # the same from views: a crop of a padded buffer whose gaps hold values that would win (read in place),
+    # one with a single orientation, and a transposed layout (made contiguous first)
+    t, P, O, H, W = score.shape
+    big = torch.full((t, P, O, H + 3, W + 5), 1e6 * scale)
+    big[..., :H, :W] = score
+    views = [big[..., :H, :W], score.transpose(3, 4).contiguous().transpose(3, 4)]
+    for view in views:
+        assert not view.is_contiguous()
+        assert list(zip(*(g.tolist() for g in find_peaks(view, thr, scale=scale)))) == rows
+    one = big[:, :, 1:2, :H, :W]
+    want = [r[:2] + (0,) + r[3:] for r in rows if r[2] == 1]
+    assert list(zip(*(g.tolist() for g in find_peaks(one, thr, scale=scale)))) == want
 
 
 def test_sparse_candidates_scale_equals_scaled_copy():

@@ -372,7 +372,9 @@ def test_active_pairs_and_orientation_stream_match_loop_reference(short_sides):
     seen = []
     for o, idx, cost in m.orientation_costs(e):
         seen.append(o)
-        assert cost.is_contiguous() and cost.shape == (2, len(idx), 60, 72)
+        assert cost.shape == (2, len(idx), 60, 72)
+        # a view of the padded FFT output (rows of Q > 72 entries), never copied into a (2, n, 60, 72) array
+        assert cost.stride(-2) == m.banks[o][1].fft_shape[1] and not cost.is_contiguous()
         assert torch.equal(idx, active[:, o].nonzero().squeeze(1))
         np.testing.assert_allclose(cost.numpy(), ref[:, idx.numpy(), o], atol=2e-4)
     assert seen == [o for o in range(12) if active[:, o].any()]

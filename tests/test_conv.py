@@ -207,3 +207,51 @@ def test_strided_bank_keeps_used_fill_out_and_checks_stride():
         bank(images, out=torch.empty(3, 12, 20, 23))
     with pytest.raises(ValueError, match="stride"):
         FilterBank(kernels, (20, 23), channels=3, stride=0)
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("stride", [1, 2])
+def test_pad_value_is_a_constant_border(method, stride):
+    """``pad_value=v`` equals cv2.filter2D on the image framed by ``v`` (wider than the kernel), cropped back."""
+    g = torch.Generator().manual_seed(7)
+    H, W, v = 21, 26, 16.0
+    images = torch.rand(2, 2, H, W, generator=g) * 16
+    kernels = torch.rand(6, 15, 13, generator=g)
+    m = 9  # frame width > kernel half-size
+    framed = torch.nn.functional.pad(images, (m, m, m, m), value=v)
+    ref = filter2d_reference(framed, kernels)[..., m:m + H, m:m + W][..., ::stride, ::stride]
+    out = FilterBank(kernels, (H, W), channels=2, method=method, stride=stride, pad_value=v)(images)
+    np.testing.assert_allclose(out.numpy(), ref, atol=2e-3, rtol=1e-5)
+    zero = FilterBank(kernels, (H, W), channels=2, method=method, stride=stride)(images)
+    assert (zero - out).abs().max() > 1.0  # the border value is used (near the edges)
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+@pytest.mark.parametrize("layout", ["depthwise", "full"])
+def test_uncropped_output_is_a_view_of_the_same_values(stride, layout):
+    """``crop=False`` gives the cropped output's values as a non-contiguous view of the inverse transforms'
+    padded buffer (no copy), with chunked filters, ``used`` and ``pad_value``; the direct method ignores it."""
+    g = torch.Generator().manual_seed(8)
+    H, W = 20, 23
+    if layout == "depthwise":
+        images, kernels = torch.rand(3, 3, H, W, generator=g), torch.rand(3 * 4, 15, 15, generator=g)
+        kw = dict(channels=3, used=[4, 1, 0], fill=-math.inf)
+    else:
+        images, kernels = torch.rand(3, 3, H, W, generator=g), torch.randn(5, 3, 13, 13, generator=g)
+        kw = dict(channels=3)
+    for budget in (1 << 19, 1 << 9):  # one chunk of filters, or one filter per inverse transform
+        bank = FilterBank(kernels, (H, W), method="fft", stride=stride, pad_value=2.0, max_elements=budget, **kw)
+        ref = bank(images)
+        view = bank(images, crop=False)
+        assert view.shape == ref.shape and not view.is_contiguous()
+        P, Q = bank.fft_shape
+        assert view.stride()[-2:] == (Q // stride, 1)
+        assert torch.equal(torch.isneginf(view), torch.isneginf(ref))
+        fin = torch.isfinite(ref)
+        assert fin.any() and torch.allclose(view[fin], ref[fin], atol=1e-5)
+    with pytest.raises(ValueError, match="crop"):
+        bank(images, out=torch.empty_like(ref), crop=False)
+    direct = FilterBank(kernels, (H, W), method="direct", stride=stride, **kw)
+    d = direct(images, crop=False)
+    assert d.is_contiguous() and torch.equal(torch.isneginf(d), torch.isneginf(ref))
+    assert FilterBank(kernels, (H, W), method="fft", **kw)(images[:0], crop=False).shape == (0, kernels.shape[0], H, W)

@@ -384,48 +384,85 @@ def _sample_blocks(peaks, blocks: int, shape, angles, lengths, widths, max_candi
 def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Tensor, ...]:
     """The local maxima of :func:`sparse_candidates` in ``scale * score`` ``(t, P, O, H, W)`` that pass
     ``threshold`` ``(P,)``: ``(frame, part, orientation, y, x, scale * score)`` index and value tensors, in
-    the flat order of ``score``."""
+    the flat order of ``score``.
+
+    ``score`` may be a view with gaps between its rows and planes (e.g. the crop of a padded FFT output,
+    :meth:`~torchpose.chamfer.ChamferMatcher.orientation_costs`): it is read in place, never copied; other
+    layouts are made contiguous first."""
     t, P, O, H, W = score.shape
     scale = float(scale)
     if scale == 0 or not math.isfinite(scale):
         raise ValueError(f"find_peaks: scale must be finite and non-zero, got {scale}")
     # scale * v >= thr  <=>  v >= thr / scale (scale > 0), v <= thr / scale (scale < 0); s below is in score units
     thr_raw = threshold.to(score) / scale
-    flat = score.reshape(-1)  # a view: score must be contiguous (else reshape copies it)
-    if flat.numel() == 0:
-        lin = torch.zeros(0, dtype=torch.long, device=score.device)
+    if score.numel() == 0:
+        z = torch.zeros(0, dtype=torch.long, device=score.device)
+        return z, z, z, z, z, score.new_zeros(0)
+    st = _row_major_strides(score)
+    if st is None:
+        score = score.contiguous()
+        st = _row_major_strides(score)
+    span = 1 + sum((n - 1) * k for n, k in zip(score.shape, st))
+    flat = score.as_strided((span,), (1,), score.storage_offset())  # the storage under score, gaps included
+    # Rows first: only the image rows whose best value passes the threshold are compared pixel by pixel
+    # (a row reduction reads the array once, 4x faster than the broadcast compare; on stage-2 potentials
+    # about 1 row in 8 passes). Rows holding a NaN are kept, so they are treated as before.
+    best = score.amax(-1) if scale > 0 else score.amin(-1)  # (t, P, O, H)
+    row_thr = thr_raw.view(1, P, 1, 1)
+    keep = (best >= row_thr) if scale > 0 else (best <= row_thr)
+    r = (keep | best.isnan()).nonzero()  # (rows, 4), in flat order
+    roff = r @ torch.tensor(st[:4], device=r.device)  # storage offset of each kept row
+    if all(k % st[3] == 0 for k in st[:3]):  # rows start on a grid of st[3]: copy the kept rows whole
+        rows = score.as_strided(((span + st[3] - 1) // st[3], W), (st[3], 1), score.storage_offset())
+        sel = rows.index_select(0, roff // st[3])  # (rows, W)
     else:
-        # Rows first: only the image rows whose best value passes the threshold are compared pixel by pixel
-        # (a row reduction reads the array once, 4x faster than the broadcast compare; on stage-2 potentials
-        # about 1 row in 8 passes). Rows holding a NaN are kept, so they are treated as before.
-        rows = flat.view(-1, W)  # (t P O H, W)
-        best = rows.amax(1) if scale > 0 else rows.amin(1)
-        row_thr = thr_raw.repeat_interleave(O * H).repeat(t)  # the part threshold of every row
-        keep = (best >= row_thr) if scale > 0 else (best <= row_thr)
-        r = (keep | best.isnan()).nonzero().squeeze(1)
-        sel = rows.index_select(0, r)
-        ok = (sel >= row_thr[r, None]) if scale > 0 else (sel <= row_thr[r, None])
-        ri, xs = ok.nonzero(as_tuple=True)
-        lin = r[ri] * W + xs  # flat indices into (t, P, O, H, W), in flat order
+        sel = flat[roff[:, None] + torch.arange(W, device=r.device)]
+    rt = thr_raw[r[:, 1], None]
+    ok = (sel >= rt) if scale > 0 else (sel <= rt)
+    ri, xs = ok.nonzero(as_tuple=True)
+    lin = roff[ri] + xs  # storage offsets, increasing in the flat order of score
     s = flat[lin] * scale
-    yi = (lin // W) % H
-    xi = lin % W
+    yi = (lin % st[2]) // st[3]
+    xi = lin % st[3]
     # The 8 neighbours in two rounds (left/right/up/down, then the diagonals), dropping the pixels that
     # fail after each round: most threshold-passing pixels lose to a horizontal or vertical neighbour, so
     # the diagonals are read for a fraction of them (same peaks; 1.4x faster on stage-1 costs).
-    last = flat.numel() - 1
+    last = span - 1
     for offsets in (((0, -1), (0, 1), (-1, 0), (1, 0)), ((-1, -1), (-1, 1), (1, -1), (1, 1))):
         peak = torch.ones_like(s, dtype=torch.bool)
         for dy, dx in offsets:
             inside = ((yi + dy) >= 0) & ((yi + dy) < H) & ((xi + dx) >= 0) & ((xi + dx) < W)
-            ns = flat[(lin + (dy * W + dx)).clamp_(0, last)] * scale
+            ns = flat[(lin + (dy * st[3] + dx)).clamp_(0, last)] * scale
             better = (s > ns) if (dy < 0 or (dy == 0 and dx < 0)) else (s >= ns)
             peak &= better | ~inside
         keep = peak.nonzero().squeeze(1)
         lin, s, yi, xi = lin[keep], s[keep], yi[keep], xi[keep]
-    oi = (lin // (H * W)) % O
-    rest = lin // (O * H * W)
-    return rest // P, rest % P, oi, yi, xi, s
+    oi = (lin % st[1]) // st[2]
+    pi = (lin % st[0]) // st[1]
+    return lin // st[0], pi, oi, yi, xi, s
+
+
+def _row_major_strides(x: Tensor) -> list[int] | None:
+    """Strides of ``x`` ``(t, P, O, H, W)`` as a row-major layout with gaps, so that index ``i`` of a storage
+    offset ``lin`` is ``(lin % st[i - 1]) // st[i]``: unit stride along ``W``, each non-singleton dim's stride a
+    multiple of the next one's and at least its extent; singleton dims take the stride of the next dim out
+    (index always 0; the outermost one a stride beyond the storage). None if ``x`` is not such a layout."""
+    size, st = list(x.shape), list(x.stride())
+    if size[-1] > 1 and st[-1] != 1:
+        return None
+    span = 1 + sum((n - 1) * k for n, k in zip(size, st))
+    inner = [i for i in range(5) if size[i] > 1]
+    for a, b in zip(inner, inner[1:]):
+        if st[a] % st[b] or st[a] < size[b] * st[b]:
+            return None
+    out = [1] * 5
+    for i in range(5):
+        if size[i] > 1:
+            out[i] = st[i]
+        else:
+            out[i] = out[i - 1] if i else span
+    out[4] = 1
+    return out
 
 
 def _sample_peaks(ti, pi, oi, yi, xi, s, shape, angles, lengths, widths, max_candidates, generator,

@@ -311,10 +311,13 @@ class ChamferMatcher:
             mass = mass + self.short_templates.sum(dim=(-1, -2))
         self.mass = mass  # (N, O)
         # Filter f = o * N + n reads the distance map of orientation o (and of o + 90 degrees for short sides).
-        kern = self.templates.transpose(0, 1).reshape(O * N, k, k)
+        # The kernels are divided by their mass, so the correlation is the mean distance itself, and the banks
+        # pad the distance maps with `fill` (a template partly outside the image reads `fill` there).
+        inv = (1.0 / mass).transpose(0, 1).reshape(O * N, 1, 1)
+        kern = self.templates.transpose(0, 1).reshape(O * N, k, k) * inv
         channels = O
         if self.short_sides:
-            short = self.short_templates.transpose(0, 1).reshape(O * N, k, k)
+            short = self.short_templates.transpose(0, 1).reshape(O * N, k, k) * inv
             kern = torch.stack([kern, short], dim=1)  # (O N, 2, k, k): channel pair (2 o, 2 o + 1)
             channels = 2 * O
         self.active = None
@@ -327,7 +330,8 @@ class ChamferMatcher:
         self._kern, self._channels, self._method = kern, channels, method
         self.banks = None
         if self.active is None:
-            self.bank = FilterBank(kern, (H, W), channels=channels, method=method, stride=self.stride)
+            self.bank = FilterBank(kern, (H, W), channels=channels, method=method, stride=self.stride,
+                                   pad_value=self.fill)
         else:
             self._make_banks()
 
@@ -339,31 +343,31 @@ class ChamferMatcher:
         for o in range(O):
             idx = torch.arange(N, device=kern.device) if self.active is None else self.active[:, o].nonzero().squeeze(1)
             bank = FilterBank(kern[o, idx], self.image_size, channels=self._channels // O, method=self._method,
-                              stride=self.stride) \
+                              stride=self.stride, pad_value=self.fill) \
                 if idx.numel() else None
             self.banks.append((idx, bank))
 
     def orientation_costs(self, edges: Edges):
         """Chamfer costs one orientation at a time, never the whole ``(T, N, O, H, W)`` array (model building's
         candidate search runs on each as it comes): yields ``(o, idx, cost)`` with ``idx`` ``(n_o,)`` the
-        templates active at orientation ``o`` and ``cost`` ``(T, n_o, H, W)`` (contiguous), equal to
-        ``self(edges, reduce=False).cost[:, idx, o]``; orientations without an active template are skipped."""
+        templates active at orientation ``o`` and ``cost`` ``(T, n_o, H, W)``, equal to
+        ``self(edges, reduce=False).cost[:, idx, o]``; orientations without an active template are skipped.
+        On the FFT path ``cost`` is a view into the inverse transforms' padded output (rows of ``P`` > ``W``
+        entries, not contiguous), so no copy is made; a new one for every orientation."""
         _check_edges(edges)
         if tuple(edges.bins.shape[-2:]) != self.image_size:
             raise ValueError(f"chamfer: matcher built for {self.image_size} images, got edges of {tuple(edges.bins.shape[-2:])}")
-        yield from self._stream(self.distance_maps(edges) - self.fill)
+        yield from self._stream(self.distance_maps(edges))
 
     def _stream(self, dist: Tensor):
-        """``(o, idx, cost (T, n_o, H, W))`` (``out_size`` with a stride) per orientation from shifted distance maps ``dist`` (``d - fill``)."""
+        """``(o, idx, cost (T, n_o, H, W))`` (``out_size`` with a stride) per orientation from the distance maps."""
         if self.banks is None:
             self._make_banks()
         O = self.mass.shape[1]
-        mass = self.mass.to(dist).transpose(0, 1)  # (O, N)
         C = dist.shape[1] // O  # distance maps per orientation (2 with short sides)
         for o, (idx, bank) in enumerate(self.banks):
             if bank is not None:
-                r = bank(dist[:, o * C:(o + 1) * C])  # (T, n_o, H, W)
-                yield o, idx, r.div_(mass[o, idx][None, :, None, None]).add_(self.fill)
+                yield o, idx, bank(dist[:, o * C:(o + 1) * C], crop=False)  # (T, n_o, H, W)
 
     @property
     def num_parts(self) -> int:
@@ -391,16 +395,14 @@ class ChamferMatcher:
         T, H, W = edges.bins.shape
         if (H, W) != self.image_size:
             raise ValueError(f"chamfer: matcher built for {self.image_size} images, got edges of {(H, W)}")
-        dist = self.distance_maps(edges) - self.fill  # zero padding of (d - fill) = padding d with fill
+        dist = self.distance_maps(edges)  # the banks pad it with fill
         N, O = self.mass.shape
         H, W = self.out_size
-        mass = self.mass.to(dist).transpose(0, 1)[None, :, :, None, None]  # (1, O, N, 1, 1)
         costs, index = [], []
         step = T if not reduce else max(1, int(frame_chunk))
         for t0 in range(0, T, max(1, step)):
             if self.active is None:
-                r = self.bank(dist[t0:t0 + step]).view(-1, O, N, H, W)
-                c = r.div_(mass).add_(self.fill)  # (t, O, N, H, W)
+                c = self.bank(dist[t0:t0 + step]).view(-1, O, N, H, W)  # (t, O, N, H, W)
             else:  # inactive (part, orientation) pairs cost +inf: never a candidate, never the best orientation
                 d = dist[t0:t0 + step]
                 c = d.new_full((d.shape[0], O, N, H, W), math.inf)

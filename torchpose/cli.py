@@ -55,6 +55,10 @@ def _guard(fn: Callable) -> Callable:
             torch.set_num_threads(1)  # joblib jobs are separate processes: one torch thread each
         try:
             _check_config(fn.__name__.removeprefix("cmd_"), cfg)
+            if cfg.get("retain_freed_memory", True):
+                from .runtime import retain_freed_memory
+
+                retain_freed_memory()
             return fn(cfg)
         except TorchposeError as e:
             log.error("%s", e)

@@ -146,6 +146,8 @@ class FilterBank:
             others are set to ``fill`` (e.g. the head's potentials, defined at one orientation of 12).
         fill: the value of the filters ``used`` leaves out.
         stride: output at every ``stride``-th pixel, ``(T, F, ceil(H / s), ceil(W / s))`` (see the module docstring).
+        pad_value: the value of the images outside their borders (0 = zero padding, as the module docstring);
+            e.g. a distance map padded with its truncation distance, without shifting the whole map by it first.
 
     Example:
         >>> bank = FilterBank(torch.ones(4, 5, 5), (32, 40), channels=2)
@@ -163,6 +165,7 @@ class FilterBank:
         used: Sequence[int] | None = None,
         fill: float = 0.0,
         stride: int = 1,
+        pad_value: float = 0.0,
     ):
         if method not in _METHODS:
             raise ValueError(f"correlate: method must be one of {_METHODS}, got {method!r}")
@@ -185,6 +188,7 @@ class FilterBank:
         self.max_elements = int(max_elements)
         self.used = None
         self.fill = float(fill)
+        self.pad_value = float(pad_value)
         self.stride = int(stride)
         if self.stride < 1:
             raise ValueError(f"correlate: stride must be >= 1, got {stride}")
@@ -218,10 +222,14 @@ class FilterBank:
                 self.spectra = _fold(self.spectra, self.fold_index, self.fold_conj).reshape(
                     F_, Cg * s2 * s2, P // s2, (Q // s2) // 2 + 1).contiguous() / float(s2 * s2)
 
-    def __call__(self, images: Tensor, out: Tensor | None = None) -> Tensor:
+    def __call__(self, images: Tensor, out: Tensor | None = None, crop: bool = True) -> Tensor:
         """Correlate ``images`` ``(T, C, H, W)`` with the bank: ``(T, F, H, W)`` (written into ``out`` if given);
         with ``stride`` s, the correlation at every s-th pixel, ``(T, F, ceil(H / s), ceil(W / s))``
-        (``out[..., y, x]`` = the full output at ``(s y, s x)``)."""
+        (``out[..., y, x]`` = the full output at ``(s y, s x)``).
+
+        ``crop=False`` (FFT method, no ``out``): the same values as a view into the inverse transforms' own
+        ``(T, F, P / s, Q / s)`` output, not contiguous, without the copy into a ``(T, F, H, W)`` array; the
+        direct method returns its contiguous output either way."""
         _check_images(images)
         T, C, H, W = images.shape
         if C != self.channels or (H, W) != self.image_size:
@@ -230,6 +238,12 @@ class FilterBank:
                 f"got {tuple(images.shape)}"
             )
         Ho, Wo = self.out_size
+        if not crop and self.method == "fft":
+            if out is not None:
+                raise ValueError("correlate: crop=False returns a view of its own buffer; pass no out")
+            if T == 0 or self.num_filters == 0:
+                return images.new_empty(T, self.num_filters, Ho, Wo)
+            return self._fft_padded(images)
         if out is None:
             out = images.new_empty(T, self.num_filters, Ho, Wo)
         elif out.shape != (T, self.num_filters, Ho, Wo) or not out.is_contiguous():
@@ -244,7 +258,7 @@ class FilterBank:
     def _direct(self, images: Tensor, kernels: Tensor, out: Tensor) -> Tensor:
         kh, kw = self.kernel_size
         ch, cw = (kh - 1) // 2, (kw - 1) // 2
-        x = F.pad(images, (cw, kw - 1 - cw, ch, kh - 1 - ch))
+        x = F.pad(images, (cw, kw - 1 - cw, ch, kh - 1 - ch), value=self.pad_value)
         Cg, Fg = kernels.shape[1], self.per_group
         for g in range(self.groups):  # one plain conv2d per channel group (never groups=G with large kernels)
             n = Fg if self.used is None else self.used[g]
@@ -262,10 +276,7 @@ class FilterBank:
         Ps, Qs = P // st, Q // st  # the inverse transforms' size (the full one without a stride)
         Q2 = Qs // 2 + 1
         Ho, Wo = self.out_size
-        spectra = self.spectra
-        ctype = torch.complex128 if images.dtype == torch.float64 else torch.complex64
-        if spectra.device != images.device or spectra.dtype != ctype:
-            spectra = self.spectra = spectra.to(device=images.device, dtype=ctype)
+        spectra = self._prepare_fft(images)
         G, Fg = self.groups, self.per_group
         Cm = self.kernels.shape[1] * st * st  # products summed per output: channel members x spectrum aliases
         S = spectra.view(G, Fg, Cm, Ps, Q2)
@@ -273,15 +284,10 @@ class FilterBank:
         budget = self.max_elements
         t_chunk = max(1, min(T, budget // (P * (Q // 2 + 1) * max(1, C))))
         used = self.used
-        if st > 1 and self.fold_index.device != images.device:
-            self.fold_index, self.fold_conj = self.fold_index.to(images.device), self.fold_conj.to(images.device)
         for t0 in range(0, T, t_chunk):
             t1 = min(T, t0 + t_chunk)
             nt = t1 - t0
-            X = torch.fft.rfft2(images[t0:t1], s=(P, Q))  # each channel once
-            if st > 1:
-                X = _fold(X, self.fold_index, self.fold_conj)
-            X = X.reshape(nt, G, Cm, Ps, Q2)
+            X = self._spectrum(images[t0:t1])
             # Chunks of (groups x filters) within the budget; buffers reused across chunks.
             if Fg * nt * per_map <= budget:
                 g_chunk, f_chunk = max(1, min(G, budget // (Fg * nt * per_map))), Fg
@@ -309,6 +315,76 @@ class FilterBank:
                     torch.fft.irfft2(y, s=(Ps, Qs), out=r)
                     dst[:, g0:g1, f0:f1] = r[..., :Ho, :Wo]
         return out
+
+    def _prepare_fft(self, images: Tensor) -> Tensor:
+        """The kernel spectra (and fold indices) on the images' device and complex type."""
+        ctype = torch.complex128 if images.dtype == torch.float64 else torch.complex64
+        if self.spectra.device != images.device or self.spectra.dtype != ctype:
+            self.spectra = self.spectra.to(device=images.device, dtype=ctype)
+        if self.stride > 1 and self.fold_index.device != images.device:
+            self.fold_index, self.fold_conj = self.fold_index.to(images.device), self.fold_conj.to(images.device)
+        return self.spectra
+
+    def _spectrum(self, images: Tensor) -> Tensor:
+        """``(t, G, Cm, P/s, (Q/s)//2 + 1)``: each channel's spectrum once (padded with ``pad_value``), folded
+        into its ``s x s`` aliases with a stride."""
+        P, Q = self.fft_shape
+        st = self.stride
+        H, W = self.image_size
+        if self.pad_value != 0.0:
+            X = torch.fft.rfft2(F.pad(images, (0, Q - W, 0, P - H), value=self.pad_value))
+        else:
+            X = torch.fft.rfft2(images, s=(P, Q))
+        if st > 1:
+            X = _fold(X, self.fold_index, self.fold_conj)
+        return X.reshape(images.shape[0], self.groups, self.kernels.shape[1] * st * st, P // st, (Q // st) // 2 + 1)
+
+    def _fft_padded(self, images: Tensor) -> Tensor:
+        """``crop=False``: the inverse transforms write straight into one ``(T, F, P/s, Q/s)`` buffer (one frame
+        at a time, so every chunk of filters is a contiguous block of it); returns its ``[..., :H, :W]`` view."""
+        T, C, H, W = images.shape
+        P, Q = self.fft_shape
+        st = self.stride
+        Ps, Qs = P // st, Q // st
+        Q2 = Qs // 2 + 1
+        Ho, Wo = self.out_size
+        spectra = self._prepare_fft(images)
+        G, Fg = self.groups, self.per_group
+        Cm = self.kernels.shape[1] * st * st
+        S = spectra.view(G, Fg, Cm, Ps, Q2)
+        per_map = Ps * Q2
+        budget = self.max_elements
+        buf = images.new_empty(T, G, Fg, Ps, Qs)
+        t_chunk = max(1, min(T, budget // (P * (Q // 2 + 1) * max(1, C))))
+        if Fg * per_map <= budget:
+            g_chunk, f_chunk = max(1, min(G, budget // (Fg * per_map))), Fg
+        else:
+            g_chunk, f_chunk = 1, max(1, budget // per_map)
+        used = self.used
+        if used is not None:
+            g_chunk = 1
+        ybuf = None
+        for t0 in range(0, T, t_chunk):
+            t1 = min(T, t0 + t_chunk)
+            X = self._spectrum(images[t0:t1])
+            if ybuf is None:
+                ybuf = X.new_empty(g_chunk * f_chunk * per_map)
+            for t in range(t0, t1):
+                Xt = X[t - t0]
+                for g0 in range(0, G, g_chunk):
+                    g1 = min(G, g0 + g_chunk)
+                    n_used = Fg if used is None else used[g0]
+                    if n_used < Fg:
+                        buf[t, g0, n_used:] = self.fill
+                    for f0 in range(0, n_used, f_chunk):
+                        f1 = min(n_used, f0 + f_chunk)
+                        shape = (g1 - g0, f1 - f0)
+                        y = ybuf[: shape[0] * shape[1] * per_map].view(*shape, Ps, Q2)
+                        torch.mul(Xt[g0:g1, None, 0], S[g0:g1, f0:f1, 0], out=y)
+                        for c in range(1, Cm):
+                            y.addcmul_(Xt[g0:g1, None, c], S[g0:g1, f0:f1, c])
+                        torch.fft.irfft2(y, s=(Ps, Qs), out=buf[t, g0:g1, f0:f1])
+        return buf.view(T, G * Fg, Ps, Qs)[..., :Ho, :Wo]
 
 
 def correlate(images: Tensor, kernels: Tensor, method: str = "auto", max_elements: int = 1 << 19) -> Tensor:

@@ -495,6 +495,7 @@ class CommonSchema:
     device: str = "auto"
     chunk_size: int = 16
     seed: int = 0
+    retain_freed_memory: bool = True
     processing: ProcessingSchema = field(default_factory=ProcessingSchema)
 
     def __post_init__(self):

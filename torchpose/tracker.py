@@ -26,6 +26,7 @@ from .errors import ConfigError
 from .foreground import foreground_weight
 from .io.poses import PosesFile, write_poses
 from .io.video import Chunk, VideoSource, write_overlay
+from .runtime import retain_freed_memory
 from .types import Track
 
 log = logging.getLogger(__name__)
@@ -93,6 +94,8 @@ class Tracker:
     def __init__(self, cfg: Any):
         self.cfg = cfg
         self.device = resolve_device(cfg.get("device", "auto"))
+        if cfg.get("retain_freed_memory", True):  # process-wide (torchpose/runtime.py)
+            retain_freed_memory()
 
     def open(self, video: str | os.PathLike) -> tuple[VideoSource, float]:
         source = VideoSource(video)
