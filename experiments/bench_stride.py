@@ -112,8 +112,11 @@ def main(argv=None) -> list[dict]:
     a = ap.parse_args(argv)
     import torch
 
+    from torchpose.runtime import retain_freed_memory
+
     if a.threads:
         torch.set_num_threads(a.threads)
+    retain_freed_memory()  # as the pipeline runs (conf retain_freed_memory: true)
     rows = []
     for size in a.sizes:
         H, W = (int(v) for v in size.lower().split("x"))

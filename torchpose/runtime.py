@@ -8,10 +8,9 @@ chunk is zero-filled by the kernel again, one page fault per 4 KiB page. On the 
 
 :func:`retain_freed_memory` asks glibc (``mallopt``) to serve large blocks from its heap and to keep what is
 freed there (``M_MMAP_MAX = 0``, ``M_TRIM_THRESHOLD`` = 2 GiB), so the next chunk's arrays reuse the same pages:
-the same track then took about 0.1 million faults and 36-38 s instead of 46-49 s (``experiments`` README
-"Where the time goes"). The cost is memory the process keeps after a peak instead of handing it back (peak
-RSS about 20 % higher at 480x640); it still does not grow with the video's length, since every chunk needs the
-same blocks.
+the same track then took about 0.1 million faults and 35-39 s instead of 45-49 s (README "Benchmark"). The
+cost is memory the process keeps after a peak instead of handing it back (peak RSS 2.4-2.8 GiB instead of
+2.1 GiB there); it does not grow with the video's length, since every chunk needs the same blocks.
 
 It is process-wide, so it is a config switch (``retain_freed_memory``, default true) applied by the CLI
 commands and by :class:`torchpose.tracker.Tracker`, and a function for code that uses the other modules alone.
