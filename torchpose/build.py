@@ -411,7 +411,7 @@ def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Te
     row_thr = thr_raw.view(1, P, 1, 1)
     keep = (best >= row_thr) if scale > 0 else (best <= row_thr)
     r = (keep | best.isnan()).nonzero()  # (rows, 4), in flat order
-    roff = r @ torch.tensor(st[:4], device=r.device)  # storage offset of each kept row
+    roff = (r * torch.tensor(st[:4], device=r.device)).sum(1)  # storage offset of each kept row (no integer matmul on CUDA)
     if all(k % st[3] == 0 for k in st[:3]):  # rows start on a grid of st[3]: copy the kept rows whole
         rows = score.as_strided(((span + st[3] - 1) // st[3], W), (st[3], 1), score.storage_offset())
         sel = rows.index_select(0, roff // st[3])  # (rows, W)
