@@ -352,8 +352,8 @@ class ChamferMatcher:
         candidate search runs on each as it comes): yields ``(o, idx, cost)`` with ``idx`` ``(n_o,)`` the
         templates active at orientation ``o`` and ``cost`` ``(T, n_o, H, W)``, equal to
         ``self(edges, reduce=False).cost[:, idx, o]``; orientations without an active template are skipped.
-        On the FFT path ``cost`` is a view into the inverse transforms' padded output (rows of ``P`` > ``W``
-        entries, not contiguous), so no copy is made; a new one for every orientation."""
+        On the FFT path ``cost`` is a view into the inverse transforms' padded output (rows of ``Q / stride`` >
+        ``W`` entries, not contiguous), so no copy is made; a new buffer for every orientation."""
         _check_edges(edges)
         if tuple(edges.bins.shape[-2:]) != self.image_size:
             raise ValueError(f"chamfer: matcher built for {self.image_size} images, got edges of {tuple(edges.bins.shape[-2:])}")
