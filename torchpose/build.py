@@ -412,11 +412,9 @@ def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Te
     keep = (best >= row_thr) if scale > 0 else (best <= row_thr)
     r = (keep | best.isnan()).nonzero()  # (rows, 4), in flat order
     roff = (r * torch.tensor(st[:4], device=r.device)).sum(1)  # storage offset of each kept row (no integer matmul on CUDA)
-    if all(k % st[3] == 0 for k in st[:3]):  # rows start on a grid of st[3]: copy the kept rows whole
-        rows = score.as_strided(((span + st[3] - 1) // st[3], W), (st[3], 1), score.storage_offset())
-        sel = rows.index_select(0, roff // st[3])  # (rows, W)
-    else:
-        sel = flat[roff[:, None] + torch.arange(W, device=r.device)]
+    # the row offsets are multiples of st[3] (the outer strides are), so the kept rows are copied whole
+    rows = score.as_strided(((span + st[3] - 1) // st[3], W), (st[3], 1), score.storage_offset())
+    sel = rows.index_select(0, roff // st[3])  # (rows, W)
     rt = thr_raw[r[:, 1], None]
     ok = (sel >= rt) if scale > 0 else (sel <= rt)
     ri, xs = ok.nonzero(as_tuple=True)

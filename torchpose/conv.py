@@ -243,7 +243,7 @@ class FilterBank:
                 raise ValueError("correlate: crop=False returns a view of its own buffer; pass no out")
             if T == 0 or self.num_filters == 0:
                 return images.new_empty(T, self.num_filters, Ho, Wo)
-            return self._fft_padded(images)
+            return self._fft(images, None)
         if out is None:
             out = images.new_empty(T, self.num_filters, Ho, Wo)
         elif out.shape != (T, self.num_filters, Ho, Wo) or not out.is_contiguous():
@@ -269,7 +269,10 @@ class FilterBank:
                 out[:, g * Fg + n:(g + 1) * Fg] = self.fill
         return out
 
-    def _fft(self, images: Tensor, out: Tensor) -> Tensor:
+    def _fft(self, images: Tensor, out: Tensor | None) -> Tensor:
+        """The FFT correlation into ``out`` (cropped), or with ``out=None`` straight into one ``(T, F, P/s, Q/s)``
+        buffer of the inverse transforms, returned as its ``[..., :H, :W]`` view (``crop=False``): then the
+        products run one frame at a time, so that every chunk of filters is a contiguous block of the buffer."""
         T, C, H, W = images.shape
         P, Q = self.fft_shape
         st = self.stride
@@ -284,37 +287,45 @@ class FilterBank:
         budget = self.max_elements
         t_chunk = max(1, min(T, budget // (P * (Q // 2 + 1) * max(1, C))))
         used = self.used
+        padded = out is None
+        buf = images.new_empty(T, G, Fg, Ps, Qs) if padded else None
         for t0 in range(0, T, t_chunk):
             t1 = min(T, t0 + t_chunk)
-            nt = t1 - t0
             X = self._spectrum(images[t0:t1])
-            # Chunks of (groups x filters) within the budget; buffers reused across chunks.
-            if Fg * nt * per_map <= budget:
-                g_chunk, f_chunk = max(1, min(G, budget // (Fg * nt * per_map))), Fg
-            else:
-                g_chunk, f_chunk = 1, max(1, budget // (nt * per_map))
-            if used is not None:  # groups with fewer computed filters: one group at a time
-                g_chunk = 1
-            ybuf = X.new_empty(nt * g_chunk * f_chunk * per_map)
-            rbuf = images.new_empty(nt * g_chunk * f_chunk * Ps * Qs)
-            dst = out[t0:t1].view(nt, G, Fg, Ho, Wo)
-            for g0 in range(0, G, g_chunk):
-                g1 = min(G, g0 + g_chunk)
-                n_used = Fg if used is None else used[g0]
-                if n_used < Fg:
-                    dst[:, g0, n_used:] = self.fill
-                for f0 in range(0, n_used, f_chunk):
-                    f1 = min(n_used, f0 + f_chunk)
-                    shape = (nt, g1 - g0, f1 - f0)
-                    n = nt * (g1 - g0) * (f1 - f0)
-                    y = ybuf[: n * per_map].view(*shape, Ps, Q2)
-                    torch.mul(X[:, g0:g1, None, 0], S[None, g0:g1, f0:f1, 0], out=y)
-                    for c in range(1, Cm):  # channel-group members (e.g. 3 colours) x spectrum aliases
-                        y.addcmul_(X[:, g0:g1, None, c], S[None, g0:g1, f0:f1, c])
-                    r = rbuf[: n * Ps * Qs].view(*shape, Ps, Qs)
-                    torch.fft.irfft2(y, s=(Ps, Qs), out=r)
-                    dst[:, g0:g1, f0:f1] = r[..., :Ho, :Wo]
-        return out
+            for a in range(t0, t1) if padded else (t0,):  # frames [a, b) per product
+                b = a + 1 if padded else t1
+                nt = b - a
+                Xa = X[a - t0:b - t0]
+                # Chunks of (groups x filters) within the budget; buffers reused across chunks.
+                if Fg * nt * per_map <= budget:
+                    g_chunk, f_chunk = max(1, min(G, budget // (Fg * nt * per_map))), Fg
+                else:
+                    g_chunk, f_chunk = 1, max(1, budget // (nt * per_map))
+                if used is not None:  # groups with fewer computed filters: one group at a time
+                    g_chunk = 1
+                ybuf = X.new_empty(nt * g_chunk * f_chunk * per_map)
+                rbuf = None if padded else images.new_empty(nt * g_chunk * f_chunk * Ps * Qs)
+                dst = buf[a:b] if padded else out[a:b].view(nt, G, Fg, Ho, Wo)
+                for g0 in range(0, G, g_chunk):
+                    g1 = min(G, g0 + g_chunk)
+                    n_used = Fg if used is None else used[g0]
+                    if n_used < Fg:
+                        dst[:, g0, n_used:] = self.fill
+                    for f0 in range(0, n_used, f_chunk):
+                        f1 = min(n_used, f0 + f_chunk)
+                        shape = (nt, g1 - g0, f1 - f0)
+                        n = nt * (g1 - g0) * (f1 - f0)
+                        y = ybuf[: n * per_map].view(*shape, Ps, Q2)
+                        torch.mul(Xa[:, g0:g1, None, 0], S[None, g0:g1, f0:f1, 0], out=y)
+                        for c in range(1, Cm):  # channel-group members (e.g. 3 colours) x spectrum aliases
+                            y.addcmul_(Xa[:, g0:g1, None, c], S[None, g0:g1, f0:f1, c])
+                        if padded:  # a contiguous block: one frame, and one group or all its filters
+                            torch.fft.irfft2(y, s=(Ps, Qs), out=dst[:, g0:g1, f0:f1])
+                        else:
+                            r = rbuf[: n * Ps * Qs].view(*shape, Ps, Qs)
+                            torch.fft.irfft2(y, s=(Ps, Qs), out=r)
+                            dst[:, g0:g1, f0:f1] = r[..., :Ho, :Wo]
+        return buf.view(T, G * Fg, Ps, Qs)[..., :Ho, :Wo] if padded else out
 
     def _prepare_fft(self, images: Tensor) -> Tensor:
         """The kernel spectra (and fold indices) on the images' device and complex type."""
@@ -338,53 +349,6 @@ class FilterBank:
         if st > 1:
             X = _fold(X, self.fold_index, self.fold_conj)
         return X.reshape(images.shape[0], self.groups, self.kernels.shape[1] * st * st, P // st, (Q // st) // 2 + 1)
-
-    def _fft_padded(self, images: Tensor) -> Tensor:
-        """``crop=False``: the inverse transforms write straight into one ``(T, F, P/s, Q/s)`` buffer (one frame
-        at a time, so every chunk of filters is a contiguous block of it); returns its ``[..., :H, :W]`` view."""
-        T, C, H, W = images.shape
-        P, Q = self.fft_shape
-        st = self.stride
-        Ps, Qs = P // st, Q // st
-        Q2 = Qs // 2 + 1
-        Ho, Wo = self.out_size
-        spectra = self._prepare_fft(images)
-        G, Fg = self.groups, self.per_group
-        Cm = self.kernels.shape[1] * st * st
-        S = spectra.view(G, Fg, Cm, Ps, Q2)
-        per_map = Ps * Q2
-        budget = self.max_elements
-        buf = images.new_empty(T, G, Fg, Ps, Qs)
-        t_chunk = max(1, min(T, budget // (P * (Q // 2 + 1) * max(1, C))))
-        if Fg * per_map <= budget:
-            g_chunk, f_chunk = max(1, min(G, budget // (Fg * per_map))), Fg
-        else:
-            g_chunk, f_chunk = 1, max(1, budget // per_map)
-        used = self.used
-        if used is not None:
-            g_chunk = 1
-        ybuf = None
-        for t0 in range(0, T, t_chunk):
-            t1 = min(T, t0 + t_chunk)
-            X = self._spectrum(images[t0:t1])
-            if ybuf is None:
-                ybuf = X.new_empty(g_chunk * f_chunk * per_map)
-            for t in range(t0, t1):
-                Xt = X[t - t0]
-                for g0 in range(0, G, g_chunk):
-                    g1 = min(G, g0 + g_chunk)
-                    n_used = Fg if used is None else used[g0]
-                    if n_used < Fg:
-                        buf[t, g0, n_used:] = self.fill
-                    for f0 in range(0, n_used, f_chunk):
-                        f1 = min(n_used, f0 + f_chunk)
-                        shape = (g1 - g0, f1 - f0)
-                        y = ybuf[: shape[0] * shape[1] * per_map].view(*shape, Ps, Q2)
-                        torch.mul(Xt[g0:g1, None, 0], S[g0:g1, f0:f1, 0], out=y)
-                        for c in range(1, Cm):
-                            y.addcmul_(Xt[g0:g1, None, c], S[g0:g1, f0:f1, c])
-                        torch.fft.irfft2(y, s=(Ps, Qs), out=buf[t, g0:g1, f0:f1])
-        return buf.view(T, G * Fg, Ps, Qs)[..., :Ho, :Wo]
 
 
 def correlate(images: Tensor, kernels: Tensor, method: str = "auto", max_elements: int = 1 << 19) -> Tensor:
