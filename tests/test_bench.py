@@ -75,6 +75,9 @@ def test_part_potentials_match_filters(binarize, flank):
     out = bl.part_potentials_like(pf, prob)
     assert np.isneginf(out[:, 1, 1:]).all() and np.isfinite(out[:, 1, 0]).all()
     _close(out, ref)
+    d = torch.rand(6, pf.num_orient, generator=g) + 0.5  # the detector's relative units divide inside
+    _close(bl.part_potentials_like(pf, prob, d), pf(prob, divide=d).numpy())
+    _close(pf(prob, divide=d).numpy(), ref / d.numpy()[None, :, :, None, None])
 
 
 def _random_inputs(tree: Tree, B: int, seed: int, empty: int | None = None):

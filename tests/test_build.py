@@ -40,23 +40,31 @@ def test_detector_finds_walking_pose(walk_clip, stride):
     clip, _ = walk_clip
     cfg = _cfg(**{"chamfer.stride": stride})
     frames = to_float(torch.from_numpy(clip.frames[:6]).permute(0, 3, 1, 2), "cpu")
-    det = StylisedDetector([Body.from_config(cfg.body)], frames.shape[-2:], cfg.build)(frames, None, torch.Generator().manual_seed(0))[0]
-    assert det.track.rects.shape == (6, 10) and det.found.shape == (6,)
-    assert int(det.found.sum()) >= 4  # mid-stride frames
-    # found poses have exactly the stylised tree's 8 parts, finite scores
+    detector = StylisedDetector([Body.from_config(cfg.body)], frames.shape[-2:], cfg.build)
     tree_parts = set(Body.from_config(cfg.body).trees["stylised"].nodes)
-    for t in range(6):
-        if det.found[t]:
-            assert set(det.track.present[t].nonzero().flatten().tolist()) == tree_parts
-            assert torch.isfinite(det.loglik[t])
-        else:
-            assert not det.track.present[t].any()
-    pe, pp = sticks_from_track(det.track)
     te, tv = sticks_from_track(clip.truth[:6])
-    r = pcp_one_arm(pe[det.found], pp[det.found], te[det.found], tv[det.found])
+    # Whether one frame yields a pose depends on the candidates drawn (with replacement, from the score
+    # distribution) and on the samples, so a single seed's count moves with the last bits of the templates
+    # (kornia 0.8 -> 0.9 moved it by one frame): the floors hold over four seeds pooled.
+    found, est, pres, true, vis = 0, [], [], [], []
+    for seed in range(4):
+        det = detector(frames, None, torch.Generator().manual_seed(seed))[0]
+        assert det.track.rects.shape == (6, 10) and det.found.shape == (6,)
+        # found poses have exactly the stylised tree's 8 parts, finite scores
+        for t in range(6):
+            if det.found[t]:
+                assert set(det.track.present[t].nonzero().flatten().tolist()) == tree_parts
+                assert torch.isfinite(det.loglik[t])
+            else:
+                assert not det.track.present[t].any()
+        pe, pp = sticks_from_track(det.track)
+        found += int(det.found.sum())
+        est.append(pe[det.found]), pres.append(pp[det.found]), true.append(te[det.found]), vis.append(tv[det.found])
+        c = det.candidates["torso"]
+        assert bool((torch.remainder(c.rects.center[c.valid], stride) == 0).all())  # on the stride's grid
+    assert found >= 16  # of 24: the mid-stride frames (measured: 18-23 over both strides and kornia 0.8 / 0.9)
+    r = pcp_one_arm(torch.cat(est), torch.cat(pres), torch.cat(true), torch.cat(vis))
     assert r.overall >= 0.85
-    c = det.candidates["torso"]
-    assert bool((torch.remainder(c.rects.center[c.valid], stride) == 0).all())  # on the stride's grid
 
 
 def test_build_model_on_synthetic_walk(walk_clip):
@@ -98,7 +106,8 @@ def test_no_pose_is_a_clear_error(tmp_path):
 @pytest.mark.parametrize("key,value", [("k", 0), ("num_samples", 0), ("chamfer.max_candidates", 0),
                                        ("chamfer.thresholds.torso", -1), ("scale_factors", [0.0]), ("max_frames", 0),
                                        ("scale_by", "best"), ("score_normalised", "sometimes"),
-                                       ("chamfer.stride", 0)])
+                                       ("chamfer.stride", 0), ("chamfer.refine_frames", -1),
+                                       ("chamfer.refine_frames", 1.5)])
 def test_bad_config(key, value):
     with pytest.raises(ConfigError, match=key.split(".")[0]):
         check_build_config(_cfg(**{key: value}).build)
@@ -150,6 +159,86 @@ def test_rank_sum_against_brute_force():
     assert _choose(rows, {}, b)[0] == 120.0
     b.scale_by = "frame_score"
     assert _choose(rows, {}, b)[0] == 90.0
+
+
+def test_shortlist_frames_best_first_and_distinct():
+    """The shortlist holds the frames of the best-scoring found rows, each frame once, best first."""
+    from torchpose.build import shortlist_frames
+
+    b = OmegaConf.create({"score_normalised": True, "chamfer": {"refine_frames": 3}})
+    rows = [{"index": 5, "person_height": 90.0, "found": True, "fraction": 0.30},
+            {"index": 5, "person_height": 120.0, "found": True, "fraction": 0.10},
+            {"index": 7, "person_height": 90.0, "found": False},
+            {"index": 9, "person_height": 90.0, "found": True, "fraction": 0.20},
+            {"index": 9, "person_height": 120.0, "found": True, "fraction": 0.15},
+            {"index": 2, "person_height": 90.0, "found": True, "fraction": 0.40},
+            {"index": 4, "person_height": 120.0, "found": True, "fraction": 0.35}]
+    assert shortlist_frames(rows, b) == [5, 9, 4]
+    b.chamfer.refine_frames = 10
+    assert shortlist_frames(rows, b) == [5, 9, 4, 2]  # only frames with a found pose
+    b.chamfer.refine_frames = 0
+    assert shortlist_frames(rows, b) == []
+    b.chamfer.refine_frames, b.score_normalised = 1, False  # the raw count ranks instead
+    rows[3]["misclassified"], rows[1]["misclassified"] = 3, 8
+    for r in rows:
+        r.setdefault("misclassified", 50)
+    assert shortlist_frames(rows, b) == [9]
+
+
+@pytest.mark.parametrize("refine", [0, 2])
+def test_strided_search_then_refined_shortlist(walk_clip, refine):
+    """chamfer.stride=2 searches every frame on the stride's grid; the refine_frames best frames are searched
+    again at every pixel and the frame is chosen among those (0: chosen from the strided search)."""
+    clip, path = walk_clip
+    cfg = _cfg(max_frames=8, scale_factors=[0.87, 1.0], **{"chamfer.stride": 2, "chamfer.refine_frames": refine})
+    res = build_model(VideoSource(path), cfg, 1.0)
+    rows = res.frame_scores
+    assert len(rows) == 2 * 8 and len({(r["index"], r["person_height"]) for r in rows}) == 16
+    fine = sorted({r["index"] for r in rows if r["stride"] == 1})
+    assert len(fine) == refine
+    # the refined frames are the strided search's best, and the choice is the best of the rows it is made from
+    pool = [r for r in rows if r["found"] and r["stride"] == (1 if refine else 2)]
+    best = min(pool, key=lambda r: r["fraction"])
+    assert (res.best_frame, res.person_height) == (best["index"], best["person_height"])
+    for h, (index, det) in res.detections.items():
+        assert sorted(index.tolist()) == (fine if refine else sorted({r["index"] for r in rows}))
+        assert det.found.shape == (len(index),)
+    pe, pp = sticks_from_track(Track.from_poses([res.pose]))
+    te, tv = sticks_from_track(clip.truth[res.best_frame:res.best_frame + 1])
+    assert pcp_one_arm(pe, pp, te, tv).overall >= 0.9
+    # the poses the choice is made from: on the 2-pixel grid from the strided search, off it from the refined one
+    centres = torch.cat([det.track.rects.center[det.track.present] for _, det in res.detections.values()])
+    on_grid = bool((torch.remainder(centres, 2) == 0).all())
+    assert centres.numel() and on_grid == (refine == 0)
+
+
+@pytest.mark.parametrize("fails", [2, 1])
+def test_strided_search_falls_back_when_a_pass_finds_nothing(walk_clip, monkeypatch, fails):
+    """No pose on the 2-pixel grid: every frame is searched again at stride 1. No pose in the re-scored frames
+    at stride 1: the choice is made from the strided search. Either way a pose is kept, not an error."""
+    import dataclasses
+
+    import torchpose.build as build
+
+    _, path = walk_clip
+    call = build.StylisedDetector.__call__
+
+    def patched(self, *a, **k):
+        out = call(self, *a, **k)
+        if self.stride != fails:
+            return out
+        return [dataclasses.replace(d, found=torch.zeros_like(d.found)) for d in out]
+
+    monkeypatch.setattr(build.StylisedDetector, "__call__", patched)
+    cfg = _cfg(max_frames=6, scale_factors=[1.0], **{"chamfer.stride": 2, "chamfer.refine_frames": 2})
+    res = build_model(VideoSource(path), cfg, 1.0)
+    kept = [r for r in res.frame_scores if r["index"] == res.best_frame and r["person_height"] == res.person_height]
+    assert len(kept) == 1 and kept[0]["found"] and kept[0]["stride"] == (1 if fails == 2 else 2)
+    strides = {r["stride"] for r in res.frame_scores}
+    if fails == 2:  # every searched frame at stride 1
+        assert strides == {1} and len(res.frame_scores) == 6
+    else:
+        assert strides == {2} and len(res.frame_scores) == 6
 
 
 @pytest.mark.parametrize("scale_by", ["consensus", "chamfer", "rank_sum", "frame_score"])

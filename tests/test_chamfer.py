@@ -207,6 +207,19 @@ def test_torch_edt_matches_cv2(max_distance):
     np.testing.assert_allclose(b[ok].numpy(), exact[ok].numpy(), atol=1e-4)
 
 
+def test_cv2_edt_is_the_same_every_call_and_correctly_rounded():
+    # cv2.distanceTransform's square root is one ulp off at some pixels depending on where its output buffer
+    # lies (seen: 2 different results in 50 calls on one map, OpenCV 4.14 and 5.1), which moved stage 1's
+    # chosen pose from run to run. The cv2 backend recomputes sqrt(round(d^2)).
+    g = torch.Generator().manual_seed(3)
+    feats = torch.rand(4, 72, 96, generator=g) < 0.02
+    first = distance_transform(feats, None, backend="cv2")
+    for _ in range(30):
+        assert torch.equal(distance_transform(feats, None, backend="cv2"), first)
+    exact = np.stack([ndimage.distance_transform_edt(~f) for f in feats.numpy()]).astype(np.float32)
+    assert np.array_equal(first.numpy(), exact)  # float64 sqrt rounded to float32 = the IEEE float32 sqrt
+
+
 def test_distance_transform_bad_inputs():
     with pytest.raises(TypeError):
         distance_transform(torch.zeros(3, 3))

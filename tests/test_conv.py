@@ -255,3 +255,47 @@ def test_uncropped_output_is_a_view_of_the_same_values(stride, layout):
     d = direct(images, crop=False)
     assert d.is_contiguous() and torch.equal(torch.isneginf(d), torch.isneginf(ref))
     assert FilterBank(kernels, (H, W), method="fft", **kw)(images[:0], crop=False).shape == (0, kernels.shape[0], H, W)
+
+
+@pytest.mark.parametrize("P,Q,s", [(24, 30, 2), (24, 30, 3), (20, 20, 4), (18, 42, 3), (12, 10, 2), (25, 35, 5)])
+def test_fold_reads_the_aliases_of_the_full_spectrum(P, Q, s):
+    """Alias (a, b) of the folded half spectrum's entry (u, v) is the full complex spectrum's entry
+    (u + a P/s, v + b Q/s) (fft2, no Hermitian mirror needed there), for even and odd sizes."""
+    from torchpose.conv import _fold, fold_plan
+
+    g = torch.Generator().manual_seed(9)
+    x = torch.randn(2, 3, P, Q, generator=g, dtype=torch.float64)
+    folded = _fold(torch.fft.rfft2(x), fold_plan(P, Q, s))
+    full = torch.fft.fft2(x)
+    Ps, Qs = P // s, Q // s
+    n = Qs // 2 + 1
+    assert folded.shape == (2, 3, s * s, Ps, n)
+    for a in range(s):
+        for b in range(s):
+            ref = full[..., a * Ps:(a + 1) * Ps, b * Qs:b * Qs + n]
+            assert torch.allclose(folded[:, :, a * s + b], ref, atol=1e-9), (a, b)
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("stride", [1, 2])
+def test_shift_and_divide_equal_the_output_shifted_and_divided(method, stride):
+    """``shift``/``divide`` give exactly ``(out - shift) / divide`` (the same float operations, done as each
+    chunk is copied out), filled filters keep ``fill``, and they cannot go with ``crop=False``."""
+    g = torch.Generator().manual_seed(10)
+    images = torch.rand(3, 3, 20, 23, generator=g)
+    kernels = torch.rand(3 * 4, 15, 15, generator=g)
+    shift, divide = torch.randn(12, generator=g), torch.rand(12, generator=g) + 0.5
+    for budget in (1 << 19, 1 << 9):
+        bank = FilterBank(kernels, (20, 23), channels=3, method=method, used=[4, 2, 0], fill=-math.inf,
+                          stride=stride, max_elements=budget)
+        plain = bank(images)
+        got = bank(images, shift=shift, divide=divide)
+        want = (plain - shift[None, :, None, None]) / divide[None, :, None, None]
+        assert torch.equal(got, want)
+        assert torch.equal(bank(images, shift=shift), plain - shift[None, :, None, None])
+        assert torch.equal(bank(images, divide=divide), plain / divide[None, :, None, None])
+        computed = torch.tensor([f % 4 < n for f, n in zip(range(12), [4] * 4 + [2] * 4 + [0] * 4)])
+        assert torch.isneginf(got[:, ~computed]).all() and torch.isfinite(got[:, computed]).all()
+    if method == "fft":
+        with pytest.raises(ValueError, match="crop"):
+            bank(images, crop=False, shift=shift)

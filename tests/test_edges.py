@@ -122,6 +122,28 @@ def test_gradients_match_filter2d_with_outer_product_kernel():
         np.testing.assert_allclose(gy[0, c].numpy(), ry, atol=1e-12)
 
 
+def test_gradients_filtered_a_few_planes_at_a_time_are_the_same(monkeypatch):
+    """The CPU path filters the padded planes in blocks that fit the cache: any block size (one plane, a few,
+    all) gives bit-identical gradients, and they match cv2.filter2D."""
+    import torchpose.edges as edges
+
+    g = torch.Generator().manual_seed(1)
+    frames = torch.rand(3, 3, 40, 52, generator=g)
+    d, s = derivative_kernels(1.0, 3.0)
+    kx = np.outer(s.numpy(), d.numpy())
+    results = []
+    for budget in (1, 4 * 58 * 70, 1 << 30):  # one plane per block, 4 (blocks 4, 4, 1), all at once
+        monkeypatch.setattr(edges, "_PLANE_BUDGET", budget)
+        results.append(image_gradients(frames, 1.0, 3.0))
+    for gx, gy in results[1:]:
+        assert torch.equal(gx, results[0][0]) and torch.equal(gy, results[0][1])
+    for t in range(3):
+        for c in range(3):
+            img = frames[t, c].numpy()
+            np.testing.assert_allclose(results[0][0][t, c].numpy(), cv2.filter2D(img, -1, kx, borderType=cv2.BORDER_REPLICATE), atol=1e-5)
+            np.testing.assert_allclose(results[0][1][t, c].numpy(), cv2.filter2D(img, -1, kx.T, borderType=cv2.BORDER_REPLICATE), atol=1e-5)
+
+
 @pytest.mark.parametrize("angle", [0, 10, 20, 30, 45, 60, 75, 90, 120, 160, 200, 250, 300, 340])
 def test_corrected_direction_and_magnitude_of_rotated_step(angle):
     img = step_image(angle, contrast=0.5)

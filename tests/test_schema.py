@@ -226,7 +226,8 @@ STAGE_KEYS = {
                "thresholds.torso": "f", "thresholds.upper_leg": "f", "second_mode.arm": "f", "bandwidth": "f",
                "motion_floor": "f", "first_mode": "f"},
     "build": {"k": "f", "num_samples": "i", "chamfer.max_candidates": "i", "chamfer.num_orient": "i",
-              "edges.threshold": "f", "chamfer.thresholds.leg": "f", "max_frames": "i", "frame_stride": "i"},
+              "edges.threshold": "f", "chamfer.thresholds.leg": "f", "max_frames": "i", "frame_stride": "i",
+              "chamfer.stride": "i", "chamfer.refine_frames": "i"},
     "motion": {"v_max": "f", "epsilon": "f", "sigma_x": "f", "kappa": "f"},
 }
 FLOATS = ["-1", "0", "0.5", "1", "1.5", "nan", "inf", "-inf"]

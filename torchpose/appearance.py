@@ -48,6 +48,7 @@ from .types import Rects
 __all__ = [
     "COLOUR_SPACES",
     "NUM_FEATURES",
+    "colour_coordinates",
     "colour_features",
     "logistic_loss",
     "fit_logistic",
@@ -100,22 +101,28 @@ def colour_features(rgb: Tensor, space: str = "rgb") -> Tensor:
         raise ValueError(f"space must be one of {COLOUR_SPACES}, got {space!r}")
     if not rgb.is_floating_point():
         raise ValueError(f"rgb must be floating point in [0, 1], got {rgb.dtype}")
+    c1, c2, c3 = colour_coordinates(rgb, space, dim=-1).unbind(-1)
+    return torch.stack([c1, c2, c3, c1 * c1, c2 * c2, c3 * c3, c1 * c3, c2 * c3, c1 * c2, torch.ones_like(c1)], -1)
+
+
+def colour_coordinates(rgb: Tensor, space: str = "rgb", dim: int = -1) -> Tensor:
+    """The three colour coordinates ``(c1, c2, c3)`` of :func:`colour_features` in ``space``, along ``dim`` of
+    ``rgb`` (``-1``: ``(..., 3)`` pixels; ``1``: ``(T, 3, H, W)`` frames), same shape as ``rgb``."""
     if space == "rgb":
-        c = rgb
-    elif space == "lab":
+        return rgb
+    if space == "lab":
         import kornia
 
-        flat = rgb.reshape(-1, 3)
+        scale = torch.tensor([1 / 100, 1 / 255, 1 / 255], dtype=rgb.dtype, device=rgb.device)
+        shift = torch.tensor([0.0, 128 / 255, 128 / 255], dtype=rgb.dtype, device=rgb.device)
+        x = rgb.movedim(dim, -1)
+        flat = x.reshape(-1, 3)
         lab = kornia.color.rgb_to_lab(flat.T.reshape(1, 3, -1, 1).clamp(0, 1))[0, :, :, 0].T
-        scale = torch.tensor([1 / 100, 1 / 255, 1 / 255], dtype=lab.dtype, device=lab.device)
-        shift = torch.tensor([0.0, 128 / 255, 128 / 255], dtype=lab.dtype, device=lab.device)
-        c = (lab * scale + shift).reshape(rgb.shape)
-    else:
-        s = rgb.sum(-1, keepdim=True)
-        rg = (rgb[..., :2] + _CHROMA_EPS / 3) / (s + _CHROMA_EPS)
-        c = torch.cat([rg, s / 3], dim=-1)
-    c1, c2, c3 = c.unbind(-1)
-    return torch.stack([c1, c2, c3, c1 * c1, c2 * c2, c3 * c3, c1 * c3, c2 * c3, c1 * c2, torch.ones_like(c1)], -1)
+        return (lab * scale + shift).reshape(x.shape).movedim(-1, dim)
+    s = rgb.sum(dim, keepdim=True)
+    rg = (rgb.narrow(dim, 0, 2) + _CHROMA_EPS / 3) / (s + _CHROMA_EPS)
+    return torch.cat([rg, s / 3], dim=dim)
+
 
 
 # ---------------------------------------------------------------------------------------------------- logistic
@@ -517,7 +524,7 @@ def part_probability_maps(frames: Tensor, model: AppearanceModel, chunk_pixels: 
     Args:
         frames: ``(T, 3, H, W)`` float RGB in ``[0, 1]``.
         model: :class:`AppearanceModel` (moved to ``frames``' device and dtype).
-        chunk_pixels: pixels per matmul (bounds the ``(pixels, F)`` feature temporary).
+        chunk_pixels: pixels per matmul (bounds the ``(frames, F, H, W)`` feature temporary; whole frames).
 
     Returns:
         ``(T, 6, H, W)`` in ``[0, 1]``, part types in :data:`~torchpose.body.PART_TYPES` order.
@@ -525,13 +532,20 @@ def part_probability_maps(frames: Tensor, model: AppearanceModel, chunk_pixels: 
     if not isinstance(frames, Tensor) or frames.dim() != 4 or frames.shape[1] != 3 or not frames.is_floating_point():
         raise ValueError(f"frames must be a float tensor (T, 3, H, W), got {getattr(frames, 'shape', type(frames))}")
     T, _, H, W = frames.shape
-    wt = model.weights.to(device=frames.device, dtype=frames.dtype).T  # (F, 6)
-    rgb = frames.permute(0, 2, 3, 1).reshape(-1, 3)
-    out = torch.empty(rgb.shape[0], wt.shape[1], dtype=frames.dtype, device=frames.device)
-    step = max(int(chunk_pixels), 1)
-    for a in range(0, rgb.shape[0], step):  # chunks of a million pixels, not a loop over pixels
-        torch.sigmoid(colour_features(rgb[a:a + step], model.space) @ wt, out=out[a:a + step])
-    return out.reshape(T, H, W, -1).permute(0, 3, 1, 2)
+    w = model.weights.to(device=frames.device, dtype=frames.dtype)  # (6, F), the constant feature last
+    lin, bias = w[:, :-1], w[:, -1:]
+    out = frames.new_empty(T, w.shape[0], H, W)
+    # a few frames at a time, channel first: each feature is a contiguous plane, and one matmul gives the six
+    # parts' planes (T, 6, H, W) directly (4x faster than stacking the features pixel by pixel)
+    step = max(1, int(chunk_pixels) // max(H * W, 1))
+    for t0 in range(0, T, step):
+        c1, c2, c3 = colour_coordinates(frames[t0:t0 + step], model.space, dim=1).unbind(1)
+        feats = torch.stack([c1, c2, c3, c1 * c1, c2 * c2, c3 * c3, c1 * c3, c2 * c3, c1 * c2], 1)
+        o = out[t0:t0 + step].view(-1, w.shape[0], H * W)
+        torch.baddbmm(bias.expand(o.shape[0], -1, H * W), lin.expand(o.shape[0], -1, -1),
+                      feats.view(o.shape[0], feats.shape[1], H * W), out=o)
+        o.sigmoid_()
+    return out
 
 
 def frame_score(
@@ -586,8 +600,10 @@ def frame_score(
     m = rect_masks(all_rects, H, W).reshape(idx.numel(), 3, H * W)  # (B, 3, HW)
     pos = m[:, 0]
     neg = (m[:, 1] | m[:, 2]) & ~pos
-    feats = colour_features(frame.permute(1, 2, 0).reshape(-1, 3), space)
-    X, y, mask, _ = _pack(pos | neg, feats, pos)
+    sel = pos | neg
+    cols = sel.any(0).nonzero().squeeze(1)  # the pixels some part tests, in raster order: features there only
+    feats = colour_features(frame.permute(1, 2, 0).reshape(-1, 3)[cols], space)
+    X, y, mask, _ = _pack(sel[:, cols], feats, pos[:, cols])
     w = fit_logistic_batched(X, y, mask, ridge=ridge, max_iter=max_iter, balanced=balanced)
     pred = torch.bmm(X, w[..., None])[..., 0] > 0
     wrong = ((pred != (y > 0.5)) & mask).sum(1)

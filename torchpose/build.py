@@ -105,6 +105,8 @@ def check_build_config(cfg: Any) -> None:
     need(int(cfg.chamfer.num_orient) >= 2, f"chamfer.num_orient must be >= 2, got {cfg.chamfer.num_orient}")
     st = cfg.chamfer.get("stride", 1)
     need(isinstance(st, int) and not isinstance(st, bool) and st >= 1, f"chamfer.stride must be an integer >= 1, got {st}")
+    rf = cfg.chamfer.get("refine_frames", 0)
+    need(isinstance(rf, int) and not isinstance(rf, bool) and rf >= 0, f"chamfer.refine_frames must be an integer >= 0, got {rf}")
     need(float(cfg.edges.threshold) >= 0, f"edges.threshold must be >= 0, got {cfg.edges.threshold}")
     for k, v in cfg.chamfer.thresholds.items():
         need(float(v) > 0, f"chamfer.thresholds.{k} must be > 0 (pixels), got {v}")
@@ -129,12 +131,14 @@ class StylisedDetector:
         image_size: ``(H, W)`` of the frames.
         cfg: the ``build`` config.
         device: where templates and spectra live.
+        stride: the chamfer costs' stride; None = ``cfg.chamfer.stride``.
     """
 
     def __init__(self, bodies: Body | list[Body], image_size: tuple[int, int] | None, cfg: Any,
-                 device: torch.device | str = "cpu"):
+                 device: torch.device | str = "cpu", stride: int | None = None):
         self.bodies = [bodies] if isinstance(bodies, Body) else list(bodies)
         self.cfg, self.device = cfg, torch.device(device)
+        self.stride = int(cfg.chamfer.get("stride", 1)) if stride is None else int(stride)
         self.lengths = torch.stack([b.length[TYPE_PART[t]] for b in self.bodies for t in PART_TYPES])
         self.widths = torch.stack([b.width[TYPE_PART[t]] for b in self.bodies for t in PART_TYPES])
         self.num_types = len(PART_TYPES)
@@ -152,7 +156,7 @@ class StylisedDetector:
         self.matcher = ChamferMatcher(
             self.lengths, self.widths, image_size, num_orient=int(ch.num_orient), tolerance_bins=int(ch.tolerance_bins),
             max_distance=float(ch.max_distance), short_sides=bool(ch.short_sides), device=self.device, active=active,
-            stride=int(ch.get("stride", 1)),
+            stride=self.stride,
         )
 
     def __call__(self, frames: Tensor, weight: Tensor | None = None, generator: torch.Generator | None = None,
@@ -645,35 +649,67 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
     detector = StylisedDetector(bodies, (H, W), b, device)
     cs = max(1, int(cfg.get("chunk_size", 16)))
     local = local_foreground_on(b, background)
+    lookup, cache = None, None
     if local:  # every searched frame's neighbours in one pass over the video (not one pass per chunk)
         log.info("moving camera: foreground from each searched frame's neighbours %s", list(b.foreground.local_offsets))
         offsets = [int(o) for o in b.foreground.local_offsets]
         want = sorted({j for row in neighbour_indices([int(i) for i in index], offsets, source.num_frames) for j in row})
         near = read_lookup(source, scale)(want)
         lookup, cache = (lambda ids: {i: near[i] for i in ids if i in near}), {}
-    parts: list[list[StylisedDetection]] = []
-    for t0 in range(0, T, cs):
-        fr = to_float(frames_u8[t0:t0 + cs], device)
-        w = foreground_weight(fr, background)
-        if local:
-            w = local_weight(frames_u8[t0:t0 + cs], [int(i) for i in index[t0:t0 + cs]], lookup, source.num_frames,
-                             b.foreground, device, cache)
-        parts.append(detector(fr, w, gen))
-    detections, rows = {}, []
-    for hi, h in enumerate(heights):
-        det = _cat([p[hi] for p in parts])
-        detections[h] = (index, det)
-        for t in range(T):
-            row = {"index": int(index[t]), "person_height": h, "found": bool(det.found[t])}
-            if row["found"]:
-                pose = det.track[t]
-                frac, per_part, tested = frame_score(to_float(frames_u8[t], device), pose.rects, pose.present,
-                                                     normalised=True, return_tested=True)
-                row.update(misclassified=round(frac * tested), fraction=float(frac),
-                           part_mean=float(per_part[pose.present].mean()), loglik=float(det.loglik[t]))
-            rows.append(row)
-        log.info("person height %.1f px: stylised pose found in %d of %d searched frames", h, int(det.found.sum()), T)
-    best = _choose(rows, detections, b)
+
+    def search(det_: StylisedDetector, positions: list[int]) -> list[StylisedDetection]:
+        """``det_`` on the searched frames at ``positions``, a chunk at a time: one detection per height."""
+        parts: list[list[StylisedDetection]] = []
+        for c0 in range(0, len(positions), cs):
+            pos = positions[c0:c0 + cs]
+            fr = to_float(frames_u8[pos], device)
+            w = foreground_weight(fr, background)
+            if local:
+                w = local_weight(frames_u8[pos], [int(index[p]) for p in pos], lookup, source.num_frames,
+                                 b.foreground, device, cache)
+            parts.append(det_(fr, w, gen))
+        return [_cat([p[hi] for p in parts]) for hi in range(len(heights))]
+
+    def score(positions: list[int], dets: list[StylisedDetection], stride: int) -> list[dict]:
+        """Frame-score rows (4.3.3) of the found poses, height by height."""
+        rows = []
+        for hi, h in enumerate(heights):
+            det = dets[hi]
+            for j, t in enumerate(positions):
+                row = {"index": int(index[t]), "person_height": h, "found": bool(det.found[j]), "stride": stride}
+                if row["found"]:
+                    pose = det.track[j]
+                    frac, per_part, tested = frame_score(to_float(frames_u8[t], device), pose.rects, pose.present,
+                                                         normalised=True, return_tested=True)
+                    row.update(misclassified=round(frac * tested), fraction=float(frac),
+                               part_mean=float(per_part[pose.present].mean()), loglik=float(det.loglik[j]))
+                rows.append(row)
+            log.info("person height %.1f px: stylised pose found in %d of %d frames (chamfer stride %d)", h,
+                     int(det.found.sum()), len(positions), stride)
+        return rows
+
+    everything = list(range(T))
+    dets = search(detector, everything)
+    rows = score(everything, dets, detector.stride)
+    chosen_from, chosen_rows = (everything, dets), rows
+    shortlist = shortlist_frames(rows, b) if detector.stride > 1 else []
+    if detector.stride > 1 and not any(r["found"] for r in rows):  # the grid missed every pose: every pixel
+        log.info("no stylised pose at chamfer stride %d: searching again at stride 1", detector.stride)
+        shortlist = [int(i) for i in index]
+    if shortlist:  # the best few frames of the strided search, searched again at every pixel
+        pos = sorted(t for t in everything if int(index[t]) in shortlist)
+        log.info("re-scoring frames %s at chamfer stride 1", [int(index[t]) for t in pos])
+        fine = search(StylisedDetector(bodies, (H, W), b, device, stride=1), pos)
+        fine_rows = score(pos, fine, 1)
+        if any(r["found"] for r in fine_rows):
+            again = {int(index[t]) for t in pos}
+            rows = [r for r in rows if r["index"] not in again] + fine_rows
+            chosen_from, chosen_rows = (pos, fine), fine_rows
+        else:  # none holds at every pixel: keep the strided search's poses
+            log.info("no stylised pose in the re-scored frames at stride 1: choosing from the strided search")
+    positions, dets = chosen_from
+    detections = {h: (index[positions], dets[hi]) for hi, h in enumerate(heights)}
+    best = _choose(chosen_rows, detections, b)
     if best is None:
         th = b.chamfer.thresholds
         raise NotFoundError(
@@ -681,9 +717,10 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
             f"(torso={th.torso}, arm={th.arm}, leg={th.leg}, head={th.head}), build.constraints, or set "
             f"body.person_height / processing.input_person_height to the person's real height")
     h, row = best
-    t = [i for i in range(T) if int(index[i]) == row["index"]][0]
+    j = [i for i, t in enumerate(positions) if int(index[t]) == row["index"]][0]
+    t = positions[j]
     body = bodies[heights.index(h)]
-    pose = detections[h][1].track[t]
+    pose = dets[heights.index(h)].track[j]
     pose = Pose(pose.rects, pose.score, pose.present, int(index[t]))
     fr = to_float(frames_u8[t], device)
     ap = b.appearance
@@ -694,9 +731,28 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
                        b.foreground if local else None)
 
 
+def _score_key(b: Any) -> str:
+    """The frame-score row field that ``build.score_normalised`` ranks by (lower is better)."""
+    return {"True": "fraction", "False": "misclassified", "part_mean": "part_mean"}[str(b.score_normalised)]
+
+
+def shortlist_frames(rows: list[dict], b: Any) -> list[int]:
+    """The frame indices that a strided stage 1 searches again at every pixel: the ``build.chamfer.refine_frames``
+    whose best found pose (over the heights) has the best frame score (the key ``build.score_normalised`` picks),
+    best first; none when ``chamfer.refine_frames`` is 0."""
+    key = _score_key(b)
+    out: list[int] = []
+    for r in sorted((r for r in rows if r["found"]), key=lambda r: r[key]):
+        if len(out) >= int(b.chamfer.get("refine_frames", 0)):
+            break
+        if r["index"] not in out:
+            out.append(r["index"])
+    return out
+
+
 def _choose(rows: list[dict], detections: dict, b: Any) -> tuple[float, dict] | None:
     """The (person height, frame row) that model building keeps, per ``build.scale_by`` (see the config)."""
-    key = {"True": "fraction", "False": "misclassified", "part_mean": "part_mean"}[str(b.score_normalised)]
+    key = _score_key(b)
     found = [r for r in rows if r["found"]]
     if not found:
         return None

@@ -55,6 +55,7 @@ __all__ = [
 
 #: Default truncation of the distance transforms, pixels.
 DEFAULT_MAX_DISTANCE = 16.0
+_EXACT_SQRT = 1024.0  # _edt_cv2 recomputes distances below this from their (integer) squares
 
 _BACKENDS = ("auto", "cv2", "torch")
 
@@ -112,8 +113,17 @@ def _edt_cv2(features: Tensor) -> Tensor:
     B, H, W = features.shape
     src = (~features).to(torch.uint8).cpu().numpy()  # cv2 measures the distance to the nearest ZERO pixel
     out = np.empty((B, H, W), dtype=np.float32)
+    sq = np.empty((H, W), dtype=np.float32)
     for b in range(B):  # one exact (Felzenszwalb-Huttenlocher) transform per map
-        out[b] = cv2.distanceTransform(src[b], cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        d = cv2.distanceTransform(src[b], cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        # cv2's square root is off by one ulp at some pixels, and at which ones depends on where the buffer
+        # lies in memory (OpenCV 4.14 and 5.1 alike: the same map differs from call to call, and the chosen
+        # frame of stage 1 with it). The squared distance is an integer: round it and take an IEEE square
+        # root, as _edt_torch does. Exact while d^2 < 2^20 (float32 keeps the rounding error far below 0.5).
+        np.multiply(d, d, out=sq)
+        np.rint(sq, out=sq)
+        np.sqrt(sq, out=sq)
+        np.copyto(out[b], np.where(d < _EXACT_SQRT, sq, d))
     return torch.from_numpy(out)
 
 

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -75,32 +76,63 @@ def out_size(image_size: tuple[int, int], stride: int = 1) -> tuple[int, int]:
     return -(-int(H) // int(stride)), -(-int(W) // int(stride))
 
 
-def _fold_index(P: int, Q: int, s: int, device) -> tuple[Tensor, Tensor]:
-    """Gather indices into a flattened ``(P, Q/2 + 1)`` half spectrum for the ``s x s`` aliases of every entry of
-    the folded half spectrum ``(P/s, (Q/s)/2 + 1)``, and where the alias must be conjugated (an entry past
-    ``Q/2`` read from its Hermitian mirror). Shapes ``(s*s, P/s, (Q/s)//2 + 1)``."""
+@dataclass(frozen=True)
+class FoldPlan:
+    """Where the ``s x s`` aliases of a folded half spectrum ``(P/s, (Q/s)//2 + 1)`` sit in the full half spectrum
+    ``(P, Q/2 + 1)`` of a real ``(P, Q)`` image: alias ``(a, b)`` of entry ``(u, v)`` is entry
+    ``(u + a P/s, v + b Q/s)``, read from its Hermitian mirror ``conj(X[(P - r) % P, Q - c])`` where the column
+    ``c`` is past ``Q/2``. For each alias the columns split into one direct block and one mirrored block, so
+    :func:`_fold` copies slices (and conjugates the mirrored ones), with no gather.
+
+    Attributes:
+        P, Q, s: full size and stride.
+        blocks: per alias ``(a, b)`` in raster order: ``(direct columns, mirrored columns)``, each
+            ``(first source column, count)``; mirrored blocks are read right to left.
+        mirror_rows: ``(s, P/s)`` source rows of the mirrored blocks of each row alias ``a``.
+    """
+
+    P: int
+    Q: int
+    s: int
+    blocks: tuple
+    mirror_rows: Tensor
+
+    def to(self, device) -> "FoldPlan":
+        if self.mirror_rows.device == torch.device(device):
+            return self
+        return FoldPlan(self.P, self.Q, self.s, self.blocks, self.mirror_rows.to(device))
+
+
+def fold_plan(P: int, Q: int, s: int, device=None) -> FoldPlan:
+    """The :class:`FoldPlan` of a ``(P, Q)`` image folded every ``s`` pixels (``P``, ``Q`` multiples of ``s``)."""
     Ps, Qs = P // s, Q // s
-    u = torch.arange(Ps, device=device)[:, None]
-    v = torch.arange(Qs // 2 + 1, device=device)[None, :]
-    Q2 = Q // 2 + 1
-    idx, conj = [], []
+    n = Qs // 2 + 1  # columns of the folded half spectrum
+    blocks = []
     for a in range(s):
         for b in range(s):
-            r = u + a * Ps
-            c = v + b * Qs
-            mirror = c > Q // 2
-            rr = torch.where(mirror, (P - r) % P, r)
-            cc = torch.where(mirror, Q - c, c)
-            idx.append((rr * Q2 + cc).expand(Ps, Qs // 2 + 1))
-            conj.append(mirror.expand(Ps, Qs // 2 + 1))
-    return torch.stack(idx), torch.stack(conj)
+            c0 = b * Qs  # source column of v = 0
+            direct = max(0, min(n, Q // 2 - c0 + 1))  # columns c <= Q/2 are read as they are
+            blocks.append(((c0, direct), (Q - c0 - (n - 1), n - direct)))  # the rest: Q - c, right to left
+    u = torch.arange(Ps, device=device)
+    rows = torch.stack([(P - (u + a * Ps)) % P for a in range(s)])
+    return FoldPlan(P, Q, s, tuple(blocks), rows)
 
 
-def _fold(X: Tensor, index: Tensor, conj: Tensor) -> Tensor:
-    """``X`` ``(..., P, Q/2 + 1)`` half spectra -> ``(..., s*s, P/s, (Q/s)//2 + 1)`` aliases (see :func:`_fold_index`)."""
-    flat = X.reshape(*X.shape[:-2], -1)
-    g = flat[..., index.reshape(-1)].reshape(*X.shape[:-2], *index.shape)
-    return torch.where(conj, g.conj(), g)
+def _fold(X: Tensor, plan: FoldPlan) -> Tensor:
+    """``X`` ``(..., P, Q/2 + 1)`` half spectra -> ``(..., s*s, P/s, (Q/s)//2 + 1)`` aliases (see
+    :class:`FoldPlan`): slices copied (mirrored ones flipped and conjugated), so exact; autograd follows."""
+    s = plan.s
+    Ps, Qs = plan.P // s, plan.Q // s
+    n = Qs // 2 + 1
+    rows = plan.mirror_rows.to(X.device)
+    out = X.new_empty(*X.shape[:-2], s * s, Ps, n)
+    for k, ((c0, nd), (m0, nm)) in enumerate(plan.blocks):
+        a = k // s
+        if nd:
+            out[..., k, :, :nd] = X[..., a * Ps:(a + 1) * Ps, c0:c0 + nd]
+        if nm:
+            out[..., k, :, nd:] = X[..., m0:m0 + nm].index_select(-2, rows[a]).flip(-1).conj()
+    return out
 
 
 def _layout(kernels: Tensor, C: int) -> tuple[Tensor, int, int]:
@@ -210,22 +242,28 @@ class FilterBank:
             # Kernel anchor (ch, cw) to the origin; correlation = IFFT(X * conj(K)).
             padded = torch.roll(padded, shifts=(-ch, -cw), dims=(-2, -1))
             self.spectra = torch.fft.rfft2(padded).conj_physical()
-            self.fold_index = self.fold_conj = None
+            self.fold = None
             if self.stride > 1:
                 # a correlation sampled every s pixels = the (P/s, Q/s) inverse of the spectrum folded onto
                 # itself (its s x s aliases summed): the kernel spectra are kept as their aliases, so each
                 # output needs one product per alias (the same work as one full product) and an s^2 times
                 # smaller inverse FFT
                 s2 = self.stride
-                self.fold_index, self.fold_conj = _fold_index(P, Q, s2, self.spectra.device)
+                self.fold = fold_plan(P, Q, s2, self.spectra.device)
                 F_, Cg = self.spectra.shape[:2]
-                self.spectra = _fold(self.spectra, self.fold_index, self.fold_conj).reshape(
+                self.spectra = _fold(self.spectra, self.fold).reshape(
                     F_, Cg * s2 * s2, P // s2, (Q // s2) // 2 + 1).contiguous() / float(s2 * s2)
 
-    def __call__(self, images: Tensor, out: Tensor | None = None, crop: bool = True) -> Tensor:
+    def __call__(self, images: Tensor, out: Tensor | None = None, crop: bool = True, shift: Tensor | None = None,
+                 divide: Tensor | None = None) -> Tensor:
         """Correlate ``images`` ``(T, C, H, W)`` with the bank: ``(T, F, H, W)`` (written into ``out`` if given);
         with ``stride`` s, the correlation at every s-th pixel, ``(T, F, ceil(H / s), ceil(W / s))``
         (``out[..., y, x]`` = the full output at ``(s y, s x)``).
+
+        ``shift``, ``divide`` ``(F,)`` (optional): filter ``f``'s output becomes ``(y - shift[f]) / divide[f]``,
+        the same values as subtracting and dividing afterwards, but applied to each chunk as the FFT path copies
+        it out of its inverse transforms (no extra passes over the output); filled filters (``used``) keep
+        ``fill``. Not with ``crop=False``.
 
         ``crop=False`` (FFT method, no ``out``): the same values as a view into the inverse transforms' own
         ``(T, F, P / s, Q / s)`` output, not contiguous, without the copy into a ``(T, F, H, W)`` array; the
@@ -238,9 +276,14 @@ class FilterBank:
                 f"got {tuple(images.shape)}"
             )
         Ho, Wo = self.out_size
+        epilogue = None
+        if shift is not None or divide is not None:
+            vec = lambda v: None if v is None else v.to(device=images.device, dtype=images.dtype).reshape(
+                self.groups, self.per_group, 1, 1)
+            epilogue = (vec(shift), vec(divide))
         if not crop and self.method == "fft":
-            if out is not None:
-                raise ValueError("correlate: crop=False returns a view of its own buffer; pass no out")
+            if out is not None or epilogue is not None:
+                raise ValueError("correlate: crop=False returns a view of its own buffer; pass no out, shift or divide")
             if T == 0 or self.num_filters == 0:
                 return images.new_empty(T, self.num_filters, Ho, Wo)
             return self._fft(images, None)
@@ -252,10 +295,22 @@ class FilterBank:
             return out
         kernels = self.kernels.to(device=images.device, dtype=images.dtype)
         if self.method == "direct":
-            return self._direct(images, kernels, out)
-        return self._fft(images, out)
+            return self._direct(images, kernels, out, epilogue)
+        return self._fft(images, out, epilogue)
 
-    def _direct(self, images: Tensor, kernels: Tensor, out: Tensor) -> Tensor:
+    @staticmethod
+    def _finish(dst: Tensor, src: Tensor, epilogue, g: slice, f: slice) -> None:
+        """``dst = (src - shift) / divide`` for the (group, filter) block ``g, f`` (``epilogue`` or a copy)."""
+        sh, dv = epilogue if epilogue is not None else (None, None)
+        if sh is not None:
+            torch.sub(src, sh[g, f], out=dst)
+            src = dst
+        if dv is not None:
+            torch.div(src, dv[g, f], out=dst)
+        elif sh is None and dst is not src:
+            dst.copy_(src)
+
+    def _direct(self, images: Tensor, kernels: Tensor, out: Tensor, epilogue=None) -> Tensor:
         kh, kw = self.kernel_size
         ch, cw = (kh - 1) // 2, (kw - 1) // 2
         x = F.pad(images, (cw, kw - 1 - cw, ch, kh - 1 - ch), value=self.pad_value)
@@ -263,13 +318,15 @@ class FilterBank:
         for g in range(self.groups):  # one plain conv2d per channel group (never groups=G with large kernels)
             n = Fg if self.used is None else self.used[g]
             if n:
-                out[:, g * Fg:g * Fg + n] = F.conv2d(x[:, g * Cg:(g + 1) * Cg], kernels[g * Fg:g * Fg + n],
-                                                     stride=self.stride)
+                dst = out[:, g * Fg:g * Fg + n]
+                dst.copy_(F.conv2d(x[:, g * Cg:(g + 1) * Cg], kernels[g * Fg:g * Fg + n], stride=self.stride))
+                if epilogue is not None:
+                    self._finish(dst, dst, epilogue, g, slice(0, n))
             if n < Fg:
                 out[:, g * Fg + n:(g + 1) * Fg] = self.fill
         return out
 
-    def _fft(self, images: Tensor, out: Tensor | None) -> Tensor:
+    def _fft(self, images: Tensor, out: Tensor | None, epilogue=None) -> Tensor:
         """The FFT correlation into ``out`` (cropped), or with ``out=None`` straight into one ``(T, F, P/s, Q/s)``
         buffer of the inverse transforms, returned as its ``[..., :H, :W]`` view (``crop=False``): then the
         products run one frame at a time, so that every chunk of filters is a contiguous block of the buffer."""
@@ -324,7 +381,8 @@ class FilterBank:
                         else:
                             r = rbuf[: n * Ps * Qs].view(*shape, Ps, Qs)
                             torch.fft.irfft2(y, s=(Ps, Qs), out=r)
-                            dst[:, g0:g1, f0:f1] = r[..., :Ho, :Wo]
+                            self._finish(dst[:, g0:g1, f0:f1], r[..., :Ho, :Wo], epilogue, slice(g0, g1),
+                                         slice(f0, f1))
         return buf.view(T, G * Fg, Ps, Qs)[..., :Ho, :Wo] if padded else out
 
     def _prepare_fft(self, images: Tensor) -> Tensor:
@@ -332,8 +390,8 @@ class FilterBank:
         ctype = torch.complex128 if images.dtype == torch.float64 else torch.complex64
         if self.spectra.device != images.device or self.spectra.dtype != ctype:
             self.spectra = self.spectra.to(device=images.device, dtype=ctype)
-        if self.stride > 1 and self.fold_index.device != images.device:
-            self.fold_index, self.fold_conj = self.fold_index.to(images.device), self.fold_conj.to(images.device)
+        if self.stride > 1:
+            self.fold = self.fold.to(images.device)
         return self.spectra
 
     def _spectrum(self, images: Tensor) -> Tensor:
@@ -347,7 +405,7 @@ class FilterBank:
         else:
             X = torch.fft.rfft2(images, s=(P, Q))
         if st > 1:
-            X = _fold(X, self.fold_index, self.fold_conj)
+            X = _fold(X, self.fold)
         return X.reshape(images.shape[0], self.groups, self.kernels.shape[1] * st * st, P // st, (Q // st) // 2 + 1)
 
 

@@ -259,7 +259,8 @@ class Detector:
         """``(T, 6, H, W)`` part-type probabilities, times the foreground probability ``(T, H, W)`` if given."""
         prob = part_probability_maps(frames, self.appearance)
         if foreground is not None and str(self.cfg.get("fuse_foreground", "multiply")) == "multiply":
-            prob = prob * foreground[:, None]
+            fg = foreground[:, None].to(prob)
+            prob = prob * fg if (prob.requires_grad or fg.requires_grad) else prob.mul_(fg)  # prob is a fresh array
         return prob
 
     def potentials(self, prob: Tensor, which: int | None = None) -> Tensor:
@@ -267,13 +268,10 @@ class Detector:
         (default :attr:`base`, the factor 1.0: the learned size); with ``detect.stride`` s, at every s-th pixel,
         ``(T, 6, O, ceil(H / s), ceil(W / s))`` (``[..., y, x]`` is image pixel ``(s x, s y)``)."""
         pf = self.filters[self.base if which is None else which]
-        pot = pf(prob)
-        if self.units == "relative":
-            c = pf.constant.to(pot).clamp_min(1e-12)  # (6, O) = interior weight (k = 1)
-            d = c[None, :, :, None, None] * self.k
-            # pot is a fresh array: divide it in place (4x faster than allocating another), unless autograd needs it
-            pot = pot / d if pot.requires_grad else pot.div_(d)
-        return pot
+        d = None
+        if self.units == "relative":  # divided by the interior weight (k = 1) times k, inside the correlation's copy
+            d = pf.constant.to(prob).clamp_min(1e-12) * self.k  # (6, O)
+        return pf(prob, divide=d)
 
     def __call__(self, frames: Tensor, foreground: Tensor | None = None, generator: torch.Generator | None = None,
                  keep_potentials: bool = False, state: "TemporalState | None" = None) -> Detection:

@@ -415,10 +415,10 @@ class PartFilters:
         self.stride = self.conv.stride
         self.out_size = self.conv.out_size
 
-    def __call__(self, prob_maps: Tensor) -> Tensor:
+    def __call__(self, prob_maps: Tensor, divide: Tensor | None = None) -> Tensor:
         """Log-potentials ``(T, 6, O, H, W)`` of ``prob_maps`` ``(T, 6, H, W)`` (``(T, 6, O, ceil(H / s),
         ceil(W / s))`` with ``stride`` s); see :func:`part_potentials`."""
-        return part_potentials(prob_maps, self)
+        return part_potentials(prob_maps, self, divide)
 
 
 def _fft_autograd(images: Tensor, conv: FilterBank) -> Tensor:
@@ -433,13 +433,13 @@ def _fft_autograd(images: Tensor, conv: FilterBank) -> Tensor:
     S = conv.spectra.to(device=images.device, dtype=ctype).reshape(C, -1, st * st, Ps, Qs // 2 + 1)
     X = torch.fft.rfft2(images, s=(P, Q))  # (T, C, P, Q/2+1)
     if st > 1:  # the aliases of the folded spectrum (FilterBank's strided path)
-        X = _fold(X, conv.fold_index.to(images.device), conv.fold_conj.to(images.device))
+        X = _fold(X, conv.fold)
     X = X.reshape(T, C, 1, st * st, Ps, Qs // 2 + 1)
     r = torch.fft.irfft2((X * S[None]).sum(3), s=(Ps, Qs))[..., :Ho, :Wo]
     return r.reshape(T, -1, Ho, Wo)
 
 
-def part_potentials(prob_maps: Tensor, bank: PartFilters) -> Tensor:
+def part_potentials(prob_maps: Tensor, bank: PartFilters, divide: Tensor | None = None) -> Tensor:
     """Log-potentials ``log Phi`` of every part type, orientation, pixel and frame (eqs. 5.1.3, 5.1.7).
 
     ``log Phi[t, i, o, y, x] = (I_i * K_io)(x, y) - c_io`` (see the module docstring): one FFT correlation of the
@@ -449,6 +449,8 @@ def part_potentials(prob_maps: Tensor, bank: PartFilters) -> Tensor:
         prob_maps: ``(T, 6, H, W)`` part-type probabilities in ``[0, 1]`` (PART_TYPES order), ``(H, W)`` =
             ``bank.image_size``. Off the image, ``I = 0``.
         bank: :class:`PartFilters` built for this image size.
+        divide: ``(6, O)`` (optional): the potentials divided by it (``log Phi / divide``, e.g. the detector's
+            relative units), applied as the correlation is copied out of its inverse FFTs.
 
     Differentiable in ``prob_maps`` (when it requires grad, the FFT runs without preallocated buffers).
 
@@ -472,15 +474,17 @@ def part_potentials(prob_maps: Tensor, bank: PartFilters) -> Tensor:
     H, W = bank.out_size
     if I.requires_grad and bank.conv.method == "fft":
         out = _fft_autograd(I, bank.conv).view(T, P, O, H, W)
-    else:
-        out = bank.conv(I).view(T, P, O, H, W)
-    c = bank.constant.to(device=out.device, dtype=out.dtype)
+    else:  # minus the constant (and the divisor) as each chunk leaves the inverse FFTs: no passes over the output
+        c = bank.constant.to(device=I.device, dtype=I.dtype).reshape(-1)
+        out = bank.conv(I, shift=c, divide=None if divide is None else divide.reshape(-1)).view(T, P, O, H, W)
     if out.requires_grad:
+        c = bank.constant.to(device=out.device, dtype=out.dtype)
         out = out - c[None, :, :, None, None]
+        if divide is not None:
+            out = out / divide.to(out)[None, :, :, None, None]
         mask = torch.zeros(P, O, 1, 1, dtype=torch.bool, device=out.device)
         mask[_HEAD, 1:] = True
         return out.masked_fill(mask, -math.inf)
-    out.sub_(c[None, :, :, None, None])
     out[:, _HEAD, 1:] = -math.inf
     return out
 

@@ -231,8 +231,16 @@ def foreground_probability(
         med, sig = both[:, :3], both[:, 3:].clamp_min(floor)
         d2 = (((frames - med) / sig) ** 2).sum(1)
         return torch.where(valid, -torch.expm1(-d2 / (2.0 * sigma_scale**2)), torch.ones_like(d2))
-    d2 = (((frames - med) / sig) ** 2).sum(1)
-    return -torch.expm1(-d2 / (2.0 * sigma_scale**2))
+    out = frames.new_empty(T, H, W)
+    step = max(1, _FRAME_BUDGET // (H * W)) if frames.device.type == "cpu" else T
+    for t0 in range(0, T, step):  # a few frames at a time: the per-pixel temporaries stay in the cache
+        d2 = (((frames[t0:t0 + step] - med) / sig) ** 2).sum(1)
+        torch.expm1(-d2 / (2.0 * sigma_scale**2), out=out[t0:t0 + step]).neg_()
+    return out
+
+
+#: frame pixels that :func:`foreground_probability` computes at once on the CPU (whole frames; at least one)
+_FRAME_BUDGET = 1 << 18
 
 
 def foreground_weight(frames: Tensor, bg: Background | None) -> Tensor | None:

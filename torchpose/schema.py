@@ -211,6 +211,7 @@ class ChamferSchema:
     prune_orientations: bool = True
     frame_chunk: int = 4
     stride: int = 1
+    refine_frames: int = 4
 
 
 @dataclass
@@ -299,6 +300,7 @@ class BuildSchema:
         _int_ge("build.chamfer.max_candidates", c.max_candidates, 1)
         _int_ge("build.chamfer.frame_chunk", c.frame_chunk, 1)
         _int_ge("build.chamfer.stride", c.stride, 1)
+        _int_ge("build.chamfer.refine_frames", c.refine_frames, 0)
         _finite_fields("build.constraints", self.constraints,
                        nonneg=("joint_tol", "torso_tol", "head_tol", "elbow_tol", "upper_leg_max", "lower_leg_max",
                                "same_side_tol", "knee_sep", "ankle_sep"))

@@ -37,6 +37,9 @@ chamfer:
   # maxima on that grid. Exact there (the distance maps stay full size). 2 is about 2x faster but changes which
   # frame wins (sports2d_walk_wall's chosen legs go wrong): README "Strided correlations".
   stride: 1
+  # With stride > 1: the `refine_frames` frames whose strided search scored best (frame score at any height)
+  # are searched again at stride 1, and the frame is chosen among those (0 = choose from the strided search).
+  refine_frames: 4
   # Skip the (part, orientation) pairs that the strict constraints rule out for every pose (torso within
   # constraints.torso_tol of vertical, head within torso_tol + head_tol, legs within upper/lower_leg_max of
   # straight down): 54 of 72 correlations per height, same poses possible.

@@ -150,11 +150,12 @@ def chamfer_costs_like(matcher, edges) -> np.ndarray:
 
 # -- 2. part potentials --------------------------------------------------------------------------------------
 def part_potentials(prob: np.ndarray, combined: np.ndarray, constant: np.ndarray, binarize: float | None = None,
-                    head: int = HEAD) -> np.ndarray:
+                    head: int = HEAD, divide: np.ndarray | None = None) -> np.ndarray:
     """Log-potentials ``(T, P, O, H, W)`` of probability maps ``(T, P, H, W)``.
 
     ``out[t, i, o] = filter2D(I[t, i], combined[i, o], BORDER_CONSTANT) - constant[i, o]`` with ``I = prob``
-    (or ``prob > binarize``); the ``head`` type keeps orientation 0 only (others ``-inf``, not computed).
+    (or ``prob > binarize``), divided by ``divide[i, o]`` if given; the ``head`` type keeps orientation 0 only
+    (others ``-inf``, not computed).
     """
     prob = np.asarray(prob, dtype=np.float32)
     combined = np.asarray(combined, dtype=np.float32)
@@ -171,12 +172,16 @@ def part_potentials(prob: np.ndarray, combined: np.ndarray, constant: np.ndarray
                     continue
                 r = cv2.filter2D(I[t, i], -1, combined[i, o], borderType=cv2.BORDER_CONSTANT)
                 np.subtract(r, constant[i, o], out=out[t, i, o])
+                if divide is not None:
+                    np.divide(out[t, i, o], divide[i, o], out=out[t, i, o])
     return out
 
 
-def part_potentials_like(filters, prob) -> np.ndarray:
-    """:func:`part_potentials` with the kernels of a ``torchpose.filters.PartFilters``: equals ``filters(prob)``."""
-    return part_potentials(_np(prob), _np(filters.bank.combined), _np(filters.constant), filters.binarize)
+def part_potentials_like(filters, prob, divide=None) -> np.ndarray:
+    """:func:`part_potentials` with the kernels of a ``torchpose.filters.PartFilters``: equals
+    ``filters(prob, divide)``."""
+    return part_potentials(_np(prob), _np(filters.bank.combined), _np(filters.constant), filters.binarize,
+                           divide=None if divide is None else np.asarray(_np(divide), dtype=np.float32))
 
 
 # -- 3. tree messages ----------------------------------------------------------------------------------------

@@ -200,15 +200,16 @@ class HotStages:
     def _potentials(self, orig):
         from . import baseline as bl
 
-        def wrapped(prob_maps, bank):
+        def wrapped(prob_maps, bank, divide=None):
             t0 = self.clock()
-            out = orig(prob_maps, bank)
+            out = orig(prob_maps, bank, divide)
             self.torch["potentials"] += self.clock() - t0
             self.calls["potentials"] += 1
             if self.baseline:
                 args = (_np(prob_maps), _np(bank.bank.combined), _np(bank.constant), bank.binarize)
+                dv = None if divide is None else _np(divide)
                 t0 = time.perf_counter()
-                pot = bl.part_potentials(*args)[..., ::bank.stride, ::bank.stride]  # strided: at its pixels
+                pot = bl.part_potentials(*args, divide=dv)[..., ::bank.stride, ::bank.stride]  # strided: at its pixels
                 self.base["potentials"] += time.perf_counter() - t0
                 if self.check and pot.shape[0]:
                     self._err("potentials", pot[0], _np(out[0]))
