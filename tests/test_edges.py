@@ -237,3 +237,30 @@ def test_threshold_absolute_relative_and_weight():
     e_half = oriented_edges(img, threshold=0.05, weight=torch.full((1, 32, 40), 0.5))
     e_one = oriented_edges(img, threshold=0.05)
     assert torch.allclose(e_half.magnitude, 0.5 * e_one.magnitude)
+
+
+def test_edges_and_foreground_in_frame_blocks_are_the_same(monkeypatch):
+    """The CPU paths of oriented_edges and foreground_probability run over blocks of whole frames
+    (edges.FRAME_BLOCK_PIXELS): one frame per block, a few, or all at once give bit-identical results."""
+    import torchpose.edges as edges
+    from torchpose.foreground import background_model, foreground_probability
+
+    g = torch.Generator().manual_seed(2)
+    scene = torch.rand(1, 3, 30, 40, generator=g)  # a still background, a little noise, a moving square
+    frames = (scene + 0.01 * torch.randn(5, 3, 30, 40, generator=g)).clamp(0, 1)
+    for t in range(5):
+        frames[t, :, 8:20, 4 + 6 * t:14 + 6 * t] = torch.tensor([1.0, 0.2, 0.1])[:, None, None]
+    weight = torch.rand(5, 30, 40, generator=g)
+    bg = background_model(frames)
+    results = []
+    for budget in (1, 2 * 30 * 40, 1 << 30):  # blocks of 1, of 2 (2, 2, 1), all 5 frames
+        monkeypatch.setattr(edges, "FRAME_BLOCK_PIXELS", budget)
+        assert edges.frames_per_block(5, 30, 40, "cpu") == max(1, budget // (30 * 40))
+        results.append((oriented_edges(frames, 1.0, 3.0, 0.02, 24, weight=weight), foreground_probability(frames, bg)))
+    first_e, first_p = results[0]
+    assert first_e.mask.any() and (first_p > 0.5).any() and (first_p < 0.5).any()
+    for e, p in results[1:]:
+        for k in ("magnitude", "orientation", "bins", "mask"):
+            assert torch.equal(getattr(e, k), getattr(first_e, k)), k
+        assert torch.equal(p, first_p)
+    assert edges.frames_per_block(5, 30, 40, "meta") == 5  # not the CPU: all frames at once

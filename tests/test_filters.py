@@ -260,10 +260,12 @@ def test_part_potentials_bad_input(body):
     assert pf(torch.rand(0, 6, 20, 24)).shape == (0, 6, 12, 20, 24)
 
 
-def test_part_potentials_gradient_is_the_kernel():
-    """log Phi is affine in I: d logPhi[t, i, o, y, x] / d I[t, i] is the combined kernel centred at (y, x)."""
+@pytest.mark.parametrize("method", ["auto", "direct"])
+def test_part_potentials_gradient_is_the_kernel(method):
+    """log Phi is affine in I: d logPhi[t, i, o, y, x] / d I[t, i] is the combined kernel centred at (y, x).
+    Both methods (the direct one subtracts the constant in place, inside FilterBank)."""
     body = Body.from_height(30.0)
-    pf = PartFilters(body, (20, 24), k=2.0, dtype=torch.float64)
+    pf = PartFilters(body, (20, 24), k=2.0, dtype=torch.float64, method=method)
     I = torch.rand(1, 6, 20, 24, dtype=torch.float64, requires_grad=True)
     pot = pf(I)
     torch.testing.assert_close(pot.detach(), pf(I.detach()))

@@ -102,7 +102,12 @@ def colour_features(rgb: Tensor, space: str = "rgb") -> Tensor:
     if not rgb.is_floating_point():
         raise ValueError(f"rgb must be floating point in [0, 1], got {rgb.dtype}")
     c1, c2, c3 = colour_coordinates(rgb, space, dim=-1).unbind(-1)
-    return torch.stack([c1, c2, c3, c1 * c1, c2 * c2, c3 * c3, c1 * c3, c2 * c3, c1 * c2, torch.ones_like(c1)], -1)
+    return torch.stack(_quadratic_terms(c1, c2, c3) + [torch.ones_like(c1)], -1)
+
+
+def _quadratic_terms(c1: Tensor, c2: Tensor, c3: Tensor) -> list[Tensor]:
+    """The 9 non-constant features of :func:`colour_features`, in its order."""
+    return [c1, c2, c3, c1 * c1, c2 * c2, c3 * c3, c1 * c3, c2 * c3, c1 * c2]
 
 
 def colour_coordinates(rgb: Tensor, space: str = "rgb", dim: int = -1) -> Tensor:
@@ -122,7 +127,6 @@ def colour_coordinates(rgb: Tensor, space: str = "rgb", dim: int = -1) -> Tensor
     s = rgb.sum(dim, keepdim=True)
     rg = (rgb.narrow(dim, 0, 2) + _CHROMA_EPS / 3) / (s + _CHROMA_EPS)
     return torch.cat([rg, s / 3], dim=dim)
-
 
 
 # ---------------------------------------------------------------------------------------------------- logistic
@@ -539,8 +543,7 @@ def part_probability_maps(frames: Tensor, model: AppearanceModel, chunk_pixels: 
     # parts' planes (T, 6, H, W) directly (4x faster than stacking the features pixel by pixel)
     step = max(1, int(chunk_pixels) // max(H * W, 1))
     for t0 in range(0, T, step):
-        c1, c2, c3 = colour_coordinates(frames[t0:t0 + step], model.space, dim=1).unbind(1)
-        feats = torch.stack([c1, c2, c3, c1 * c1, c2 * c2, c3 * c3, c1 * c3, c2 * c3, c1 * c2], 1)
+        feats = torch.stack(_quadratic_terms(*colour_coordinates(frames[t0:t0 + step], model.space, dim=1).unbind(1)), 1)
         o = out[t0:t0 + step].view(-1, w.shape[0], H * W)
         torch.baddbmm(bias.expand(o.shape[0], -1, H * W), lin.expand(o.shape[0], -1, -1),
                       feats.view(o.shape[0], feats.shape[1], H * W), out=o)

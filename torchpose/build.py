@@ -740,10 +740,10 @@ def shortlist_frames(rows: list[dict], b: Any) -> list[int]:
     """The frame indices that a strided stage 1 searches again at every pixel: the ``build.chamfer.refine_frames``
     whose best found pose (over the heights) has the best frame score (the key ``build.score_normalised`` picks),
     best first; none when ``chamfer.refine_frames`` is 0."""
-    key = _score_key(b)
+    key, n = _score_key(b), int(b.chamfer.get("refine_frames", 0))
     out: list[int] = []
     for r in sorted((r for r in rows if r["found"]), key=lambda r: r[key]):
-        if len(out) >= int(b.chamfer.get("refine_frames", 0)):
+        if len(out) >= n:
             break
         if r["index"] not in out:
             out.append(r["index"])

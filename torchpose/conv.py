@@ -300,13 +300,20 @@ class FilterBank:
 
     @staticmethod
     def _finish(dst: Tensor, src: Tensor, epilogue, g: slice, f: slice) -> None:
-        """``dst = (src - shift) / divide`` for the (group, filter) block ``g, f`` (``epilogue`` or a copy)."""
+        """``dst = (src - shift) / divide`` for the (group, filter) block ``g, f`` (``epilogue`` or a copy).
+        With ``src is dst`` (the direct path) in place, so autograd can follow it (``out=`` ops refuse)."""
         sh, dv = epilogue if epilogue is not None else (None, None)
         if sh is not None:
-            torch.sub(src, sh[g, f], out=dst)
+            if src is dst:
+                dst.sub_(sh[g, f])
+            else:
+                torch.sub(src, sh[g, f], out=dst)
             src = dst
         if dv is not None:
-            torch.div(src, dv[g, f], out=dst)
+            if src is dst:
+                dst.div_(dv[g, f])
+            else:
+                torch.div(src, dv[g, f], out=dst)
         elif sh is None and dst is not src:
             dst.copy_(src)
 

@@ -99,10 +99,19 @@ def derivative_kernels(sigma: float, elongation: float = 3.0, device=None, dtype
     return d.to(dtype), s.to(dtype)
 
 
-#: frame pixels that :func:`oriented_edges` processes at once on the CPU (whole frames; at least one)
-_FRAME_BUDGET = 1 << 18
+#: frame pixels that the per-frame CPU steps (:func:`oriented_edges`, the foreground probability) take at once
+FRAME_BLOCK_PIXELS = 1 << 18
 #: pixels of the padded planes that :func:`image_gradients` filters at once on the CPU (about 1.2 MiB of float32)
 _PLANE_BUDGET = 1 << 18
+
+
+def frames_per_block(num_frames: int, height: int, width: int, device) -> int:
+    """How many whole ``height x width`` frames a per-frame step takes at once: about
+    :data:`FRAME_BLOCK_PIXELS` pixels on the CPU (at least one frame), so its temporaries stay in the cache;
+    all ``num_frames`` elsewhere."""
+    if torch.device(device).type != "cpu":
+        return max(1, int(num_frames))
+    return max(1, FRAME_BLOCK_PIXELS // max(1, int(height) * int(width)))
 
 
 def image_gradients(frames: Tensor, sigma: float = 1.0, elongation: float = 3.0) -> tuple[Tensor, Tensor]:
@@ -280,7 +289,7 @@ def oriented_edges(
     T, C, H, W = frames.shape
     if weight is not None and tuple(weight.shape) != (T, H, W):
         raise ValueError(f"oriented_edges: weight must be (T, H, W) = {(T, H, W)}, got {tuple(weight.shape)}")
-    step = max(1, _FRAME_BUDGET // (H * W)) if frames.device.type == "cpu" else T
+    step = frames_per_block(T, H, W, frames.device)
     if step < T:  # every step is per frame: a few frames at a time keep the temporaries in the cache
         parts = [oriented_edges(frames[t0:t0 + step], sigma, elongation, threshold, num_bins,
                                 None if weight is None else weight[t0:t0 + step], relative, correct, interpolate)

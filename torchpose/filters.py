@@ -472,16 +472,15 @@ def part_potentials(prob_maps: Tensor, bank: PartFilters, divide: Tensor | None 
     I = prob_maps if bank.binarize is None else (prob_maps > bank.binarize).to(prob_maps.dtype)
     O = bank.num_orient
     H, W = bank.out_size
-    if I.requires_grad and bank.conv.method == "fft":
+    if I.requires_grad and bank.conv.method == "fft":  # FilterBank's FFT path writes into buffers: no autograd
         out = _fft_autograd(I, bank.conv).view(T, P, O, H, W)
+        out = out - bank.constant.to(out)[None, :, :, None, None]
+        if divide is not None:
+            out = out / divide.to(out)[None, :, :, None, None]
     else:  # minus the constant (and the divisor) as each chunk leaves the inverse FFTs: no passes over the output
         c = bank.constant.to(device=I.device, dtype=I.dtype).reshape(-1)
         out = bank.conv(I, shift=c, divide=None if divide is None else divide.reshape(-1)).view(T, P, O, H, W)
     if out.requires_grad:
-        c = bank.constant.to(device=out.device, dtype=out.dtype)
-        out = out - c[None, :, :, None, None]
-        if divide is not None:
-            out = out / divide.to(out)[None, :, :, None, None]
         mask = torch.zeros(P, O, 1, 1, dtype=torch.bool, device=out.device)
         mask[_HEAD, 1:] = True
         return out.masked_fill(mask, -math.inf)

@@ -46,6 +46,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from .edges import frames_per_block
+
 __all__ = ["Background", "background_model", "foreground_probability", "foreground_weight", "frame_shifts",
            "local_foreground", "neighbour_homographies",
            "shift_images"]
@@ -232,15 +234,11 @@ def foreground_probability(
         d2 = (((frames - med) / sig) ** 2).sum(1)
         return torch.where(valid, -torch.expm1(-d2 / (2.0 * sigma_scale**2)), torch.ones_like(d2))
     out = frames.new_empty(T, H, W)
-    step = max(1, _FRAME_BUDGET // (H * W)) if frames.device.type == "cpu" else T
+    step = frames_per_block(T, H, W, frames.device)
     for t0 in range(0, T, step):  # a few frames at a time: the per-pixel temporaries stay in the cache
         d2 = (((frames[t0:t0 + step] - med) / sig) ** 2).sum(1)
         torch.expm1(-d2 / (2.0 * sigma_scale**2), out=out[t0:t0 + step]).neg_()
     return out
-
-
-#: frame pixels that :func:`foreground_probability` computes at once on the CPU (whole frames; at least one)
-_FRAME_BUDGET = 1 << 18
 
 
 def foreground_weight(frames: Tensor, bg: Background | None) -> Tensor | None:
