@@ -237,3 +237,19 @@ def test_tensor_parameters_are_validated():
         MotionParams("gaussian_von_mises", sigma_x=torch.tensor(-1.0))
     p = MotionParams("gaussian_von_mises", kappa=torch.tensor(0.5, requires_grad=True))
     assert p.kappa.requires_grad
+
+
+def test_for_part_is_derived_once_for_numbers_and_afresh_for_tensors():
+    """for_part caches the derived parameters of plain numbers per part type (the tracker asks for them every
+    frame); with tensor parameters (learnable, maybe updated in place) every call derives them again."""
+    p = MotionParams("bounded_velocity", v_max=8.0, limb_scale=2.0, per_part={"torso": {"v_max": 5.0}})
+    a = p.for_part("upper_arm")
+    assert a is p.for_part("upper_arm_2") and a.v_max == 16.0 and p.for_part("torso").v_max == 5.0
+    assert p.for_part("lower_leg").v_max == 16.0 and p.for_part("head").v_max == 8.0
+    assert p == MotionParams("bounded_velocity", v_max=8.0, limb_scale=2.0, per_part={"torso": {"v_max": 5.0}})
+    v = torch.tensor(8.0, requires_grad=True)
+    q = MotionParams("bounded_velocity", v_max=v, limb_scale=2.0)
+    first = q.for_part("upper_arm").v_max
+    with torch.no_grad():
+        v.mul_(2.0)
+    assert float(first.detach()) == 16.0 and float(q.for_part("upper_arm").v_max.detach()) == 32.0

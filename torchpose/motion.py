@@ -168,7 +168,15 @@ class MotionParams:
         changes = {**scaled, **self.per_part.get(PART_CLASS[t], {}), **self.per_part.get(t, {})}
         if not changes and not self.per_part:
             return self
-        return dataclasses.replace(self, per_part={}, **changes)
+        plain = all(not isinstance(v, Tensor) for v in (*changes.values(), *(getattr(self, k) for k in _OVERRIDABLE[1:]),
+                                                         self.limb_scale))
+        if not plain:  # tensors (learnable, maybe updated in place): derived afresh every time
+            return dataclasses.replace(self, per_part={}, **changes)
+        # plain numbers: derived (and checked) once per part type, not once per frame
+        cache = self.__dict__.setdefault("_for_part", {})
+        if t not in cache:
+            cache[t] = dataclasses.replace(self, per_part={}, **changes)
+        return cache[t]
 
 
 def _plain(v: Any) -> Any:
