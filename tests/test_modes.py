@@ -461,3 +461,24 @@ def test_find_modes_chunked_rows_equal(monkeypatch):
     chunked = find_modes(R, P, H, 0.2)
     torch.testing.assert_close(chunked.points, whole.points, atol=1e-4, rtol=0)
     assert chunked.present.tolist() == whole.present.tolist() == [[True, True]] * 3
+
+
+@pytest.mark.parametrize("pack_min", [0, 10**9])
+def test_mean_shift_with_and_without_packing_matches_loop_and_each_other(monkeypatch, pack_min):
+    """Packing the moving starts (PACK_MIN_PAIRS = 0: always) and stepping every start with the settled ones
+    masked (10**9: never) follow the same trajectories: equal to the loop reference, and bit-identical to
+    each other, on rows whose starts settle after different numbers of steps (the stage-2 trees use both:
+    small rows unpacked, large ones packed)."""
+    import torchpose.modes as modes
+
+    g = torch.Generator().manual_seed(7)
+    B, M, D = 4, 60, 4
+    pts = torch.cat([100 * torch.rand(B, M // 2, D, generator=g), 5 * torch.randn(B, M // 2, D, generator=g) + 50], 1)
+    w = torch.randint(0, 4, (B, M), generator=g).float()
+    h = torch.tensor([6.0, 15.0, 30.0, 60.0])
+    monkeypatch.setattr(modes, "PACK_MIN_PAIRS", pack_min)
+    got, mass = mean_shift(pts, w, h, return_mass=True)
+    torch.testing.assert_close(got, ref_mean_shift(pts.double(), w.double(), h.double()).float(), atol=1e-3, rtol=0)
+    monkeypatch.setattr(modes, "PACK_MIN_PAIRS", 10**9 - pack_min)  # the other way
+    other, other_mass = mean_shift(pts, w, h, return_mass=True)
+    assert torch.equal(got, other) and torch.equal(mass, other_mass)

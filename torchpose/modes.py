@@ -118,6 +118,13 @@ def _centre(points: Tensor, weights: Tensor) -> Tensor:
 #: more in page faults than they save in call overhead (see the CPU notes).
 CHUNK_ELEMENTS: int = 1 << 22
 
+#: Mean shift packs the still-moving starts of each row to the front only when a row has at least this many
+#: (start, point) pairs: below it the sort, gathers and scatters of the packing cost more than the steps on
+#: settled starts they save (a 1000-sample tree on a clean clip has about 20 distinct samples per part:
+#: 1.4-1.8 ms per call without packing against 2.0-2.3 ms with it; with 200 samples packing is 1.4x faster).
+#: Settled starts never move either way, so the result is the same.
+PACK_MIN_PAIRS: int = 1 << 13
+
 
 def _run_mean_shift(
     x: Tensor, w: Tensor, h2: Tensor, y: Tensor, max_iter: int, tol: float, active: Tensor | None = None
@@ -145,7 +152,8 @@ def _mean_shift_rows(
     ``y`` and the kernel mass at it ``(B, Q)``.
 
     Each step works only on the still-moving starts, packed to the front of each row (most starts settle
-    within two or three steps, so later steps cost a small fraction of the first)."""
+    within two or three steps, so later steps cost a small fraction of the first), when a row has at least
+    :data:`PACK_MIN_PAIRS` (start, point) pairs; smaller rows step every start, the settled ones masked."""
     B, Q, D = y.shape
     xx = (x * x).sum(-1)
     xt = x.transpose(1, 2)
@@ -155,9 +163,12 @@ def _mean_shift_rows(
     tiny = torch.finfo(x.dtype).tiny
     rows = torch.arange(B, device=y.device)[:, None]
     wq, zero = w[:, None, :], torch.zeros((), dtype=x.dtype, device=x.device)
+    pack = Q * x.shape[1] >= PACK_MIN_PAIRS
     for _ in range(max_iter):
-        n_act = active.sum(1)
-        qa = int(n_act.max()) if Q else 0
+        if pack:
+            qa = int(active.sum(1).max()) if Q else 0
+        else:
+            qa = Q if Q and bool(active.any()) else 0
         if qa == 0:
             break
         if qa < Q:  # pack the moving starts of each row to the front
