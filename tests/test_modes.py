@@ -463,12 +463,11 @@ def test_find_modes_chunked_rows_equal(monkeypatch):
     assert chunked.present.tolist() == whole.present.tolist() == [[True, True]] * 3
 
 
-@pytest.mark.parametrize("pack_min", [0, 10**9])
-def test_mean_shift_with_and_without_packing_matches_loop_and_each_other(monkeypatch, pack_min):
+def test_mean_shift_with_and_without_packing_matches_loop_and_each_other(monkeypatch):
     """Packing the moving starts (PACK_MIN_PAIRS = 0: always) and stepping every start with the settled ones
     masked (10**9: never) follow the same trajectories: equal to the loop reference, and bit-identical to
-    each other, on rows whose starts settle after different numbers of steps (the stage-2 trees use both:
-    small rows unpacked, large ones packed)."""
+    each other, on rows whose starts settle after different numbers of steps (the packing's sort runs), as
+    the stage-2 trees use both (small rows unpacked, large ones packed)."""
     import torchpose.modes as modes
 
     g = torch.Generator().manual_seed(7)
@@ -476,9 +475,19 @@ def test_mean_shift_with_and_without_packing_matches_loop_and_each_other(monkeyp
     pts = torch.cat([100 * torch.rand(B, M // 2, D, generator=g), 5 * torch.randn(B, M // 2, D, generator=g) + 50], 1)
     w = torch.randint(0, 4, (B, M), generator=g).float()
     h = torch.tensor([6.0, 15.0, 30.0, 60.0])
-    monkeypatch.setattr(modes, "PACK_MIN_PAIRS", pack_min)
-    got, mass = mean_shift(pts, w, h, return_mass=True)
-    torch.testing.assert_close(got, ref_mean_shift(pts.double(), w.double(), h.double()).float(), atol=1e-3, rtol=0)
-    monkeypatch.setattr(modes, "PACK_MIN_PAIRS", 10**9 - pack_min)  # the other way
-    other, other_mass = mean_shift(pts, w, h, return_mass=True)
-    assert torch.equal(got, other) and torch.equal(mass, other_mass)
+    want = ref_mean_shift(pts.double(), w.double(), h.double()).float()
+    sorts, sort = [0], torch.sort
+
+    def counting_sort(*a, **k):
+        sorts[0] += 1
+        return sort(*a, **k)
+
+    monkeypatch.setattr(torch, "sort", counting_sort)
+    out = {}
+    for pack_min in (0, 10**9):
+        monkeypatch.setattr(modes, "PACK_MIN_PAIRS", pack_min)
+        sorts[0] = 0
+        out[pack_min] = mean_shift(pts, w, h, return_mass=True)
+        assert (sorts[0] > 0) == (pack_min == 0)  # packed steps happened, and only when asked for
+        torch.testing.assert_close(out[pack_min][0], want, atol=1e-3, rtol=0)
+    assert torch.equal(out[0][0], out[10**9][0]) and torch.equal(out[0][1], out[10**9][1])

@@ -153,12 +153,21 @@ class MotionParams:
             _check(**merged, where=f"motion.per_part.{key}.")
             clean[str(key)] = {str(k): v for k, v in over.items()}
         object.__setattr__(self, "per_part", clean)
+        # for_part's results, one per part type, when every value is a plain number; tensors (learnable, maybe
+        # updated in place) are derived on every call (None). Not a field: equality and replace ignore it.
+        values = [getattr(self, k) for k in _OVERRIDABLE[1:]] + [self.limb_scale]
+        values += [v for over in clean.values() for v in over.values()]
+        plain = not any(isinstance(v, Tensor) for v in values)
+        object.__setattr__(self, "_for_part", {} if plain else None)
 
     def for_part(self, part: str) -> "MotionParams":
         """The parameters of one part (a type ``"upper_arm"`` or a name ``"upper_arm_1"``), overrides
         applied: ``limb_scale`` for arms and legs first, then the class entry (``"arm"``), then the type
         entry; ``per_part`` of the result is empty and its ``limb_scale`` 1."""
         t = _part_type(part)
+        cache = self._for_part
+        if cache is not None and t in cache:  # plain numbers: derived (and checked) once per part type
+            return cache[t]
         if t not in PART_TYPES:
             raise ValueError(f"unknown part type {part!r}; types are {', '.join(PART_TYPES)}")
         scaled = {}
@@ -166,17 +175,10 @@ class MotionParams:
             s = self.limb_scale
             scaled = {"v_max": self.v_max * s, "sigma_x": self.sigma_x * s, "sigma_y": self.sigma_y * s, "limb_scale": 1.0}
         changes = {**scaled, **self.per_part.get(PART_CLASS[t], {}), **self.per_part.get(t, {})}
-        if not changes and not self.per_part:
-            return self
-        plain = all(not isinstance(v, Tensor) for v in (*changes.values(), *(getattr(self, k) for k in _OVERRIDABLE[1:]),
-                                                         self.limb_scale))
-        if not plain:  # tensors (learnable, maybe updated in place): derived afresh every time
-            return dataclasses.replace(self, per_part={}, **changes)
-        # plain numbers: derived (and checked) once per part type, not once per frame
-        cache = self.__dict__.setdefault("_for_part", {})
-        if t not in cache:
-            cache[t] = dataclasses.replace(self, per_part={}, **changes)
-        return cache[t]
+        out = self if not changes and not self.per_part else dataclasses.replace(self, per_part={}, **changes)
+        if cache is not None:
+            cache[t] = out
+        return out
 
 
 def _plain(v: Any) -> Any:
