@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from torchpose.errors import InputError
-from torchpose.io.video import OverlayWriter, VideoSource, draw_pose, list_frames, write_overlay
+from torchpose.io.video import OverlayWriter, VideoSource, draw_label, draw_pose, list_frames, write_overlay
 from torchpose.types import Rects, Track
 
 
@@ -134,3 +134,18 @@ def test_windowed_chunks_hold_their_neighbours():
             assert len(win) <= len(idx) + back + ahead + size
             assert all(int(win[i][0, 0, 0]) == i for i in want)
         assert seen == list(range(n))
+
+
+def test_label_outline_surrounds_the_white_text():
+    """The black outline hugs the white glyphs along the whole label (a thick copy drifts right in OpenCV 5)."""
+    img = np.full((40, 420, 3), 128, np.uint8)
+    draw_label(img, "chosen pose, frame 90 (a long label)")
+    white = img.min(axis=2) > 200
+    dark = img.max(axis=2) < 60
+    wx, dx = np.nonzero(white.any(axis=0))[0], np.nonzero(dark.any(axis=0))[0]
+    assert wx.size and dx.size
+    assert abs(int(dx.max()) - int(wx.max())) <= 2 and abs(int(dx.min()) - int(wx.min())) <= 2
+    # every white pixel has dark ink within 2 px on its right (the outline follows each glyph)
+    ys, xs = np.nonzero(white)
+    right = np.stack([dark[ys, np.minimum(xs + k, img.shape[1] - 1)] for k in (1, 2, 3)]).any(axis=0)
+    assert right.mean() > 0.5

@@ -341,8 +341,15 @@ PART_COLOURS: dict[str, tuple[int, int, int]] = {
 
 
 def draw_label(img: np.ndarray, text: str) -> np.ndarray:
-    """Write ``text`` in the top-left corner (white on a black outline)."""
-    cv2.putText(img, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 3, cv2.LINE_AA)
+    """Write ``text`` in the top-left corner (white on a black outline).
+
+    The outline is the same 1-px text stamped at the 8 neighbouring offsets: OpenCV 5 advances thicker text
+    further (thickness 3 ends about 8 px to the right of thickness 1 over 20 characters), so a thick black
+    copy under the white one no longer lines up with it."""
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            if dx or dy:
+                cv2.putText(img, text, (8 + dx, 22 + dy), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
     return img
 
