@@ -218,6 +218,13 @@ def test_cv2_edt_is_the_same_every_call_and_correctly_rounded():
         assert torch.equal(distance_transform(feats, None, backend="cv2"), first)
     exact = np.stack([ndimage.distance_transform_edt(~f) for f in feats.numpy()]).astype(np.float32)
     assert np.array_equal(first.numpy(), exact)  # float64 sqrt rounded to float32 = the IEEE float32 sqrt
+    # truncated (the in-place path: every map rounded and capped in one pass), including a map without features
+    # and distances whose square roots torch's vectorised float32 sqrt rounds the other way (sqrt(34))
+    feats[3] = False
+    capped = distance_transform(feats, 16.0, backend="cv2")
+    exact[3] = 16.0
+    assert np.array_equal(capped.numpy(), np.minimum(exact, np.float32(16.0)))
+    assert bool((capped == np.float32(math.sqrt(34))).any())
 
 
 def test_distance_transform_bad_inputs():

@@ -299,3 +299,21 @@ def test_shift_and_divide_equal_the_output_shifted_and_divided(method, stride):
     if method == "fft":
         with pytest.raises(ValueError, match="crop"):
             bank(images, crop=False, shift=shift)
+
+
+@pytest.mark.parametrize("kh,kw,stride", [(7, 9, 1), (6, 5, 1), (1, 1, 1), (25, 24, 2)])
+def test_kernel_spectra_are_those_of_the_rolled_kernel(kh, kw, stride):
+    """The kernels are written straight to their wrapped places on the FFT canvas: the spectra are bit for bit
+    conj(rfft2(roll(zero-padded kernel, (-ch, -cw)))), folded with a stride."""
+    from torchpose.conv import _fold, fft_size, fold_plan
+
+    g = torch.Generator().manual_seed(kh * 100 + kw)
+    k = torch.rand(3, 2, kh, kw, generator=g)
+    bank = FilterBank(k, (31, 40), channels=2, method="fft", stride=stride)
+    P, Q = fft_size((31, 40), (kh, kw), stride)
+    padded = k.new_zeros(3, 2, P, Q)
+    padded[..., :kh, :kw] = k
+    want = torch.fft.rfft2(torch.roll(padded, shifts=(-((kh - 1) // 2), -((kw - 1) // 2)), dims=(-2, -1))).conj_physical()
+    if stride > 1:
+        want = _fold(want, fold_plan(P, Q, stride, want.device)).reshape(3, -1, P // stride, (Q // stride) // 2 + 1) / float(stride ** 2)
+    assert torch.equal(bank.spectra, want)

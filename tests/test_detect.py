@@ -357,6 +357,9 @@ def test_tracker_end_to_end_on_synthetic_walk(tmp_path):
     assert len(dets) == 2 and dets[0].samples.shape[:2] == (8, 1000)
     r = _pcp(res.track, clip.truth)
     assert r.rates["torso"] >= 0.95 and r.overall >= 0.65, r.rates
+    # build and track run under torch.inference_mode; what they hand back is made of ordinary tensors
+    assert _inference_tensors(res) == []
+    res.track.rects.center.add_(0.0)  # in place, outside inference mode: refused on inference tensors
     Tracker(cfg).write(res, tmp_path / "out", overlay=False)
     back = read_poses(tmp_path / "out" / "poses.json")
     torch.testing.assert_close(back.track.rects.center[back.track.present], res.track.rects.center[res.track.present],
@@ -385,3 +388,47 @@ def test_torso_velocity_prediction_shifts_the_previous_frame(clip, oracle):
     # unknown velocity (the frame before had no torso): unchanged
     still = TemporalState(Track.empty(1), {}, {}, {})
     assert _predicted(still) is still
+
+
+def _inference_tensors(obj, path="res", seen=None) -> list[str]:
+    """Paths of the inference tensors anywhere in ``obj`` (dataclasses, containers and plain objects)."""
+    import dataclasses
+
+    seen = set() if seen is None else seen
+    if id(obj) in seen:
+        return []
+    seen.add(id(obj))
+    if isinstance(obj, torch.Tensor):
+        return [path] if obj.is_inference() else []
+    if isinstance(obj, dict):
+        items = [(f"{path}[{k!r}]", v) for k, v in obj.items()]
+    elif isinstance(obj, (list, tuple)):
+        items = [(f"{path}[{i}]", v) for i, v in enumerate(obj)]
+    elif dataclasses.is_dataclass(obj) or hasattr(obj, "__dict__"):
+        items = [(f"{path}.{k}", v) for k, v in vars(obj).items()]
+    else:
+        return []
+    return [p for sub, v in items for p in _inference_tensors(v, sub, seen)]
+
+
+def test_plain_tensors_copies_inference_tensors_out():
+    """plain_tensors: every inference tensor of a nested result (dataclasses, named tuples, dicts, lists)
+    becomes an ordinary tensor with the same values; shared tensors stay shared; ordinary tensors and
+    objects without inference tensors are returned as they are."""
+    from torchpose.inference import RootPosterior
+    from torchpose.tracker import plain_tensors
+    from torchpose.types import Track
+
+    keep = torch.arange(3.0)
+    with torch.inference_mode():
+        t = Track.empty(2)
+        shared = torch.ones(4)
+        obj = {"track": t, "pair": (shared, shared), "root": RootPosterior(torch.zeros(2, 3)), "list": [keep, 5]}
+    assert _inference_tensors(obj)
+    out = plain_tensors(obj)
+    assert _inference_tensors(out) == []
+    assert torch.equal(out["track"].rects.center, t.rects.center) and isinstance(out["root"], RootPosterior)
+    assert out["pair"][0] is out["pair"][1] and out["list"][0] is keep and out["list"][1] == 5
+    out["pair"][0].add_(1.0)  # ordinary now
+    plain = {"a": keep}
+    assert plain_tensors(plain) is plain

@@ -72,6 +72,30 @@ def test_candidates_indexing():
     assert c.shape == (2, 4) and c[0].shape == (4,) and c[0].rects.shape == (4,)
 
 
+def test_rects_direct_indexing_matches_the_general_path():
+    """Indices of the leading batch dims (ints, slices, adjacent tensors, masks) index the fields directly;
+    the result equals indexing ``center`` with its coordinate axis moved first (the general path, which
+    Ellipsis, None and non-adjacent tensors still take)."""
+    from torchpose.types import _leading_index
+
+    g = torch.Generator().manual_seed(0)
+    r = Rects(torch.rand(4, 5, 6, 2, generator=g), torch.rand(4, 5, 6, generator=g), torch.rand(4, 5, 6, generator=g),
+              torch.rand(4, 5, 6, generator=g))
+    bi, j = torch.arange(4)[:, None], torch.randint(0, 5, (4, 3), generator=g)
+    m = torch.rand(4, 5, generator=g) > 0.5
+    direct = [0, -1, slice(1, 3), (slice(None), 2), (2, slice(1, 4), 0), (bi, j), (slice(None), torch.tensor([1, 3])),
+              (1, torch.tensor([0, 4])), m, torch.tensor(2)]
+    general = [(Ellipsis, 2), (None, 1), (torch.tensor([0, 1]), slice(None), torch.tensor([2, 3])), (0, 1, 2, 0)]
+    for idx in direct + general:
+        t = idx if isinstance(idx, tuple) else (idx,)
+        assert _leading_index(t, 3) == any(idx is d for d in direct), idx
+        if len(t) > 3:
+            continue
+        got = r[idx]
+        want = r.center.movedim(-1, 0)[(slice(None),) + t].movedim(0, -1)
+        assert torch.equal(got.center, want) and torch.equal(got.width, r.width[idx]), idx
+
+
 def test_rects_index_with_ellipsis():
     r = Rects(torch.arange(24.0).reshape(3, 4, 2), torch.zeros(3, 4), torch.ones(3, 4), torch.ones(3, 4))
     assert r[..., 1].shape == (3,) and r[..., 1].center.tolist() == [[2.0, 3.0], [10.0, 11.0], [18.0, 19.0]]

@@ -106,25 +106,34 @@ def _check_edges(edges: Edges) -> None:
         raise ValueError(f"chamfer: edges must be (T, H, W), got {tuple(edges.bins.shape)}")
 
 
-def _edt_cv2(features: Tensor) -> Tensor:
+def _edt_cv2(features: Tensor, cap: float | None = None) -> Tensor:
+    """``cv2.distanceTransform`` of each map (distance to the nearest True pixel), correctly rounded, and
+    truncated at ``cap`` when given."""
     import cv2
     import numpy as np
 
     B, H, W = features.shape
     src = (~features).to(torch.uint8).cpu().numpy()  # cv2 measures the distance to the nearest ZERO pixel
     out = np.empty((B, H, W), dtype=np.float32)
-    sq = np.empty((H, W), dtype=np.float32)
-    for b in range(B):  # one exact (Felzenszwalb-Huttenlocher) transform per map
-        d = cv2.distanceTransform(src[b], cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        # cv2's square root is off by one ulp at some pixels, and at which ones depends on where the buffer
-        # lies in memory (OpenCV 4.14 and 5.1 alike: the same map differs from call to call, and the chosen
-        # frame of stage 1 with it). The squared distance is an integer: round it and take an IEEE square
-        # root, as _edt_torch does. Exact while d^2 < 2^20 (float32 keeps the rounding error far below 0.5).
-        np.multiply(d, d, out=sq)
-        np.rint(sq, out=sq)
-        np.sqrt(sq, out=sq)
-        np.copyto(out[b], np.where(d < _EXACT_SQRT, sq, d))
-    return torch.from_numpy(out)
+    for b in range(B):  # one exact (Felzenszwalb-Huttenlocher) transform per map, straight into the output
+        cv2.distanceTransform(src[b], cv2.DIST_L2, cv2.DIST_MASK_PRECISE, dst=out[b])
+    # cv2's square root is off by one ulp at some pixels, and at which ones depends on where the buffer lies
+    # in memory (OpenCV 4.14 and 5.1 alike: the same map differs from call to call, and the chosen frame of
+    # stage 1 with it). The squared distance is an integer: round it and take numpy's IEEE square root
+    # (torch's vectorised float32 sqrt is not correctly rounded everywhere: sqrt(34)). Exact while
+    # d^2 < 2^20 (float32 keeps the rounding error far below 0.5); beyond that cv2's value is kept. One
+    # pass over all maps at once, in place.
+    if cap is not None and cap <= _EXACT_SQRT:  # every distance beyond _EXACT_SQRT is truncated anyway
+        np.multiply(out, out, out=out)
+        np.rint(out, out=out)
+        np.sqrt(out, out=out)
+        np.minimum(out, np.float32(cap), out=out)
+        return torch.from_numpy(out)
+    sq = np.sqrt(np.rint(out * out))
+    d = np.where(out < _EXACT_SQRT, sq, out)
+    if cap is not None:
+        np.minimum(d, np.float32(cap), out=d)
+    return torch.from_numpy(d)
 
 
 def _edt_torch(features: Tensor, reach: int, dtype: torch.dtype, max_elements: int = 1 << 22) -> Tensor:
@@ -182,7 +191,7 @@ def distance_transform(features: Tensor, max_distance: float | None = DEFAULT_MA
     if backend == "auto":
         backend = "cv2" if features.device.type == "cpu" else "torch"
     if backend == "cv2":
-        d = _edt_cv2(flat).to(device=features.device, dtype=dtype)
+        d = _edt_cv2(flat, cap).to(device=features.device, dtype=dtype)
     else:
         reach = int(math.ceil(max_distance)) if max_distance is not None else H + W
         d = _edt_torch(flat, reach, dtype)

@@ -237,11 +237,20 @@ class FilterBank:
             self.fft_shape = (P, Q)
             ch, cw = (kh - 1) // 2, (kw - 1) // 2
             k = self.kernels
+            # Kernel anchor (ch, cw) to the origin (the kernel rolled by (-ch, -cw) on the (P, Q) canvas, its four
+            # quadrants written straight to their wrapped places); correlation = IFFT(X * conj(K)).
             padded = k.new_zeros(k.shape[:2] + (P, Q))
-            padded[..., :kh, :kw] = k
-            # Kernel anchor (ch, cw) to the origin; correlation = IFFT(X * conj(K)).
-            padded = torch.roll(padded, shifts=(-ch, -cw), dims=(-2, -1))
-            self.spectra = torch.fft.rfft2(padded).conj_physical()
+            if P >= kh and Q >= kw:
+                a, b = kh - ch, kw - cw
+                padded[..., :a, :b] = k[..., ch:, cw:]
+                padded[..., :a, Q - cw:] = k[..., ch:, :cw]
+                padded[..., P - ch:, :b] = k[..., :ch, cw:]
+                padded[..., P - ch:, Q - cw:] = k[..., :ch, :cw]
+            else:
+                padded[..., :kh, :kw] = k
+                padded = torch.roll(padded, shifts=(-ch, -cw), dims=(-2, -1))
+            self.spectra = torch.fft.rfft2(padded)
+            torch.view_as_real(self.spectra)[..., 1].neg_()  # the conjugate, in place
             self.fold = None
             if self.stride > 1:
                 # a correlation sampled every s pixels = the (P/s, Q/s) inverse of the spectrum folded onto

@@ -54,6 +54,28 @@ class _TensorData:
         return dataclasses.replace(self, **changes)
 
 
+def _leading_index(idx: tuple, batch_dims: int) -> bool:
+    """Whether ``idx`` (ints, slices and tensors only) indexes nothing but the leading ``batch_dims`` dims, with
+    its advanced entries (tensors, and the ints among them) adjacent: then ``x[idx]`` of a ``(..., 2)`` tensor
+    is ``x.movedim(-1, 0)[(slice(None),) + idx].movedim(0, -1)``, the coordinate axis still last."""
+    used, adv, tensors = 0, [], False
+    for i, v in enumerate(idx):
+        if isinstance(v, Tensor):
+            tensors = True
+            used += v.dim() if v.dtype == torch.bool else 1
+            adv.append(i)
+        elif isinstance(v, slice):
+            used += 1
+        elif isinstance(v, int) and not isinstance(v, bool):
+            used += 1
+            adv.append(i)
+        else:  # Ellipsis, None, lists, numpy values: the general path
+            return False
+    if used > batch_dims:
+        return False
+    return not tensors or adv == list(range(adv[0], adv[-1] + 1))
+
+
 @dataclass(frozen=True)
 class Rects(_TensorData):
     """Oriented rectangles with batch shape ``(...)``.
@@ -91,6 +113,8 @@ class Rects(_TensorData):
     def __getitem__(self, idx) -> "Rects":
         """Index the batch dimensions (``r[..., p]`` works: the coordinate axis of ``center`` is kept)."""
         idx_t = idx if isinstance(idx, tuple) else (idx,)
+        if _leading_index(idx_t, self.center.dim() - 1):  # center[idx] keeps the axis last: no moves
+            return Rects(self.center[idx_t], self.angle[idx_t], self.length[idx_t], self.width[idx_t])
         center = self.center.movedim(-1, 0)[(slice(None),) + idx_t].movedim(0, -1)
         return Rects(center, self.angle[idx], self.length[idx], self.width[idx])
 
