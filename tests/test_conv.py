@@ -317,3 +317,14 @@ def test_kernel_spectra_are_those_of_the_rolled_kernel(kh, kw, stride):
     if stride > 1:
         want = _fold(want, fold_plan(P, Q, stride, want.device)).reshape(3, -1, P // stride, (Q // stride) // 2 + 1) / float(stride ** 2)
     assert torch.equal(bank.spectra, want)
+
+
+def test_fft_on_an_image_smaller_than_half_its_kernel():
+    """The FFT canvas holds the whole kernel even when the image is smaller than half of it (the kernel's
+    quadrants are written to their wrapped places and must not overlap): same values as the direct method."""
+    g = torch.Generator().manual_seed(5)
+    img, k = torch.rand(2, 1, 5, 6, generator=g), torch.rand(3, 31, 29, generator=g)
+    # a non-zero outside value: with zero padding, the taps that an overlap would lose only ever read zeros
+    fft = FilterBank(k, (5, 6), channels=1, method="fft", pad_value=3.0)
+    direct = FilterBank(k, (5, 6), channels=1, method="direct", pad_value=3.0)
+    torch.testing.assert_close(fft(img), direct(img), atol=1e-4, rtol=1e-5)

@@ -190,12 +190,12 @@ def distance_transform(features: Tensor, max_distance: float | None = DEFAULT_MA
         return torch.empty(features.shape, dtype=dtype, device=features.device)
     if backend == "auto":
         backend = "cv2" if features.device.type == "cpu" else "torch"
-    if backend == "cv2":
+    if backend == "cv2":  # truncated inside, in its rounding pass
         d = _edt_cv2(flat, cap).to(device=features.device, dtype=dtype)
     else:
         reach = int(math.ceil(max_distance)) if max_distance is not None else H + W
-        d = _edt_torch(flat, reach, dtype)
-    return d.clamp_(max=cap).reshape(features.shape)
+        d = _edt_torch(flat, reach, dtype).clamp_(max=cap)
+    return d.reshape(features.shape)
 
 
 def orientation_distance_maps(

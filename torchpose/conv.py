@@ -63,11 +63,12 @@ def _good_size(n: int, multiple: int = 1) -> int:
 
 
 def fft_size(image_size: tuple[int, int], kernel_size: tuple[int, int], stride: int = 1) -> tuple[int, int]:
-    """Padded FFT size ``(P, Q)`` with no wrap-around in the 'same' output: ``P >= H + max(ch, kh - 1 - ch)``
-    (multiples of ``stride``, so a strided output folds the spectrum exactly)."""
+    """Padded FFT size ``(P, Q)`` with no wrap-around in the 'same' output: ``P >= H + max(ch, kh - 1 - ch)``,
+    and room for the kernel itself (``P >= kh``: an image smaller than half its kernel); multiples of ``stride``,
+    so a strided output folds the spectrum exactly."""
     (H, W), (kh, kw) = image_size, kernel_size
     ch, cw = (kh - 1) // 2, (kw - 1) // 2
-    return (_good_size(H + max(ch, kh - 1 - ch), stride), _good_size(W + max(cw, kw - 1 - cw), stride))
+    return (_good_size(max(H + max(ch, kh - 1 - ch), kh), stride), _good_size(max(W + max(cw, kw - 1 - cw), kw), stride))
 
 
 def out_size(image_size: tuple[int, int], stride: int = 1) -> tuple[int, int]:
@@ -240,15 +241,11 @@ class FilterBank:
             # Kernel anchor (ch, cw) to the origin (the kernel rolled by (-ch, -cw) on the (P, Q) canvas, its four
             # quadrants written straight to their wrapped places); correlation = IFFT(X * conj(K)).
             padded = k.new_zeros(k.shape[:2] + (P, Q))
-            if P >= kh and Q >= kw:
-                a, b = kh - ch, kw - cw
-                padded[..., :a, :b] = k[..., ch:, cw:]
-                padded[..., :a, Q - cw:] = k[..., ch:, :cw]
-                padded[..., P - ch:, :b] = k[..., :ch, cw:]
-                padded[..., P - ch:, Q - cw:] = k[..., :ch, :cw]
-            else:
-                padded[..., :kh, :kw] = k
-                padded = torch.roll(padded, shifts=(-ch, -cw), dims=(-2, -1))
+            a, b = kh - ch, kw - cw
+            padded[..., :a, :b] = k[..., ch:, cw:]
+            padded[..., :a, Q - cw:] = k[..., ch:, :cw]
+            padded[..., P - ch:, :b] = k[..., :ch, cw:]
+            padded[..., P - ch:, Q - cw:] = k[..., :ch, :cw]
             self.spectra = torch.fft.rfft2(padded)
             torch.view_as_real(self.spectra)[..., 1].neg_()  # the conjugate, in place
             self.fold = None

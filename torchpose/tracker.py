@@ -194,8 +194,8 @@ def plain_tensors(obj: Any, memo: dict | None = None) -> Any:
     dicts, lists and tuples (other objects are kept as they are).
 
     :meth:`Tracker.build` and :meth:`Tracker.track` run under :func:`torch.inference_mode`: their many small
-    ops (trees, sampling, mean shift, frame scores) skip autograd's bookkeeping, 15-20 % faster per call of
-    mean shift, with the same values. Tensors made there are inference tensors, which outside that mode
+    ops (trees, sampling, mean shift, frame scores) skip autograd's bookkeeping (mode finding 15-20 % faster
+    per frame), with the same values. Tensors made there are inference tensors, which outside that mode
     cannot be updated in place or saved for backward; the results are handed back through this function,
     so callers get ordinary tensors. Call it outside inference mode."""
     memo = {} if memo is None else memo
@@ -227,7 +227,7 @@ def plain_tensors(obj: Any, memo: dict | None = None) -> Any:
     elif isinstance(obj, dict):
         items = {k: plain_tensors(v, memo) for k, v in obj.items()}
         if any(items[k] is not obj[k] for k in obj):
-            out = type(obj)(items) if type(obj) is dict else {**items}
+            out = items
     memo[key] = out
     return out
 
