@@ -156,6 +156,67 @@ def test_step_halving_never_increases_loss():
     assert np.linalg.norm(w.numpy() - w_ref) / np.linalg.norm(w_ref) < 1e-3
 
 
+def _irls_recomputing_z(X, y, s, ridge, max_iter, tol, max_halvings=30):
+    """The damped Newton of appearance._irls as first written: X w recomputed from w at every iteration."""
+    from torchpose.appearance import logistic_loss
+
+    B, N, Fd = X.shape
+    X64, y64, sx = X.double(), y.double(), s.to(X.dtype)
+    w = torch.zeros(B, Fd, dtype=torch.float64)
+    eye = ridge * torch.eye(Fd, dtype=torch.float64)
+    loss = logistic_loss(X64, y64, w, s, ridge)
+    active = torch.ones(B, dtype=torch.bool)
+    converged = torch.zeros(B, dtype=torch.bool)
+    halvings = torch.zeros(B, dtype=torch.long)
+    history = [loss.clone()]
+    for _ in range(max_iter):
+        p = torch.sigmoid(torch.bmm(X64, w[..., None])[..., 0])
+        grad = torch.bmm(X64.transpose(1, 2), (s * (p - y64))[..., None])[..., 0] + ridge * w
+        hess = torch.bmm(X.transpose(1, 2), X * (sx * (p * (1 - p)).to(X.dtype))[..., None]).double() + eye
+        step = torch.linalg.solve(hess, grad)
+        final = active & (0.5 * (grad * step).sum(-1) <= tol)
+        t = torch.ones(B, dtype=torch.float64)
+        accepted = torch.zeros(B, dtype=torch.bool)
+        for h in range(max_halvings + 1):
+            cand = w - t[:, None] * step
+            cand_loss = logistic_loss(X64, y64, cand, s, ridge)
+            ok = active & ~accepted & (cand_loss <= loss)
+            w = torch.where(ok[:, None], cand, w)
+            loss = torch.where(ok, cand_loss, loss)
+            accepted |= ok
+            todo = active & ~accepted & ~final
+            if not bool(todo.any()) or h == max_halvings:
+                break
+            t = torch.where(todo, 0.5 * t, t)
+            halvings += todo.long()
+        history.append(loss.clone())
+        converged |= final | (active & ~accepted)
+        active &= ~converged
+        if not bool(active.any()):
+            break
+    return w, torch.stack(history), halvings
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_irls_carries_the_accepted_linear_predictor_over(dtype):
+    """_irls takes each iteration's X w from the accepted step's loss instead of a product of its own: the
+    same fit bit for bit as recomputing it, on rows that halve their steps and rows that do not."""
+    from torchpose.appearance import _irls, _sample_weights
+
+    Xh, yh = _halving_case()
+    Xb, yb, _ = _two_blobs(60, 4)
+    X = torch.zeros(2, 60, 10, dtype=torch.float64)
+    X[0, :, :3], X[1] = Xh, Xb
+    y = torch.stack([yh, yb]).double()
+    mask = torch.ones(2, 60, dtype=torch.bool)
+    s = _sample_weights(y, mask, None, balanced=False)
+    X = X.to(dtype)
+    w, info = _irls(X, y.to(dtype), s, 1e-6, 25, 1e-10)
+    w_ref, loss_ref, halvings_ref = _irls_recomputing_z(X, y.to(dtype), s, 1e-6, 25, 1e-10)
+    assert int(info["halvings"][0]) > 0 and int(info["halvings"][1]) == 0
+    assert torch.equal(w, w_ref) and torch.equal(info["loss"], loss_ref) and torch.equal(info["halvings"], halvings_ref)
+
+
 def test_separable_data_stays_finite():
     X = colour_features(torch.tensor([[0.9, 0.1, 0.1]] * 50 + [[0.1, 0.1, 0.9]] * 50))
     y = torch.tensor([1] * 50 + [0] * 50)

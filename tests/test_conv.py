@@ -226,6 +226,15 @@ def test_pad_value_is_a_constant_border(method, stride):
     assert (zero - out).abs().max() > 1.0  # the border value is used (near the edges)
 
 
+def _bank_case(layout: str, T: int, H: int, W: int, used: list[int], g: torch.Generator):
+    """``(images (T, 3, H, W), kernels, FilterBank kwargs)``: 4 kernels per channel with ``used`` (depthwise),
+    or 5 full 3-channel kernels."""
+    if layout == "depthwise":
+        return (torch.rand(T, 3, H, W, generator=g), torch.rand(3 * 4, 15, 15, generator=g),
+                dict(channels=3, used=used, fill=-math.inf))
+    return torch.rand(T, 3, H, W, generator=g), torch.randn(5, 3, 13, 13, generator=g), dict(channels=3)
+
+
 @pytest.mark.parametrize("stride", [1, 2])
 @pytest.mark.parametrize("layout", ["depthwise", "full"])
 def test_uncropped_output_is_a_view_of_the_same_values(stride, layout):
@@ -233,12 +242,7 @@ def test_uncropped_output_is_a_view_of_the_same_values(stride, layout):
     padded buffer (no copy), with chunked filters, ``used`` and ``pad_value``; the direct method ignores it."""
     g = torch.Generator().manual_seed(8)
     H, W = 20, 23
-    if layout == "depthwise":
-        images, kernels = torch.rand(3, 3, H, W, generator=g), torch.rand(3 * 4, 15, 15, generator=g)
-        kw = dict(channels=3, used=[4, 1, 0], fill=-math.inf)
-    else:
-        images, kernels = torch.rand(3, 3, H, W, generator=g), torch.randn(5, 3, 13, 13, generator=g)
-        kw = dict(channels=3)
+    images, kernels, kw = _bank_case(layout, 3, H, W, [4, 1, 0], g)
     for budget in (1 << 19, 1 << 9):  # one chunk of filters, or one filter per inverse transform
         bank = FilterBank(kernels, (H, W), method="fft", stride=stride, pad_value=2.0, max_elements=budget, **kw)
         ref = bank(images)
@@ -328,3 +332,44 @@ def test_fft_on_an_image_smaller_than_half_its_kernel():
     fft = FilterBank(k, (5, 6), channels=1, method="fft", pad_value=3.0)
     direct = FilterBank(k, (5, 6), channels=1, method="direct", pad_value=3.0)
     torch.testing.assert_close(fft(img), direct(img), atol=1e-4, rtol=1e-5)
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+@pytest.mark.parametrize("layout", ["depthwise", "full"])
+@pytest.mark.parametrize("size", [(33, 45), (21, 26)])
+def test_column_major_spectra_give_the_row_major_results(stride, layout, size, monkeypatch):
+    """On the CPU the kernel spectra are stored column-major (their products and inverse transforms run in
+    that layout, so torch's irfft2 copies its input once less). Every output, cropped, uncropped, shifted
+    and divided, is bit for bit what the same bank computes with row-major spectra when each spectrum's size
+    is a multiple of 8 (33 x 45: 40 x 28 and 20 x 14 entries); otherwise a few entries per spectrum are rounded
+    differently, because torch multiplies complex numbers in vectors of 8 and the last ``size % 8`` entries
+    of each map, which are other entries in the other layout, one at a time (21 x 26: e.g. 27 x 17 and 15 x 9)."""
+    import torchpose.conv as conv
+
+    g = torch.Generator().manual_seed(11)
+    H, W = size
+    images, kernels, kw = _bank_case(layout, 4, H, W, [4, 1, 2], g)
+    shift = torch.rand(kernels.shape[0], generator=g)
+    divide = 1.0 + torch.rand(kernels.shape[0], generator=g)
+
+    def outputs(bank):
+        return [bank(images), bank(images, crop=False), bank(images, shift=shift, divide=divide)]
+
+    for budget in (1 << 19, 1 << 9):  # one chunk of filters, or one filter per inverse transform
+        bank = FilterBank(kernels, (H, W), method="fft", stride=stride, pad_value=1.5, max_elements=budget, **kw)
+        assert bank.spectra.stride(-2) == 1 and bank.spectra.stride(-1) == bank.spectra.shape[-2]
+        new = outputs(bank)
+        with monkeypatch.context() as m:
+            m.setattr(conv, "_spectral_layout", lambda z: z.contiguous())
+            m.setattr(conv, "_empty_spectral", lambda like, shape: like.new_empty(shape))
+            row = FilterBank(kernels, (H, W), method="fft", stride=stride, pad_value=1.5, max_elements=budget, **kw)
+            assert row.spectra.is_contiguous() and torch.equal(row.spectra, bank.spectra)
+            old = outputs(row)
+        for a, b in zip(new, old):
+            assert a.shape == b.shape
+            if size == (33, 45):
+                assert torch.equal(a, b)
+            else:
+                assert torch.equal(torch.isneginf(a), torch.isneginf(b))
+                fin = torch.isfinite(b)
+                torch.testing.assert_close(a[fin], b[fin], atol=1e-5, rtol=1e-5)

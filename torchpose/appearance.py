@@ -158,9 +158,14 @@ def logistic_loss(X: Tensor, y: Tensor, w: Tensor, s: Tensor, ridge: float) -> T
     Returns:
         ``(B,)`` float64.
     """
+    return _loss_and_z(X, y, w, s, ridge)[0]
+
+
+def _loss_and_z(X: Tensor, y: Tensor, w: Tensor, s: Tensor, ridge: float) -> tuple[Tensor, Tensor]:
+    """:func:`logistic_loss` and the linear predictor ``z = X w`` ``(B, N)`` it was computed from."""
     z = torch.bmm(X, w.to(X.dtype)[..., None])[..., 0]
     ell = F.softplus(z) - y * z
-    return (s * ell.to(torch.float64)).sum(-1) + 0.5 * ridge * (w.to(torch.float64) ** 2).sum(-1)
+    return (s * ell.to(torch.float64)).sum(-1) + 0.5 * ridge * (w.to(torch.float64) ** 2).sum(-1), z
 
 
 def _irls(X: Tensor, y: Tensor, s: Tensor, ridge: float, max_iter: int, tol: float, max_halvings: int = 30):
@@ -171,7 +176,9 @@ def _irls(X: Tensor, y: Tensor, s: Tensor, ridge: float, max_iter: int, tol: flo
     sx = s.to(X.dtype)
     w = torch.zeros(B, Fd, dtype=f64, device=X.device)
     eye = ridge * torch.eye(Fd, dtype=f64, device=X.device)
-    loss = logistic_loss(X64, y64, w, s, ridge)
+    # z = X w of the current w, carried over from the accepted step's loss (the same bmm on the same w: the
+    # next iteration's probabilities need no product of their own)
+    loss, z = _loss_and_z(X64, y64, w, s, ridge)
     history = [loss.clone()]
     active = torch.ones(B, dtype=torch.bool, device=X.device)
     converged = torch.zeros(B, dtype=torch.bool, device=X.device)
@@ -179,7 +186,7 @@ def _irls(X: Tensor, y: Tensor, s: Tensor, ridge: float, max_iter: int, tol: flo
     iterations = 0
     for _ in range(max_iter):
         iterations += 1
-        p = torch.sigmoid(torch.bmm(X64, w[..., None])[..., 0])
+        p = torch.sigmoid(z)
         grad = torch.bmm(X64.transpose(1, 2), (s * (p - y64))[..., None])[..., 0] + ridge * w
         # the N x F^2 Hessian in X's dtype: it only sets the step, not the fixed point
         hess = torch.bmm(X.transpose(1, 2), X * (sx * (p * (1 - p)).to(X.dtype))[..., None]).to(f64) + eye
@@ -190,9 +197,10 @@ def _irls(X: Tensor, y: Tensor, s: Tensor, ridge: float, max_iter: int, tol: flo
         accepted = torch.zeros(B, dtype=torch.bool, device=X.device)
         for h in range(max_halvings + 1):
             cand = w - t[:, None] * step
-            cand_loss = logistic_loss(X64, y64, cand, s, ridge)
+            cand_loss, cand_z = _loss_and_z(X64, y64, cand, s, ridge)
             ok = active & ~accepted & (cand_loss <= loss)
             w = torch.where(ok[:, None], cand, w)
+            z = torch.where(ok[:, None], cand_z, z)
             loss = torch.where(ok, cand_loss, loss)
             accepted |= ok
             todo = active & ~accepted & ~final  # a converged element takes its last full step or none

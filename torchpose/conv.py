@@ -126,7 +126,7 @@ def _fold(X: Tensor, plan: FoldPlan) -> Tensor:
     Ps, Qs = plan.P // s, plan.Q // s
     n = Qs // 2 + 1
     rows = plan.mirror_rows.to(X.device)
-    out = X.new_empty(*X.shape[:-2], s * s, Ps, n)
+    out = _empty_spectral(X, (*X.shape[:-2], s * s, Ps, n))  # written in the layout the products use
     for k, ((c0, nd), (m0, nm)) in enumerate(plan.blocks):
         a = k // s
         if nd:
@@ -134,6 +134,34 @@ def _fold(X: Tensor, plan: FoldPlan) -> Tensor:
         if nm:
             out[..., k, :, nd:] = X[..., m0:m0 + nm].index_select(-2, rows[a]).flip(-1).conj()
     return out
+
+
+def _spectral_layout(z: Tensor) -> Tensor:
+    """``z`` ``(..., P, Q')`` with the same values, column-major in its last two dims on the CPU (contiguous on
+    other devices).
+
+    torch's CPU inverse ``irfft2`` runs the transform along ``P`` first (MKL wants that axis innermost, so a
+    row-major input is first copied into a transposed buffer), then the real transform along ``Q`` (its input
+    copied again, since MKL's complex-to-real transform overwrites it). Spectra that are already column-major
+    skip the first copy: 0.66 against 0.72-0.76 ms per 576 x 720 map without ``out=``, 0.72-0.75 against
+    0.79-0.83 with it (2 maps per call, 2 threads), the same values bit for bit. The products ``X conj(K)`` that
+    feed the inverse run in the layout of their operands, so the kernel spectra are stored this way and each
+    image spectrum is transposed once (it serves every filter of its channel). The products are the same bit
+    for bit when a map's size is a multiple of 8; otherwise torch computes the last ``size % 8`` entries of
+    each map (other entries in the other layout) by its scalar path, which rounds complex products
+    differently in the last bit."""
+    if z.device.type != "cpu":
+        return z if z.is_contiguous() else z.contiguous()
+    if z.dim() < 2 or z.stride(-2) == 1:
+        return z
+    return z.transpose(-1, -2).contiguous().transpose(-1, -2)
+
+
+def _empty_spectral(like: Tensor, shape: Sequence[int]) -> Tensor:
+    """An uninitialised tensor of ``shape`` like ``like``, in the layout of :func:`_spectral_layout`."""
+    if like.device.type != "cpu" or len(shape) < 2:
+        return like.new_empty(shape)
+    return like.new_empty(*shape[:-2], shape[-1], shape[-2]).transpose(-1, -2)
 
 
 def _layout(kernels: Tensor, C: int) -> tuple[Tensor, int, int]:
@@ -238,27 +266,34 @@ class FilterBank:
             self.fft_shape = (P, Q)
             ch, cw = (kh - 1) // 2, (kw - 1) // 2
             k = self.kernels
+            st = self.stride
+            self.fold = fold_plan(P, Q, st, k.device) if st > 1 else None
+            F_, Cg = k.shape[:2]
+            ctype = torch.complex128 if k.dtype == torch.float64 else torch.complex64
+            self.spectra = _empty_spectral(torch.empty((), dtype=ctype, device=k.device),
+                                           (F_, Cg * st * st, P // st, (Q // st) // 2 + 1))
             # Kernel anchor (ch, cw) to the origin (the kernel rolled by (-ch, -cw) on the (P, Q) canvas, its four
-            # quadrants written straight to their wrapped places); correlation = IFFT(X * conj(K)).
-            padded = k.new_zeros(k.shape[:2] + (P, Q))
+            # quadrants written straight to their wrapped places); correlation = IFFT(X * conj(K)). A few kernels
+            # at a time, so the canvases and spectra in flight stay small.
             a, b = kh - ch, kw - cw
-            padded[..., :a, :b] = k[..., ch:, cw:]
-            padded[..., :a, Q - cw:] = k[..., ch:, :cw]
-            padded[..., P - ch:, :b] = k[..., :ch, cw:]
-            padded[..., P - ch:, Q - cw:] = k[..., :ch, :cw]
-            self.spectra = torch.fft.rfft2(padded)
-            torch.view_as_real(self.spectra)[..., 1].neg_()  # the conjugate, in place
-            self.fold = None
-            if self.stride > 1:
-                # a correlation sampled every s pixels = the (P/s, Q/s) inverse of the spectrum folded onto
-                # itself (its s x s aliases summed): the kernel spectra are kept as their aliases, so each
-                # output needs one product per alias (the same work as one full product) and an s^2 times
-                # smaller inverse FFT
-                s2 = self.stride
-                self.fold = fold_plan(P, Q, s2, self.spectra.device)
-                F_, Cg = self.spectra.shape[:2]
-                self.spectra = _fold(self.spectra, self.fold).reshape(
-                    F_, Cg * s2 * s2, P // s2, (Q // s2) // 2 + 1).contiguous() / float(s2 * s2)
+            step = max(1, (1 << 22) // (Cg * P * Q))
+            for f0 in range(0, F_, step):
+                kc = k[f0:f0 + step]
+                padded = kc.new_zeros(kc.shape[:2] + (P, Q))
+                padded[..., :a, :b] = kc[..., ch:, cw:]
+                padded[..., :a, Q - cw:] = kc[..., ch:, :cw]
+                padded[..., P - ch:, :b] = kc[..., :ch, cw:]
+                padded[..., P - ch:, Q - cw:] = kc[..., :ch, :cw]
+                sp = torch.fft.rfft2(padded)
+                torch.view_as_real(sp)[..., 1].neg_()  # the conjugate, in place
+                if st > 1:
+                    # a correlation sampled every s pixels = the (P/s, Q/s) inverse of the spectrum folded onto
+                    # itself (its s x s aliases summed): the kernel spectra are kept as their aliases, so each
+                    # output needs one product per alias (the same work as one full product) and an s^2 times
+                    # smaller inverse FFT
+                    sp = _fold(sp, self.fold).reshape(sp.shape[0], Cg * st * st, P // st, (Q // st) // 2 + 1)
+                    sp = sp / float(st * st)
+                self.spectra[f0:f0 + sp.shape[0]] = sp
 
     def __call__(self, images: Tensor, out: Tensor | None = None, crop: bool = True, shift: Tensor | None = None,
                  divide: Tensor | None = None) -> Tensor:
@@ -353,11 +388,12 @@ class FilterBank:
         G, Fg = self.groups, self.per_group
         Cm = self.kernels.shape[1] * st * st  # products summed per output: channel members x spectrum aliases
         S = spectra.view(G, Fg, Cm, Ps, Q2)
+        cols = spectra.stride(-2) == 1 and Ps > 1
         per_map = Ps * Q2
         budget = self.max_elements
+        padded = out is None
         t_chunk = max(1, min(T, budget // (P * (Q // 2 + 1) * max(1, C))))
         used = self.used
-        padded = out is None
         buf = images.new_empty(T, G, Fg, Ps, Qs) if padded else None
         for t0 in range(0, T, t_chunk):
             t1 = min(T, t0 + t_chunk)
@@ -374,7 +410,7 @@ class FilterBank:
                 if used is not None:  # groups with fewer computed filters: one group at a time
                     g_chunk = 1
                 ybuf = X.new_empty(nt * g_chunk * f_chunk * per_map)
-                rbuf = None if padded else images.new_empty(nt * g_chunk * f_chunk * Ps * Qs)
+                rbuf = None if padded or cols else images.new_empty(nt * g_chunk * f_chunk * Ps * Qs)
                 dst = buf[a:b] if padded else out[a:b].view(nt, G, Fg, Ho, Wo)
                 for g0 in range(0, G, g_chunk):
                     g1 = min(G, g0 + g_chunk)
@@ -386,11 +422,17 @@ class FilterBank:
                         shape = (nt, g1 - g0, f1 - f0)
                         n = nt * (g1 - g0) * (f1 - f0)
                         y = ybuf[: n * per_map].view(*shape, Ps, Q2)
+                        if cols:  # the products in the spectra's column-major layout (see _spectral_layout)
+                            y = ybuf[: n * per_map].view(*shape, Q2, Ps).transpose(-1, -2)
                         torch.mul(Xa[:, g0:g1, None, 0], S[None, g0:g1, f0:f1, 0], out=y)
                         for c in range(1, Cm):  # channel-group members (e.g. 3 colours) x spectrum aliases
                             y.addcmul_(Xa[:, g0:g1, None, c], S[None, g0:g1, f0:f1, c])
                         if padded:  # a contiguous block: one frame, and one group or all its filters
                             torch.fft.irfft2(y, s=(Ps, Qs), out=dst[:, g0:g1, f0:f1])
+                        elif cols:  # torch's out= costs one more copy; the result is copied out below anyway
+                            r = torch.fft.irfft2(y, s=(Ps, Qs))
+                            self._finish(dst[:, g0:g1, f0:f1], r[..., :Ho, :Wo], epilogue, slice(g0, g1),
+                                         slice(f0, f1))
                         else:
                             r = rbuf[: n * Ps * Qs].view(*shape, Ps, Qs)
                             torch.fft.irfft2(y, s=(Ps, Qs), out=r)
@@ -402,7 +444,7 @@ class FilterBank:
         """The kernel spectra (and fold indices) on the images' device and complex type."""
         ctype = torch.complex128 if images.dtype == torch.float64 else torch.complex64
         if self.spectra.device != images.device or self.spectra.dtype != ctype:
-            self.spectra = self.spectra.to(device=images.device, dtype=ctype)
+            self.spectra = _spectral_layout(self.spectra.to(device=images.device, dtype=ctype))
         if self.stride > 1:
             self.fold = self.fold.to(images.device)
         return self.spectra
@@ -419,7 +461,8 @@ class FilterBank:
             X = torch.fft.rfft2(images, s=(P, Q))
         if st > 1:
             X = _fold(X, self.fold)
-        return X.reshape(images.shape[0], self.groups, self.kernels.shape[1] * st * st, P // st, (Q // st) // 2 + 1)
+        X = X.reshape(images.shape[0], self.groups, self.kernels.shape[1] * st * st, P // st, (Q // st) // 2 + 1)
+        return _spectral_layout(X)
 
 
 def correlate(images: Tensor, kernels: Tensor, method: str = "auto", max_elements: int = 1 << 19) -> Tensor:

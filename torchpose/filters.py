@@ -71,8 +71,7 @@ eq. 5.2.1 over a frame's candidates is then ``softmax(log Phi)`` (the annealing 
 ``Phi``; the thesis's ``exp(-Phi / k)`` there reuses the letter for the cost).
 
 The head's potential is defined at orientation 0 only: ``pot[:, 1, 0]`` holds it and ``pot[:, 1, 1:]`` is
-``-inf`` (no candidate). The head's kernel is still correlated at every orientation (11 redundant inverse FFTs
-of 72, measured cheaper than assembling the output from two banks).
+``-inf`` (no candidate); its other 11 correlations are never run (the bank's ``used``, filled with ``-inf``).
 
 The thesis gives no value for ``k`` (default 1.0) and uses a binary ``I`` (``Y_i``, pixels with likelihood above
 0.5, eq. 5.1.1): pass ``binarize=0.5`` for that; the default keeps the probabilities. For scale: with ``k = 1``
