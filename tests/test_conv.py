@@ -361,7 +361,8 @@ def test_column_major_spectra_give_the_row_major_results(stride, layout, size, m
         new = outputs(bank)
         with monkeypatch.context() as m:
             m.setattr(conv, "_spectral_layout", lambda z: z.contiguous())
-            m.setattr(conv, "_empty_spectral", lambda like, shape: like.new_empty(shape))
+            m.setattr(conv, "_empty_spectral",
+                      lambda shape, dtype, device: torch.empty(shape, dtype=dtype, device=device))
             row = FilterBank(kernels, (H, W), method="fft", stride=stride, pad_value=1.5, max_elements=budget, **kw)
             assert row.spectra.is_contiguous() and torch.equal(row.spectra, bank.spectra)
             old = outputs(row)

@@ -126,7 +126,7 @@ def _fold(X: Tensor, plan: FoldPlan) -> Tensor:
     Ps, Qs = plan.P // s, plan.Q // s
     n = Qs // 2 + 1
     rows = plan.mirror_rows.to(X.device)
-    out = _empty_spectral(X, (*X.shape[:-2], s * s, Ps, n))  # written in the layout the products use
+    out = _empty_spectral((*X.shape[:-2], s * s, Ps, n), X.dtype, X.device)  # in the layout the products use
     for k, ((c0, nd), (m0, nm)) in enumerate(plan.blocks):
         a = k // s
         if nd:
@@ -157,11 +157,12 @@ def _spectral_layout(z: Tensor) -> Tensor:
     return z.transpose(-1, -2).contiguous().transpose(-1, -2)
 
 
-def _empty_spectral(like: Tensor, shape: Sequence[int]) -> Tensor:
-    """An uninitialised tensor of ``shape`` like ``like``, in the layout of :func:`_spectral_layout`."""
-    if like.device.type != "cpu" or len(shape) < 2:
-        return like.new_empty(shape)
-    return like.new_empty(*shape[:-2], shape[-1], shape[-2]).transpose(-1, -2)
+def _empty_spectral(shape: Sequence[int], dtype: torch.dtype, device) -> Tensor:
+    """An uninitialised tensor of ``shape``, in the layout of :func:`_spectral_layout`."""
+    shape = tuple(shape)
+    if torch.device(device).type != "cpu" or len(shape) < 2:
+        return torch.empty(shape, dtype=dtype, device=device)
+    return torch.empty(shape[:-2] + (shape[-1], shape[-2]), dtype=dtype, device=device).transpose(-1, -2)
 
 
 def _layout(kernels: Tensor, C: int) -> tuple[Tensor, int, int]:
@@ -270,8 +271,7 @@ class FilterBank:
             self.fold = fold_plan(P, Q, st, k.device) if st > 1 else None
             F_, Cg = k.shape[:2]
             ctype = torch.complex128 if k.dtype == torch.float64 else torch.complex64
-            self.spectra = _empty_spectral(torch.empty((), dtype=ctype, device=k.device),
-                                           (F_, Cg * st * st, P // st, (Q // st) // 2 + 1))
+            self.spectra = _empty_spectral((F_, Cg * st * st, P // st, (Q // st) // 2 + 1), ctype, k.device)
             # Kernel anchor (ch, cw) to the origin (the kernel rolled by (-ch, -cw) on the (P, Q) canvas, its four
             # quadrants written straight to their wrapped places); correlation = IFFT(X * conj(K)). A few kernels
             # at a time, so the canvases and spectra in flight stay small.
