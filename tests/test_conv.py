@@ -250,6 +250,8 @@ def test_uncropped_output_is_a_view_of_the_same_values(stride, layout):
         assert view.shape == ref.shape and not view.is_contiguous()
         P, Q = bank.fft_shape
         assert view.stride()[-2:] == (Q // stride, 1)
+        # on the CPU the buffer holds only the kept rows of each inverse transform (conv._inverse_rows)
+        assert view.untyped_storage().nbytes() == view.shape[0] * view.shape[1] * view.shape[2] * (Q // stride) * 4
         assert torch.equal(torch.isneginf(view), torch.isneginf(ref))
         fin = torch.isfinite(ref)
         assert fin.any() and torch.allclose(view[fin], ref[fin], atol=1e-5)
@@ -339,7 +341,8 @@ def test_fft_on_an_image_smaller_than_half_its_kernel():
 @pytest.mark.parametrize("size", [(33, 45), (21, 26)])
 def test_column_major_spectra_give_the_row_major_results(stride, layout, size, monkeypatch):
     """On the CPU the kernel spectra are stored column-major (their products and inverse transforms run in
-    that layout, so torch's irfft2 copies its input once less). Every output, cropped, uncropped, shifted
+    that layout, so torch's irfft2 copies its input once less; the inverse is then split into its two passes,
+    the real one on the kept rows only). Every output, cropped, uncropped, shifted
     and divided, is bit for bit what the same bank computes with row-major spectra when each spectrum's size
     is a multiple of 8 (33 x 45: 40 x 28 and 20 x 14 entries); otherwise a few entries per spectrum are rounded
     differently, because torch multiplies complex numbers in vectors of 8 and the last ``size % 8`` entries
@@ -374,3 +377,37 @@ def test_column_major_spectra_give_the_row_major_results(stride, layout, size, m
                 assert torch.equal(torch.isneginf(a), torch.isneginf(b))
                 fin = torch.isfinite(b)
                 torch.testing.assert_close(a[fin], b[fin], atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("P,Q,rows,n", [(33, 45, 21, 3), (40, 28, 40, 2), (27, 17, 1, 1), (64, 90, 50, 5), (15, 9, 8, 4)])
+def test_inverse_rows_is_irfft2_on_the_kept_rows(P, Q, rows, n):
+    """``irfft(_inverse_rows(y, rows), n=Q)`` is ``irfft2(y, s=(P, Q))[..., :rows, :]`` bit for bit for
+    column-major half spectra (the layout the FFT banks use on the CPU), odd and even sizes."""
+    from torchpose.conv import _inverse_rows
+
+    g = torch.Generator().manual_seed(P * Q)
+    y = torch.randn(n, 2, Q // 2 + 1, P, dtype=torch.complex64, generator=g).transpose(-1, -2)
+    assert y.stride(-2) == 1
+    ref = torch.fft.irfft2(y, s=(P, Q))[..., :rows, :]
+    z = _inverse_rows(y, rows)
+    assert z.shape == (n, 2, rows, Q // 2 + 1)
+    assert torch.equal(torch.fft.irfft(z, n=Q, dim=-1), ref)
+    out = torch.empty(n, 2, rows, Q)
+    torch.fft.irfft(z, n=Q, dim=-1, out=out)
+    assert torch.equal(out, ref)
+
+
+@pytest.mark.parametrize("image,kernel", [((33, 45), (15, 15)), ((20, 23), (13, 8)), ((4, 5), (9, 11)), ((30, 31), (1, 6))])
+def test_kernel_spectra_are_the_conjugate_rfft2_of_the_rolled_canvas(image, kernel):
+    """The bank's kernel spectra (built by two 1-D passes over the canvas's non-zero rows only) are bit for
+    bit ``conj(rfft2)`` of the kernel rolled so its anchor ``((kh - 1) // 2, (kw - 1) // 2)`` is at the origin
+    of the ``(P, Q)`` canvas, also when the image is smaller than the kernel (``P`` = ``kh``)."""
+    g = torch.Generator().manual_seed(sum(image) + sum(kernel))
+    kh, kw = kernel
+    k = torch.randn(5, 2, kh, kw, generator=g)
+    bank = FilterBank(k, image, channels=2, method="fft")
+    P, Q = bank.fft_shape
+    canvas = torch.zeros(5, 2, P, Q)
+    canvas[..., :kh, :kw] = k
+    canvas = torch.roll(canvas, shifts=(-((kh - 1) // 2), -((kw - 1) // 2)), dims=(-2, -1))
+    assert torch.equal(bank.spectra, torch.fft.rfft2(canvas).conj())

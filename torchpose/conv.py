@@ -157,6 +157,17 @@ def _spectral_layout(z: Tensor) -> Tensor:
     return z.transpose(-1, -2).contiguous().transpose(-1, -2)
 
 
+def _inverse_rows(y: Tensor, rows: int) -> Tensor:
+    """The first pass of ``torch.fft.irfft2(y)`` for column-major half spectra ``y`` ``(..., P, Q')`` (the
+    complex inverse transform along ``P``), cut to its first ``rows`` rows: ``torch.fft.irfft(z, n=Q, dim=-1)``
+    of the result equals ``torch.fft.irfft2(y, s=(P, Q))[..., :rows, :]`` bit for bit on the CPU (torch's CPU
+    ``irfft2`` is these two passes, each normalised by its own length), without the real pass over the ``P -
+    rows`` rows that the correlation's output never reads (the FFT canvas's padding). Per map, 2 threads:
+    540 x 720 canvas, 480 rows kept, 2 maps a call, 0.58-0.63 ms against 0.65-0.74 for ``irfft2`` (both with
+    ``out=``); 288 x 360, 240 rows, 10 maps, 0.141 against 0.160 ms (without ``out=``)."""
+    return torch.fft.ifft(y, dim=-2)[..., :rows, :]
+
+
 def _empty_spectral(shape: Sequence[int], dtype: torch.dtype, device) -> Tensor:
     """An uninitialised tensor of ``shape``, in the layout of :func:`_spectral_layout`."""
     shape = tuple(shape)
@@ -274,17 +285,25 @@ class FilterBank:
             self.spectra = _empty_spectral((F_, Cg * st * st, P // st, (Q // st) // 2 + 1), ctype, k.device)
             # Kernel anchor (ch, cw) to the origin (the kernel rolled by (-ch, -cw) on the (P, Q) canvas, its four
             # quadrants written straight to their wrapped places); correlation = IFFT(X * conj(K)). A few kernels
-            # at a time, so the canvases and spectra in flight stay small.
+            # at a time, so the canvases and spectra in flight stay small. rfft2 as its two passes: the real one
+            # along Q on the canvas's kh non-zero rows only (rows [0, a) and [P - ch, P); the others' spectra
+            # are zeros), the complex one along P (column-major on the CPU, as the spectra are stored): the same
+            # values bit for bit, 1.7x faster per 540 x 720 canvas of a 101 x 101 kernel.
             a, b = kh - ch, kw - cw
             step = max(1, (1 << 22) // (Cg * P * Q))
             for f0 in range(0, F_, step):
                 kc = k[f0:f0 + step]
-                padded = kc.new_zeros(kc.shape[:2] + (P, Q))
-                padded[..., :a, :b] = kc[..., ch:, cw:]
-                padded[..., :a, Q - cw:] = kc[..., ch:, :cw]
-                padded[..., P - ch:, :b] = kc[..., :ch, cw:]
-                padded[..., P - ch:, Q - cw:] = kc[..., :ch, :cw]
-                sp = torch.fft.rfft2(padded)
+                rows = kc.new_zeros(kc.shape[:2] + (kh, Q))  # canvas rows [0, a), then rows [P - ch, P)
+                rows[..., :a, :b] = kc[..., ch:, cw:]
+                rows[..., :a, Q - cw:] = kc[..., ch:, :cw]
+                rows[..., a:, :b] = kc[..., :ch, cw:]
+                rows[..., a:, Q - cw:] = kc[..., :ch, :cw]
+                r = torch.fft.rfft(rows, dim=-1)
+                sp = _empty_spectral(kc.shape[:2] + (P, Q // 2 + 1), ctype, k.device)
+                sp[..., :a, :] = r[..., :a, :]
+                sp[..., a:P - ch, :] = 0
+                sp[..., P - ch:, :] = r[..., a:, :]
+                sp = torch.fft.fft(sp, dim=-2)
                 torch.view_as_real(sp)[..., 1].neg_()  # the conjugate, in place
                 if st > 1:
                     # a correlation sampled every s pixels = the (P/s, Q/s) inverse of the spectrum folded onto
@@ -307,7 +326,9 @@ class FilterBank:
         ``fill``. Not with ``crop=False``.
 
         ``crop=False`` (FFT method, no ``out``): the same values as a view into the inverse transforms' own
-        ``(T, F, P / s, Q / s)`` output, not contiguous, without the copy into a ``(T, F, H, W)`` array; the
+        ``(T, F, R, Q / s)`` output (``R`` = ``ceil(H / s)`` rows on the CPU, where the real pass runs on the kept
+        rows only, :func:`_inverse_rows`; ``P / s`` elsewhere), not contiguous, without the copy into a
+        ``(T, F, H, W)`` array; the
         direct method returns its contiguous output either way."""
         _check_images(images)
         T, C, H, W = images.shape
@@ -375,8 +396,8 @@ class FilterBank:
         return out
 
     def _fft(self, images: Tensor, out: Tensor | None, epilogue=None) -> Tensor:
-        """The FFT correlation into ``out`` (cropped), or with ``out=None`` straight into one ``(T, F, P/s, Q/s)``
-        buffer of the inverse transforms, returned as its ``[..., :H, :W]`` view (``crop=False``): then the
+        """The FFT correlation into ``out`` (cropped), or with ``out=None`` straight into one ``(T, F, R, Q/s)``
+        buffer of the inverse transforms (``R`` rows, see :meth:`__call__`), returned as its ``[..., :H, :W]`` view (``crop=False``): then the
         products run one frame at a time, so that every chunk of filters is a contiguous block of the buffer."""
         T, C, H, W = images.shape
         P, Q = self.fft_shape
@@ -394,7 +415,8 @@ class FilterBank:
         padded = out is None
         t_chunk = max(1, min(T, budget // (P * (Q // 2 + 1) * max(1, C))))
         used = self.used
-        buf = images.new_empty(T, G, Fg, Ps, Qs) if padded else None
+        rows = Ho if cols else Ps  # the inverse transforms' output rows that are kept
+        buf = images.new_empty(T, G, Fg, rows, Qs) if padded else None
         for t0 in range(0, T, t_chunk):
             t1 = min(T, t0 + t_chunk)
             X = self._spectrum(images[t0:t1])
@@ -427,18 +449,22 @@ class FilterBank:
                         torch.mul(Xa[:, g0:g1, None, 0], S[None, g0:g1, f0:f1, 0], out=y)
                         for c in range(1, Cm):  # channel-group members (e.g. 3 colours) x spectrum aliases
                             y.addcmul_(Xa[:, g0:g1, None, c], S[None, g0:g1, f0:f1, c])
-                        if padded:  # a contiguous block: one frame, and one group or all its filters
+                        if cols:  # the complex pass of irfft2, then its real pass on the output's rows only
+                            z = _inverse_rows(y, Ho)
+                            if padded:  # a contiguous block: one frame, and one group or all its filters
+                                torch.fft.irfft(z, n=Qs, dim=-1, out=dst[:, g0:g1, f0:f1])
+                            else:  # torch's out= costs one more copy; the result is copied out below anyway
+                                r = torch.fft.irfft(z, n=Qs, dim=-1)
+                                self._finish(dst[:, g0:g1, f0:f1], r[..., :Wo], epilogue, slice(g0, g1),
+                                             slice(f0, f1))
+                        elif padded:  # a contiguous block: one frame, and one group or all its filters
                             torch.fft.irfft2(y, s=(Ps, Qs), out=dst[:, g0:g1, f0:f1])
-                        elif cols:  # torch's out= costs one more copy; the result is copied out below anyway
-                            r = torch.fft.irfft2(y, s=(Ps, Qs))
-                            self._finish(dst[:, g0:g1, f0:f1], r[..., :Ho, :Wo], epilogue, slice(g0, g1),
-                                         slice(f0, f1))
                         else:
                             r = rbuf[: n * Ps * Qs].view(*shape, Ps, Qs)
                             torch.fft.irfft2(y, s=(Ps, Qs), out=r)
                             self._finish(dst[:, g0:g1, f0:f1], r[..., :Ho, :Wo], epilogue, slice(g0, g1),
                                          slice(f0, f1))
-        return buf.view(T, G * Fg, Ps, Qs)[..., :Ho, :Wo] if padded else out
+        return buf.view(T, G * Fg, rows, Qs)[..., :Ho, :Wo] if padded else out
 
     def _prepare_fft(self, images: Tensor) -> Tensor:
         """The kernel spectra (and fold indices) on the images' device and complex type."""
