@@ -163,7 +163,7 @@ def _inverse_rows(y: Tensor, rows: int) -> Tensor:
     of the result equals ``torch.fft.irfft2(y, s=(P, Q))[..., :rows, :]`` bit for bit on the CPU (torch's CPU
     ``irfft2`` is these two passes, each normalised by its own length), without the real pass over the ``P -
     rows`` rows that the correlation's output never reads (the FFT canvas's padding). Per map, 2 threads:
-    540 x 720 canvas, 480 rows kept, 2 maps a call, 0.58-0.63 ms against 0.65-0.74 for ``irfft2`` (both with
+    540 x 720 canvas, 480 rows kept, 2 maps a call, 0.58-0.64 ms against 0.65-0.74 for ``irfft2`` (both with
     ``out=``); 288 x 360, 240 rows, 10 maps, 0.141 against 0.160 ms (without ``out=``)."""
     return torch.fft.ifft(y, dim=-2)[..., :rows, :]
 
