@@ -288,7 +288,7 @@ class FilterBank:
             # at a time, so the canvases and spectra in flight stay small. rfft2 as its two passes: the real one
             # along Q on the canvas's kh non-zero rows only (rows [0, a) and [P - ch, P); the others' spectra
             # are zeros), the complex one along P (column-major on the CPU, as the spectra are stored): the same
-            # values bit for bit, 1.7x faster per 540 x 720 canvas of a 101 x 101 kernel.
+            # values bit for bit, the transforms 1.7x faster per 540 x 720 canvas of a 101 x 101 kernel.
             a, b = kh - ch, kw - cw
             step = max(1, (1 << 22) // (Cg * P * Q))
             for f0 in range(0, F_, step):
@@ -328,8 +328,7 @@ class FilterBank:
         ``crop=False`` (FFT method, no ``out``): the same values as a view into the inverse transforms' own
         ``(T, F, R, Q / s)`` output (``R`` = ``ceil(H / s)`` rows on the CPU, where the real pass runs on the kept
         rows only, :func:`_inverse_rows`; ``P / s`` elsewhere), not contiguous, without the copy into a
-        ``(T, F, H, W)`` array; the
-        direct method returns its contiguous output either way."""
+        ``(T, F, H, W)`` array; the direct method returns its contiguous output either way."""
         _check_images(images)
         T, C, H, W = images.shape
         if C != self.channels or (H, W) != self.image_size:
@@ -397,8 +396,9 @@ class FilterBank:
 
     def _fft(self, images: Tensor, out: Tensor | None, epilogue=None) -> Tensor:
         """The FFT correlation into ``out`` (cropped), or with ``out=None`` straight into one ``(T, F, R, Q/s)``
-        buffer of the inverse transforms (``R`` rows, see :meth:`__call__`), returned as its ``[..., :H, :W]`` view (``crop=False``): then the
-        products run one frame at a time, so that every chunk of filters is a contiguous block of the buffer."""
+        buffer of the inverse transforms (``R`` rows, see :meth:`__call__`), returned as its ``[..., :H, :W]``
+        view (``crop=False``): then the products run one frame at a time, so that every chunk of filters is a
+        contiguous block of the buffer."""
         T, C, H, W = images.shape
         P, Q = self.fft_shape
         st = self.stride
@@ -443,9 +443,9 @@ class FilterBank:
                         f1 = min(n_used, f0 + f_chunk)
                         shape = (nt, g1 - g0, f1 - f0)
                         n = nt * (g1 - g0) * (f1 - f0)
-                        y = ybuf[: n * per_map].view(*shape, Ps, Q2)
-                        if cols:  # the products in the spectra's column-major layout (see _spectral_layout)
-                            y = ybuf[: n * per_map].view(*shape, Q2, Ps).transpose(-1, -2)
+                        # the products in the spectra's layout (column-major on the CPU, see _spectral_layout)
+                        y = (ybuf[: n * per_map].view(*shape, Q2, Ps).transpose(-1, -2) if cols
+                             else ybuf[: n * per_map].view(*shape, Ps, Q2))
                         torch.mul(Xa[:, g0:g1, None, 0], S[None, g0:g1, f0:f1, 0], out=y)
                         for c in range(1, Cm):  # channel-group members (e.g. 3 colours) x spectrum aliases
                             y.addcmul_(Xa[:, g0:g1, None, c], S[None, g0:g1, f0:f1, c])
