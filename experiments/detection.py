@@ -65,7 +65,6 @@ def run(job: tuple[str, str, list[str], str | None, int]) -> dict:
         torch.set_num_threads(threads)
     from torchpose.datasets import find_reference, load_reference
     from torchpose.errors import TorchposeError
-    from torchpose.metrics import evaluate
     from torchpose.tracker import Tracker
 
     if "=" in preset:  # an ablation: a space-separated list of overrides on top of the defaults
@@ -89,16 +88,26 @@ def run(job: tuple[str, str, list[str], str | None, int]) -> dict:
             return {**row, "error": str(e)}
         row["seconds"] = round(time.perf_counter() - t0, 1)
         row["frames"] = len(res.track)
-        m = evaluate(res.poses_file(), ref)
-        for t in TYPES:
-            v = m["strict"].get(t)
-            row[t] = None if v is None or v != v else round(float(v), 3)
-        row["torso_found"] = round(float(res.track.present[:, 0].float().mean()), 3)
+        row.update(scores(res, ref))
         if name == "sports2d_walk_wall.mp4":
             row["empty_torso"] = round(float(res.track.present[-40:, 0].float().mean()), 3)
         if still:
             _still(res, ref, Path(still))
     return row
+
+
+def scores(res, ref) -> dict:
+    """Side-agnostic strict PCP per part type and overall of a tracker result against a reference (None where
+    nothing is counted), and ``torso_found``: the fraction of all frames with a torso."""
+    from torchpose.metrics import evaluate
+
+    m = evaluate(res.poses_file(), ref)
+    out = {}
+    for t in TYPES:
+        v = m["strict"].get(t)
+        out[t] = None if v is None or v != v else round(float(v), 3)
+    out["torso_found"] = round(float(res.track.present[:, 0].float().mean()), 3)
+    return out
 
 
 def _still(res, ref, out: Path) -> None:
