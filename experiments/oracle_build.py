@@ -29,19 +29,24 @@ import logging
 import sys
 import time
 from pathlib import Path
+from typing import Iterator
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cache import DATA, REPO, cached_build, compose  # noqa: E402
-from detection import TYPES, scores as score  # noqa: E402
+from detection import TYPES, scores  # noqa: E402
 from tables import write_rows  # noqa: E402
 
 RESULTS = REPO / "experiments" / "results"
-log = logging.getLogger("oracle_build")
+
+
+def torso_rows(ref) -> list[int]:
+    """The reference rows whose reference sees the torso."""
+    return ref.visible[:, 0].nonzero().flatten().tolist()
 
 
 def oracle_frame(ref, chosen: int) -> int:
     """Reference row of the frame nearest to ``chosen`` (stage 1's frame) whose reference sees the torso."""
-    rows = [j for j in range(len(ref.index)) if bool(ref.visible[j, 0])]
+    rows = torso_rows(ref)
     if not rows:
         raise ValueError("the reference never sees the torso")
     return min(rows, key=lambda j: (abs(int(ref.index[j]) - chosen), int(ref.index[j])))
@@ -64,8 +69,7 @@ def oracle_build(build, source, ref, row: int, cfg):
     torso = float(torch.linalg.vector_norm(ends[0, 1] - ends[0, 0]))
     height = torso / float(cfg.body.proportions.torso.length)
     body = Body.from_config(cfg.body, person_height=height)
-    widths = torch.stack([body.width[PARTS.index(p)] for p in PARTS]).float()
-    rects = Rects.from_ends(ends, widths)
+    rects = Rects.from_ends(ends, body.width.float())
     pose = Pose(rects, present.float(), present, frame)
     img = to_float(source.read([frame], scale).frames[0], "cpu")
     ap = cfg.build.appearance
@@ -79,14 +83,15 @@ def oracle_build(build, source, ref, row: int, cfg):
 
 def spread_rows(ref, k: int) -> list[int]:
     """``k`` reference rows spread evenly over those whose reference sees the torso."""
-    rows = [j for j in range(len(ref.index)) if bool(ref.visible[j, 0])]
+    rows = torso_rows(ref)
     if k <= 0 or not rows:
         return []
     k = min(k, len(rows))
     return [rows[round(i * (len(rows) - 1) / max(1, k - 1))] for i in range(k)]
 
 
-def run(name: str, overrides: list[str], spread: int = 0) -> list[dict]:
+def run(name: str, overrides: list[str], spread: int = 0) -> Iterator[dict]:
+    """The clip's rows, each as soon as it is measured: "stage1", "oracle", then the ``spread`` rows."""
     from torchpose.datasets import find_reference, load_reference
     from torchpose.errors import TorchposeError
     from torchpose.io.video import VideoSource
@@ -99,23 +104,21 @@ def run(name: str, overrides: list[str], spread: int = 0) -> list[dict]:
     try:
         build = cached_build(path, cfg, name)
     except TorchposeError as e:
-        return [{**base, "mode": "stage1", "error": str(e)}]
+        yield {**base, "mode": "stage1", "error": str(e)}
+        return
     tracker = Tracker(cfg)
-    rows = []
     t0 = time.perf_counter()
     res = tracker.track(path, build=build)
-    rows.append({**base, "mode": "stage1", "frame": build.best_frame, "height": round(build.person_height, 1),
-                 **score(res, ref), "seconds": round(time.perf_counter() - t0, 1)})
+    yield {**base, "mode": "stage1", "frame": build.best_frame, "height": round(build.person_height, 1),
+           **scores(res, ref), "seconds": round(time.perf_counter() - t0, 1)}
     source = VideoSource(path)
     todo = [("oracle", oracle_frame(ref, build.best_frame))] + [("spread", j) for j in spread_rows(ref, spread)]
     for mode, row in todo:
         ob, parts = oracle_build(build, source, ref, row, cfg)
         t0 = time.perf_counter()
         res = tracker.track(path, build=ob)
-        rows.append({**base, "mode": mode, "frame": ob.best_frame, "height": round(ob.person_height, 1),
-                     **score(res, ref), "seconds": round(time.perf_counter() - t0, 1), "parts": " ".join(parts)})
-        log.warning("%s", json.dumps(rows[-1]))
-    return rows
+        yield {**base, "mode": mode, "frame": ob.best_frame, "height": round(ob.person_height, 1),
+               **scores(res, ref), "seconds": round(time.perf_counter() - t0, 1), "parts": " ".join(parts)}
 
 
 def main(argv=None):

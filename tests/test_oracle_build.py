@@ -7,7 +7,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 from cache import clip_input, compose  # noqa: E402
-from oracle_build import oracle_build, oracle_frame, score, spread_rows  # noqa: E402
+from oracle_build import oracle_build, oracle_frame, spread_rows  # noqa: E402
+from detection import scores  # noqa: E402
 
 from torchpose.datasets import Reference  # noqa: E402
 from torchpose.io.video import VideoSource  # noqa: E402
@@ -59,4 +60,4 @@ def test_oracle_build_learns_from_the_reference_pose_and_tracks_the_synthetic_wa
     # everything else of stage 1 is kept
     assert ob.scale == build.scale and ob.frame_scores is build.frame_scores
     res = tracker.track(path, build=ob)
-    assert score(res, ref)["torso"] >= 0.9
+    assert scores(res, ref)["torso"] >= 0.9
