@@ -9,8 +9,8 @@ max_frames: 48
 scale_factors: [0.75, 0.87, 1.0, 1.15, 1.3]
 # How the (frame, height) is chosen among the found stylised poses: frame_score (the best frame score over
 # all heights: the thesis's 4.3.3), rank_sum (beyond the thesis: the smallest sum of its rank by frame score
-# and its rank by the pose's image likelihood; chosen pose right more often, detection on the real clips one
-# up and one down, so not the default: README "Choosing the frame"), consensus (the median height of the 5
+# and its rank by the pose's image likelihood; chosen pose right more often on the synthetic clips, less often
+# on the real ones, so not the default: README "Choosing the frame"), consensus (the median height of the 5
 # best-scoring frame-heights, then the best frame at it; measured: walk_wall 0.875, sports2d_run 0.625, but
 # haggui_walk1 0.0 instead of 0.625, so not the default) or chamfer (the height whose found poses have the
 # lowest median chamfer distance, then the best frame score at that height; measured worse: small templates
