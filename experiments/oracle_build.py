@@ -32,11 +32,9 @@ from pathlib import Path
 from typing import Iterator
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cache import DATA, REPO, cached_build, compose  # noqa: E402
-from detection import TYPES, scores  # noqa: E402
+from cache import DATA, cached_build, compose  # noqa: E402
+from detection import RESULTS, TYPES, scores  # noqa: E402
 from tables import write_rows  # noqa: E402
-
-RESULTS = REPO / "experiments" / "results"
 
 
 def torso_rows(ref) -> list[int]:

@@ -37,15 +37,15 @@ from pathlib import Path
 from typing import Iterator
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cache import DATA, REPO, compose  # noqa: E402
+from cache import DATA, compose  # noqa: E402
+from detection import RESULTS  # noqa: E402
+from torchpose.body import PART_TYPES  # noqa: E402
 from frame_choice import pose_pcps  # noqa: E402
 from tables import write_rows  # noqa: E402
 
-RESULTS = REPO / "experiments" / "results"
 CLIPS = ["sports2d_walk_wall.mp4", "haggui_walk3", "haggui_walk1", "haggui_walk2", "sports2d_run.mp4",
          "davis_parkour", "jhmdb_goalkeeper", "davis_dance_twirl"]
 MODES = ("off", "box", "max")
-PART_COLUMNS = ("torso", "head", "upper_arm", "lower_arm", "upper_leg", "lower_leg")
 
 
 def hog_detector():
@@ -70,10 +70,10 @@ def hog_boxes(source, index: list[int], min_fraction: float = 0.25, window_perso
 
     hog = hog or hog_detector()
     s = min(1.0, window_person / (min_fraction * source.height))
+    got = source.read(list(index), s)
     out = {}
-    for t in index:
-        got = source.read([t], s)
-        fr = np.ascontiguousarray(got.frames[0].permute(1, 2, 0).numpy()[..., ::-1])
+    for t, f in zip(got.index.tolist(), got.frames):
+        fr = np.ascontiguousarray(f.permute(1, 2, 0).numpy()[..., ::-1])
         rects, w = hog.detectMultiScale(fr, hitThreshold=0, winStride=(8, 8), padding=(16, 16), scale=1.05)
         w = np.asarray(w, dtype=float).ravel()
         out[int(t)] = [tuple(float(v) / s for v in r) + (float(x),) for r, x in zip(rects, w)]
@@ -129,19 +129,13 @@ def person_prior(boxes: dict[int, list[tuple]], scale: float, mode: str) -> Iter
 
 def chosen_parts(build, ref) -> dict[str, float]:
     """Per-part-type PCP of the chosen pose (the columns of experiments/model_building.py's table)."""
-    from torchpose.body import PARTS, part_type
     from torchpose.metrics import pcp_one_arm, sticks_from_track
     from torchpose.types import Track
 
     i = ref.index.tolist().index(int(build.best_frame))
     pe, pp = sticks_from_track(Track.from_poses([build.pose]).scale(1.0 / build.scale))
     r = pcp_one_arm(pe, pp, ref.ends[i:i + 1], ref.visible[i:i + 1])
-    out = {}
-    for t in PART_COLUMNS:
-        sel = [k for k, p in enumerate(PARTS) if part_type(p) == t and bool(r.counted[0, k])]
-        if sel:
-            out[t] = round(sum(float(r.correct[0, k]) for k in sel) / len(sel), 3)
-    return out
+    return {t: round(v, 3) for t, v in r.rates.items() if v == v}
 
 
 def run_clip(name: str, modes=MODES, overrides=()) -> Iterator[dict]:
@@ -205,7 +199,7 @@ def main(argv=None):
         if got:
             rows.append({"clip": f"mean over {len(got)} clips", "mode": mode, "chosen": round(sum(got) / len(got), 3)})
     cols = ["clip", "mode", "camera", "searched", "with_box", "found", "right_found", "best_frame", "height", "chosen",
-            *PART_COLUMNS, "best_found", "hog_s", "s", "error"]
+            *PART_TYPES, "best_found", "hog_s", "s", "error"]
     write_rows(rows, Path(a.out), cols)
 
 
