@@ -5,10 +5,10 @@
 
 Two banks, each as the pipeline builds it:
 
-* **potentials**: stage 2's :class:`torchpose.filters.PartFilters` (61 combined kernels over 6 part maps, the
+* **potentials**: stage 2's :class:`torchpose.stage2.filters.PartFilters` (61 combined kernels over 6 part maps, the
   balanced flanks of the default), person half the frame height;
-* **chamfer**: stage 1's :class:`torchpose.chamfer.ChamferMatcher` streaming one orientation at a time
-  (:meth:`~torchpose.chamfer.ChamferMatcher.orientation_costs`, the 5 person heights of ``build.scale_factors``
+* **chamfer**: stage 1's :class:`torchpose.ops.chamfer.ChamferMatcher` streaming one orientation at a time
+  (:meth:`~torchpose.ops.chamfer.ChamferMatcher.orientation_costs`, the 5 person heights of ``build.scale_factors``
   and the pruned orientations of the strict tree), on the oriented edges of a synthetic walk.
 
 For each size and stride it prints the best of ``repeats`` wall-clock times per frame, the ratio to stride 1
@@ -46,8 +46,8 @@ def _max_diff(a, b) -> float:
 def bench_potentials(H: int, W: int, frames: int, strides, repeats: int) -> list[dict]:
     import torch
 
-    from torchpose.body import Body
-    from torchpose.filters import PartFilters
+    from torchpose.core.body import Body
+    from torchpose.stage2.filters import PartFilters
 
     body = Body.from_height(H / 2)
     prob = torch.rand(frames, 6, H, W, generator=torch.Generator().manual_seed(0))
@@ -68,11 +68,11 @@ def bench_chamfer(H: int, W: int, frames: int, strides, repeats: int) -> list[di
     import torch
     from omegaconf import OmegaConf
 
-    from torchpose.body import Body
-    from torchpose.build import StylisedDetector
+    from torchpose.core.body import Body
+    from torchpose.stage1.stylised import StylisedDetector
     from torchpose.cli import conf_dir
-    from torchpose.edges import oriented_edges
-    from torchpose.synth import SynthConfig, render_clip
+    from torchpose.ops.edges import oriented_edges
+    from torchpose.eval.synth import SynthConfig, render_clip
 
     b = OmegaConf.load(f"{conf_dir()}/build/default.yaml")
     bodies = [Body.from_height(H / 2 * float(f)) for f in b.scale_factors]

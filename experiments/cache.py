@@ -39,8 +39,8 @@ def clip_input(name: str, tmp: Path, num_frames: int = 48):
 
     ``name`` is a file of ../shared/data/clips, or ``synthetic:<motion>[:<distractor>[:<seed>]]`` (rendered into
     ``tmp`` with ``min_visible=0.5``; the person height is the synthetic one)."""
-    from torchpose.datasets import find_reference, load_reference
-    from torchpose.synth import SynthConfig, render_clip, write_clip
+    from torchpose.eval.datasets import find_reference, load_reference
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
     if name.startswith("synthetic:"):
         parts = name.split(":")[1:]
@@ -66,13 +66,13 @@ def _key(path: Path, cfg, name: str | None) -> str:
 
 
 def cached_build(path, cfg, name: str | None = None):
-    """The :class:`~torchpose.build.BuildResult` of ``path`` under ``cfg``, built once and then read from the cache.
+    """The :class:`~torchpose.stage1.build.BuildResult` of ``path`` under ``cfg``, built once and then read from the cache.
 
     ``name``: the clip name (synthetic clips are keyed by it and the file size, since their rendered file is temporary).
-    Raises the :class:`~torchpose.errors.TorchposeError` that model building raised (cached as well)."""
+    Raises the :class:`~torchpose.core.errors.TorchposeError` that model building raised (cached as well)."""
     import torch
 
-    from torchpose.errors import NotFoundError, TorchposeError
+    from torchpose.core.errors import NotFoundError, TorchposeError
     from torchpose.tracker import Tracker
 
     CACHE.mkdir(parents=True, exist_ok=True)

@@ -96,9 +96,9 @@ def load_clip(name: str, tmp: Path, frames: int = 32, runs: int = 4, cfg=None) -
     """Reference, model building (cached) and the chosen frames of one clip (``cfg``: default ``track``)."""
     import torch
 
-    from torchpose.errors import TorchposeError
-    from torchpose.foreground import foreground_weight
-    from torchpose.build import to_float
+    from torchpose.core.errors import TorchposeError
+    from torchpose.model.foreground import foreground_weight
+    from torchpose.io.video import to_float
     from torchpose.io.video import VideoSource
 
     path, ref, ph = clip_input(name, Path(tmp))
@@ -136,10 +136,10 @@ _FILTERS: dict = {}
 
 def reuse_filters() -> None:
     """Build each clip's part filters (and their FFT spectra) once per process instead of once per detector:
-    :class:`torchpose.filters.PartFilters` is a deterministic function of its arguments (the body's sizes, the
+    :class:`torchpose.stage2.filters.PartFilters` is a deterministic function of its arguments (the body's sizes, the
     image size and the filter settings, none of which the studies vary), and building it is about a third of
-    a 32-frame trial. Replaces ``torchpose.detect.PartFilters`` in this process by a memoised constructor."""
-    import torchpose.detect as d
+    a 32-frame trial. Replaces ``torchpose.stage2.detect.PartFilters`` in this process by a memoised constructor."""
+    import torchpose.stage2.detect as d
 
     if getattr(d.PartFilters, "_memoised", False):
         return
@@ -158,8 +158,8 @@ def reuse_filters() -> None:
 
 def make_detector(clip: Clip, cfg, detector_cls=None, **kw):
     """The stage-2 detector of ``clip`` under the ``track`` config ``cfg`` (``detector_cls``: a
-    :class:`~torchpose.detect.Detector` subclass, e.g. with learned potentials; ``kw`` its extra arguments)."""
-    from torchpose.detect import Detector
+    :class:`~torchpose.stage2.detect.Detector` subclass, e.g. with learned potentials; ``kw`` its extra arguments)."""
+    from torchpose.stage2.detect import Detector
 
     from torchpose.tracker import resolve_device
 
@@ -171,11 +171,11 @@ def make_detector(clip: Clip, cfg, detector_cls=None, **kw):
 
 
 def detect_clip(clip: Clip, cfg, detector=None):
-    """Stage 2 on the chosen frames: a :class:`~torchpose.types.Track` in input pixels (index = frame index)."""
+    """Stage 2 on the chosen frames: a :class:`~torchpose.core.types.Track` in input pixels (index = frame index)."""
     import torch
 
-    from torchpose.build import to_float
-    from torchpose.types import Track
+    from torchpose.io.video import to_float
+    from torchpose.core.types import Track
 
     det = detector if detector is not None else make_detector(clip, cfg)
     dev = det.device
@@ -205,7 +205,7 @@ def sub_reference(ref, frame_index):
 
 def score(clip: Clip, track) -> dict[str, float | None]:
     """Side-agnostic strict PCP per part type and ``overall`` on the chosen frames (``None``: nothing counted)."""
-    from torchpose.metrics import evaluate
+    from torchpose.eval.metrics import evaluate
 
     m = evaluate(track, sub_reference(clip.ref, clip.frame_index))
     return {t: (None if m["strict"].get(t) is None else round(float(m["strict"][t]), 4)) for t in TYPES}

@@ -48,8 +48,8 @@ def all_clips() -> list[str]:
 
 
 def synthetic(motion: str, tmp: Path):
-    from torchpose.datasets import load_reference
-    from torchpose.synth import SynthConfig, render_clip, write_clip
+    from torchpose.eval.datasets import load_reference
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
     sc = SynthConfig(motion=motion, num_frames=48, seed=0, min_visible=0.5)
     clip = render_clip(sc)
@@ -63,8 +63,8 @@ def run(job: tuple[str, str, list[str], str | None, int]) -> dict:
 
     if threads:
         torch.set_num_threads(threads)
-    from torchpose.datasets import find_reference, load_reference
-    from torchpose.errors import TorchposeError
+    from torchpose.eval.datasets import find_reference, load_reference
+    from torchpose.core.errors import TorchposeError
     from torchpose.tracker import Tracker
 
     if "=" in preset:  # an ablation: a space-separated list of overrides on top of the defaults
@@ -99,7 +99,7 @@ def run(job: tuple[str, str, list[str], str | None, int]) -> dict:
 def scores(res, ref) -> dict:
     """Side-agnostic strict PCP per part type and overall of a tracker result against a reference (None where
     nothing is counted), and ``torso_found``: the fraction of all frames with a torso."""
-    from torchpose.metrics import evaluate
+    from torchpose.eval.metrics import evaluate
 
     m = evaluate(res.poses_file(), ref)
     out = {}

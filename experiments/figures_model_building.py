@@ -20,13 +20,15 @@ DATA = REPO.parent / "shared" / "data"
 
 
 def make_figures(clip: Path, cfg, out: Path) -> Path:
-    from torchpose.body import PART_TYPES
-    from torchpose.build import StylisedDetector, build_model, to_float
-    from torchpose.edges import oriented_edges
-    from torchpose.foreground import foreground_weight
+    from torchpose.core.body import PART_TYPES
+    from torchpose.stage1.stylised import StylisedDetector
+    from torchpose.stage1.build import build_model
+    from torchpose.io.video import to_float
+    from torchpose.ops.edges import oriented_edges
+    from torchpose.model.foreground import foreground_weight
     from torchpose.io.video import PART_COLOURS, VideoSource, draw_label, draw_pose
     from torchpose.tracker import processing_scale
-    from torchpose.types import Track
+    from torchpose.core.types import Track
 
     src = VideoSource(clip)
     scale = processing_scale(src, cfg)
@@ -35,7 +37,7 @@ def make_figures(clip: Path, cfg, out: Path) -> Path:
     fr = to_float(chunk.frames, "cpu")
     weight = foreground_weight(fr, res.background)
     if res.local_foreground is not None:  # a moving camera: the neighbour-registered foreground stage 1 used
-        from torchpose.build import local_weight, read_lookup
+        from torchpose.stage1.background import local_weight, read_lookup
 
         weight = local_weight(chunk.frames, chunk.index.tolist(), read_lookup(src, scale), src.num_frames,
                               res.local_foreground)

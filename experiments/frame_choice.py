@@ -3,7 +3,7 @@
 For every clip, model building runs once at the default settings (cached by experiments/cache.py) and keeps every
 searched frame's stylised pose at every height. This script scores each found (frame, height) pose against the
 truth (synthetic) or the MediaPipe reference (real clips), strict one-arm PCP as experiments/model_building.py,
-and reports which pose each choice rule would keep, using :func:`torchpose.build._choose` itself:
+and reports which pose each choice rule would keep, using :func:`torchpose.stage1.frames.choose_frame` itself:
 
 - ``frame_score``: the best frame score (the thesis's 4.3.3; the default);
 - ``rank_sum``: the smallest rank by frame score plus rank by the pose's image likelihood;
@@ -40,7 +40,7 @@ RULES = ("frame_score", "rank_sum", "loglik")
 def pose_pcps(build, ref) -> dict[tuple[int, float], float]:
     """Strict one-arm PCP of every found stylised pose ``{(input frame, person height): pcp}`` over the frames
     where the reference sees the person."""
-    from torchpose.metrics import pcp_one_arm, sticks_from_track
+    from torchpose.eval.metrics import pcp_one_arm, sticks_from_track
 
     ridx = ref.index.tolist()
     out = {}
@@ -58,8 +58,8 @@ def run_clip(name: str, overrides: list[str] | tuple = ()) -> dict:
     import torch
     from omegaconf import OmegaConf
 
-    from torchpose.build import _choose
-    from torchpose.errors import TorchposeError
+    from torchpose.stage1.frames import choose_frame
+    from torchpose.core.errors import TorchposeError
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
@@ -79,7 +79,7 @@ def run_clip(name: str, overrides: list[str] | tuple = ()) -> dict:
             pick = max(rows, key=lambda r: r["loglik"])
         else:
             b = OmegaConf.merge(cfg.build, {"scale_by": rule})
-            pick = _choose(rows, build.detections, b)[1]
+            pick = choose_frame(rows, build.detections, b)[1]
         key = (pick["index"], round(pick["person_height"], 3))
         row[rule] = round(pcp[key], 3)
         row[f"{rule}_height"] = round(pick["person_height"], 1)

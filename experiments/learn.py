@@ -25,7 +25,7 @@ initial values (the hand-set model's sizes), which keeps parameters the data doe
 
 **Folds.** Fold ``i`` fits on every clip but ``i`` (warm-started from the fit on all clips) and runs stage 2 on
 clip ``i``'s frames with the learned parameters (the learned pairwise replaces ``Prepared.pairwise`` in a
-:class:`~torchpose.detect.Detector` subclass; detect.py is unchanged). Columns (side-agnostic strict PCP,
+:class:`~torchpose.stage2.detect.Detector` subclass; detect.py is unchanged). Columns (side-agnostic strict PCP,
 overall): ``default`` (the shipped defaults or ``--base``; the published run: ``variant=single_frame``, the
 hand-set thresholds and kinematics, now ``preset=hand_set``), ``handset_gvm``
 (``variant=mode_parent``, ``motion=gaussian_von_mises`` at its config values), ``learned_motion`` (the same
@@ -55,22 +55,22 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from tables import write_rows  # noqa: E402
 
-from torchpose.detect import Detector  # noqa: E402
+from torchpose.stage2.detect import Detector  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "experiments" / "results"
 
 
 class LearnedDetector(Detector):
-    """The stage-2 detector with the tree's pairwise terms from :func:`torchpose.learn.learned_pairwise`
-    (``kinematics``) instead of the hand-set :func:`torchpose.potentials.general_pairwise`."""
+    """The stage-2 detector with the tree's pairwise terms from :func:`torchpose.model.learn.learned_pairwise`
+    (``kinematics``) instead of the hand-set :func:`torchpose.model.potentials.general_pairwise`."""
 
     def __init__(self, *args, kinematics=None, **kw):
         super().__init__(*args, **kw)
         self.kinematics = kinematics
 
     def prepare(self, prob, i, generator=None, keep_potentials=False):
-        from torchpose.learn import learned_pairwise
+        from torchpose.model.learn import learned_pairwise
 
         prep = super().prepare(prob, i, generator, keep_potentials)
         if self.kinematics is not None:
@@ -88,7 +88,7 @@ class KinData:
     """Kinematic training data of one clip and one target (processing pixels).
 
     Attributes:
-        feats: ``{child: (B, K, K, 3)}`` :func:`~torchpose.learn.edge_features` of the kept candidates.
+        feats: ``{child: (B, K, K, 3)}`` :func:`~torchpose.model.learn.edge_features` of the kept candidates.
         unary: ``{node: (B, K)}`` log image likelihoods of the kept candidates.
         x: target ``reference``: int64 ``(B, 4, N)`` the reference configurations (arm side x leg side; the
             last two candidates of each node are the reference's sides), else ``None``.
@@ -105,7 +105,7 @@ class KinData:
         return int(next(iter(self.unary.values())).shape[0])
 
     def log_likelihood(self, tree, kin) -> torch.Tensor:
-        from torchpose.learn import learned_edge, set_log_likelihood, tree_log_likelihood
+        from torchpose.model.learn import learned_edge, set_log_likelihood, tree_log_likelihood
 
         pw = {c: learned_edge(f, *kin.edge_params(c)) for c, f in self.feats.items()}
         if self.x is not None:
@@ -127,7 +127,7 @@ class ClipData:
 
 def _take(r, idx):
     """Rects ``(B, K)`` at candidate indices ``idx`` ``(B, M)``."""
-    from torchpose.types import Rects
+    from torchpose.core.types import Rects
 
     return Rects(r.center.gather(1, idx[..., None].expand(-1, -1, 2)), r.angle.gather(1, idx), r.length.gather(1, idx),
                  r.width.gather(1, idx))
@@ -149,11 +149,18 @@ def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
     import torch.nn.functional as F
 
     from clipset import make_detector, sub_reference
-    from torchpose.body import PART_TYPES, PARTS, part_type
-    from torchpose.build import to_float
-    from torchpose.filters import HEAD_ANGLE
-    from torchpose.learn import SIDES, configuration_score, correct_candidates, edge_features, potential_at, reference_rects
-    from torchpose.types import Rects
+    from torchpose.core.body import PART_TYPES, PARTS, part_type
+    from torchpose.io.video import to_float
+    from torchpose.stage2.filters import HEAD_ANGLE
+    from torchpose.model.learn import (
+        SIDES,
+        configuration_score,
+        correct_candidates,
+        edge_features,
+        potential_at,
+        reference_rects,
+    )
+    from torchpose.core.types import Rects
 
     det = make_detector(clip, cfg)
     body = det.bodies[det.base]
@@ -283,7 +290,7 @@ def kinematic_loss(data: list[KinData], kin, tree, prior: float, init: dict):
 
 
 def motion_loss(data: list[ClipData], mot, prior: float, init: dict):
-    from torchpose.learn import motion_log_likelihood
+    from torchpose.model.learn import motion_log_likelihood
 
     def loss():
         tot, n = 0.0, 0
@@ -302,7 +309,7 @@ def fit_fold(data: list[ClipData], tree, start: dict | None = None, steps: int =
     """``({"motion": LearnedMotion, "reference": LearnedKinematics, "correct": LearnedKinematics}, diagnostics)``
     fitted on ``data`` (from ``start``, a previous fit, else the initial values; the prior pulls towards the
     initial values in either case)."""
-    from torchpose.learn import LearnedKinematics, LearnedMotion, fit
+    from torchpose.model.learn import LearnedKinematics, LearnedMotion, fit
 
     models, diag = {"motion": LearnedMotion(), **{t: LearnedKinematics(tree) for t in TARGETS}}, {}
     for name, m in models.items():

@@ -36,24 +36,24 @@ def compose(overrides):
 
 
 def synthetic(motion: str, tmp: Path):
-    from torchpose.synth import SynthConfig, render_clip, write_clip
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
     clip = render_clip(SynthConfig(motion=motion, num_frames=48))
     path = write_clip(clip, tmp / f"synthetic_{motion}.mp4", truth_path=tmp / f"synthetic_{motion}_truth.json")
-    from torchpose.datasets import load_reference
+    from torchpose.eval.datasets import load_reference
 
     return path, load_reference(tmp / f"synthetic_{motion}_truth.json"), float(SynthConfig().person_height)
 
 
 def run_clip(name: str, cfg, tmp: Path) -> dict:
-    from torchpose.build import build_model
-    from torchpose.datasets import find_reference, load_reference
+    from torchpose.stage1.build import build_model
+    from torchpose.eval.datasets import find_reference, load_reference
     from torchpose.io.video import VideoSource
-    from torchpose.metrics import pcp_one_arm, sticks_from_track
+    from torchpose.eval.metrics import pcp_one_arm, sticks_from_track
     from torchpose.tracker import processing_scale
-    from torchpose.types import Track
-    from torchpose.appearance import classification_accuracy
-    from torchpose.raster import rect_masks
+    from torchpose.core.types import Track
+    from torchpose.model.appearance import classification_accuracy
+    from torchpose.ops.raster import rect_masks
 
     if name.startswith("synthetic:"):
         path, ref, ph = synthetic(name.split(":", 1)[1], tmp)

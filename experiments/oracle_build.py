@@ -52,13 +52,13 @@ def oracle_frame(ref, chosen: int) -> int:
 
 def oracle_build(build, source, ref, row: int, cfg):
     """``build`` with its pose replaced by the reference sticks of reference row ``row`` (processing pixels) and
-    the appearance models refitted on them as :func:`torchpose.build.build_model` fits them."""
+    the appearance models refitted on them as :func:`torchpose.stage1.build.build_model` fits them."""
     import torch
 
-    from torchpose.appearance import fit_appearance
-    from torchpose.body import PARTS, Body, part_type
-    from torchpose.build import to_float
-    from torchpose.types import Pose, Rects
+    from torchpose.model.appearance import fit_appearance
+    from torchpose.core.body import PARTS, Body, part_type
+    from torchpose.io.video import to_float
+    from torchpose.core.types import Pose, Rects
 
     scale = build.scale
     frame = int(ref.index[row])
@@ -90,8 +90,8 @@ def spread_rows(ref, k: int) -> list[int]:
 
 def run(name: str, overrides: list[str], spread: int = 0) -> Iterator[dict]:
     """The clip's rows, each as soon as it is measured: "stage1", "oracle", then the ``spread`` rows."""
-    from torchpose.datasets import find_reference, load_reference
-    from torchpose.errors import TorchposeError
+    from torchpose.eval.datasets import find_reference, load_reference
+    from torchpose.core.errors import TorchposeError
     from torchpose.io.video import VideoSource
     from torchpose.tracker import Tracker
 

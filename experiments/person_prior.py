@@ -39,7 +39,7 @@ from typing import Iterator
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from cache import DATA, compose  # noqa: E402
 from detection import RESULTS  # noqa: E402
-from torchpose.body import PART_TYPES  # noqa: E402
+from torchpose.core.body import PART_TYPES  # noqa: E402
 from frame_choice import pose_pcps  # noqa: E402
 from tables import write_rows  # noqa: E402
 
@@ -97,12 +97,12 @@ def box_weight(boxes: dict[int, list[tuple]], index: list[int], shape: tuple[int
 
 @contextlib.contextmanager
 def person_prior(boxes: dict[int, list[tuple]], scale: float, mode: str) -> Iterator[None]:
-    """Model building (:func:`torchpose.build.build_model`) with its edge weight replaced per ``mode`` (module
+    """Model building (:func:`torchpose.stage1.build.build_model`) with its edge weight replaced per ``mode`` (module
     docstring) while the context is open: ``box`` turns the per-frame weight on for every clip and returns the
     box mask, ``max`` keeps the moving-camera switch and returns the larger of its foreground and the mask."""
     import torch
 
-    import torchpose.build as B
+    import torchpose.stage1.build as B
 
     if mode == "off":
         yield
@@ -129,8 +129,8 @@ def person_prior(boxes: dict[int, list[tuple]], scale: float, mode: str) -> Iter
 
 def chosen_parts(build, ref) -> dict[str, float]:
     """Per-part-type PCP of the chosen pose (the columns of experiments/model_building.py's table)."""
-    from torchpose.metrics import pcp_one_arm, sticks_from_track
-    from torchpose.types import Track
+    from torchpose.eval.metrics import pcp_one_arm, sticks_from_track
+    from torchpose.core.types import Track
 
     i = ref.index.tolist().index(int(build.best_frame))
     pe, pp = sticks_from_track(Track.from_poses([build.pose]).scale(1.0 / build.scale))
@@ -142,9 +142,10 @@ def run_clip(name: str, modes=MODES, overrides=()) -> Iterator[dict]:
     """One row per mode for clip ``name`` (a folder or file under ../shared/data/clips)."""
     import torch
 
-    from torchpose.build import build_model, search_indices
-    from torchpose.datasets import find_reference, load_reference
-    from torchpose.errors import TorchposeError
+    from torchpose.stage1.build import build_model
+    from torchpose.stage1.frames import search_indices
+    from torchpose.eval.datasets import find_reference, load_reference
+    from torchpose.core.errors import TorchposeError
     from torchpose.io.video import VideoSource
     from torchpose.tracker import processing_scale
 

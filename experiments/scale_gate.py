@@ -7,7 +7,7 @@ frame at each scale factor alone and whether its torso is right, and what a gate
 
 For each factor ``f`` the whole tracker runs with ``detect.scale_factors=[f]`` (default preset otherwise:
 mode_parent with the bounded-velocity prior; model building cached by experiments/cache.py). Per frame where
-the reference sees the torso it records the evidence (:attr:`torchpose.detect.Detection.evidence`: the best
+the reference sees the torso it records the evidence (:attr:`torchpose.stage2.detect.Detection.evidence`: the best
 sample's mean part score) and a strict torso hit. The summary prints, per clip, the torso rate of each factor
 alone, the evidence at factor 1.0 (10th / 50th / 90th percentile), and for each gate the fraction of frames it
 searches and the torso rate when the searched frames keep the factor of highest evidence (the factors' own
@@ -39,8 +39,8 @@ def measure(name: str, factors: list[float]) -> dict:
     """``{factor: {"evidence": [...], "hit": [...], "vis": [...], "seconds": s}}`` over the reference frames."""
     import torch
 
-    from torchpose.datasets import find_reference, load_reference
-    from torchpose.metrics import align_frames, stick_match
+    from torchpose.eval.datasets import find_reference, load_reference
+    from torchpose.eval.metrics import align_frames, stick_match
     from torchpose.tracker import Tracker
 
     out = {}

@@ -81,7 +81,7 @@ def one_direction(c, doubled: bool = True):
 def part_precision(cand_rects, valid, truth_rects, truth_present, fraction: float):
     """Side-agnostic candidate precision of one part type (thesis 6.1.1): a candidate is correct when its
     centre is less than ``fraction`` x the diagonal of a present reference part of its type (either side)
-    from that part's centre (:func:`torchpose.metrics.candidate_correct`).
+    from that part's centre (:func:`torchpose.eval.metrics.candidate_correct`).
 
     Args:
         cand_rects: :class:`Rects` ``(T, K)``; valid: ``(T, K)`` bool.
@@ -92,7 +92,7 @@ def part_precision(cand_rects, valid, truth_rects, truth_present, fraction: floa
         ``(correct (T, K) bool, counted (T, K) bool)``: counted = valid candidates of frames where the
         reference shows at least one part of the type.
     """
-    from torchpose.metrics import candidate_correct
+    from torchpose.eval.metrics import candidate_correct
 
     correct = counted = None
     for s in range(truth_rects.shape[1]):
@@ -107,7 +107,7 @@ def person_heights(ref, proportions: dict[str, float]):
     ``stick length / (length fraction of the part type)`` (the body model's proportions; NaN without sticks)."""
     import torch
 
-    from torchpose.body import PARTS, part_type
+    from torchpose.core.body import PARTS, part_type
 
     frac = torch.tensor([float(proportions[part_type(p)]) for p in PARTS])
     length = torch.linalg.vector_norm(ref.ends[..., 1, :] - ref.ends[..., 0, :], dim=-1)  # (T, 10)
@@ -178,8 +178,8 @@ def _fkey(f: float) -> str:
 def clip_paths(cfg, tmp: Path):
     """``(video path, Reference, input person height or None)`` of ``cfg.clip``: a clip of ../shared/data/clips,
     ``synthetic:<motion>``, or a path (with ``cfg.reference``, or the reference found beside the data)."""
-    from torchpose.datasets import find_reference, load_reference
-    from torchpose.errors import InputError
+    from torchpose.eval.datasets import find_reference, load_reference
+    from torchpose.core.errors import InputError
 
     from cache import clip_input
 
@@ -197,7 +197,8 @@ def clip_paths(cfg, tmp: Path):
 
 def clip_background(source, cfg, scale: float, device):
     """The background model that model building makes (same frames, same settings), or None."""
-    from torchpose.build import clip_background as background, search_indices
+    from torchpose.stage1.background import clip_background as background
+    from torchpose.stage1.frames import search_indices
 
     idx = search_indices(source.num_frames, cfg.build)
     return background(lambda pos: source.read([idx[i] for i in pos], scale).frames, len(idx), cfg.build, device)
@@ -217,12 +218,12 @@ def appearance_rows(cfg, path, ref, name: str) -> list[dict]:
     """Table 6.1 rows of one clip and threshold setting (see the module docstring)."""
     import torch
 
-    from torchpose.appearance import fit_appearance
-    from torchpose.body import PART_TYPES, Body
-    from torchpose.build import to_float
-    from torchpose.detect import Detector
-    from torchpose.filters import candidates_from_potentials
-    from torchpose.foreground import foreground_weight
+    from torchpose.model.appearance import fit_appearance
+    from torchpose.core.body import PART_TYPES, Body
+    from torchpose.io.video import to_float
+    from torchpose.stage2.detect import Detector
+    from torchpose.stage2.filters import candidates_from_potentials
+    from torchpose.model.foreground import foreground_weight
     from torchpose.io.video import VideoSource
     from torchpose.tracker import Tracker, processing_scale, resolve_device
 
@@ -313,10 +314,11 @@ def chamfer_rows(cfg, path, ref, name: str) -> list[dict]:
     """Table 6.2 rows of one clip and chamfer threshold setting (see the module docstring)."""
     import torch
 
-    from torchpose.body import PART_TYPES, Body
-    from torchpose.build import StylisedDetector, to_float
-    from torchpose.edges import oriented_edges
-    from torchpose.foreground import foreground_weight
+    from torchpose.core.body import PART_TYPES, Body
+    from torchpose.stage1.stylised import StylisedDetector
+    from torchpose.io.video import to_float
+    from torchpose.ops.edges import oriented_edges
+    from torchpose.model.foreground import foreground_weight
     from torchpose.io.video import VideoSource
     from torchpose.tracker import processing_scale, resolve_device
 

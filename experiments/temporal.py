@@ -49,8 +49,8 @@ def all_clips() -> list[str]:
 
 
 def _synthetic(spec: str, tmp: Path):
-    from torchpose.datasets import load_reference
-    from torchpose.synth import SynthConfig, render_clip, write_clip
+    from torchpose.eval.datasets import load_reference
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
     _, motion, distractor, seed = spec.split(":")
     sc = SynthConfig(motion=motion, distractor=distractor, seed=int(seed), num_frames=48, min_visible=0.5)
@@ -62,7 +62,7 @@ def _synthetic(spec: str, tmp: Path):
 def load_clip(name: str, cfg, tmp: Path):
     """``(path, reference)`` of a clip: a synthetic spec (rendered into ``tmp``; sets
     ``cfg.processing.input_person_height`` to its true height) or a clip of ../shared/data/clips."""
-    from torchpose.datasets import find_reference, load_reference
+    from torchpose.eval.datasets import find_reference, load_reference
 
     if name.startswith("synthetic:"):
         path, ref, ph = _synthetic(name, tmp)
@@ -103,8 +103,8 @@ def run_clip(job) -> list[dict]:
 
     if threads:
         torch.set_num_threads(threads)
-    from torchpose.errors import TorchposeError
-    from torchpose.metrics import evaluate
+    from torchpose.core.errors import TorchposeError
+    from torchpose.eval.metrics import evaluate
     from torchpose.tracker import Tracker
 
     rows = []

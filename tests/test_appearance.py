@@ -11,7 +11,7 @@ import torch
 from scipy.optimize import minimize
 from scipy.special import expit
 
-from torchpose.appearance import (
+from torchpose.model.appearance import (
     AppearanceModel,
     classification_accuracy,
     colour_features,
@@ -22,10 +22,10 @@ from torchpose.appearance import (
     part_probability_maps,
     _auc,
 )
-from torchpose.body import PART_TYPES, PARTS, part_type
-from torchpose.errors import InputError
-from torchpose.raster import rect_masks
-from torchpose.types import Rects
+from torchpose.core.body import PART_TYPES, PARTS, part_type
+from torchpose.core.errors import InputError
+from torchpose.ops.raster import rect_masks
+from torchpose.core.types import Rects
 
 
 def data_root() -> Path:
@@ -158,7 +158,7 @@ def test_step_halving_never_increases_loss():
 
 def _irls_recomputing_z(X, y, s, ridge, max_iter, tol, max_halvings=30):
     """The damped Newton of appearance._irls as first written: X w recomputed from w at every iteration."""
-    from torchpose.appearance import logistic_loss
+    from torchpose.model.appearance import logistic_loss
 
     B, N, Fd = X.shape
     X64, y64, sx = X.double(), y.double(), s.to(X.dtype)
@@ -201,7 +201,7 @@ def _irls_recomputing_z(X, y, s, ridge, max_iter, tol, max_halvings=30):
 def test_irls_carries_the_accepted_linear_predictor_over(dtype):
     """_irls takes each iteration's X w from the accepted step's loss instead of a product of its own: the
     same fit bit for bit as recomputing it, on rows that halve their steps and rows that do not."""
-    from torchpose.appearance import _irls, _sample_weights
+    from torchpose.model.appearance import _irls, _sample_weights
 
     Xh, yh = _halving_case()
     Xb, yb, _ = _two_blobs(60, 4)

@@ -13,7 +13,7 @@ import torch
 
 from torchpose.io.poses import read_poses
 from torchpose.io.video import VideoSource
-from torchpose.synth import SynthConfig, render_clip, write_clip
+from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
 ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
 #: small and fast: the person's size is given, one height, few samples
@@ -346,7 +346,7 @@ def test_video_source_skips_and_notices_once(tmp_path, capfd):
     """VideoSource: read() and frames() leave an unreadable image out (Chunk.index says which came), with one
     notice per image however often it is passed; a truncated video's read() drops the indices past its real
     end, but an index past the stated end is still an error."""
-    from torchpose.errors import InputError
+    from torchpose.core.errors import InputError
 
     folder = _png_folder(tmp_path, [2, 5], n=7)
     src = VideoSource(folder)

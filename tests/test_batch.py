@@ -14,12 +14,20 @@ import cv2
 import pytest
 from hydra import compose, initialize_config_dir
 
-from torchpose.batch import (DONE, ERROR, config_hash, input_signature, is_done, list_batch, output_names,
-                             run_batch)
+from torchpose.batch import (
+    DONE,
+    ERROR,
+    config_hash,
+    input_signature,
+    is_done,
+    list_batch,
+    output_names,
+    run_batch,
+)
 from torchpose.cli import conf_dir
-from torchpose.errors import InputError, NotFoundError
+from torchpose.core.errors import InputError, NotFoundError
 from torchpose.io.poses import read_poses
-from torchpose.synth import SynthConfig, render_clip, write_clip
+from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
 ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
 #: small and fast; measured: model building finds the pose in the 72x96 clips below as mp4, avi and PNGs

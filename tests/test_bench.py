@@ -10,12 +10,12 @@ import pytest
 import torch
 
 from torchpose.bench import baseline as bl
-from torchpose.body import Body, Tree
-from torchpose.chamfer import ChamferMatcher, select_bins
-from torchpose.edges import oriented_edges
-from torchpose.filters import PartFilters
-from torchpose.inference import sample_posterior, upward_messages
-from torchpose.templates import orientations
+from torchpose.core.body import Body, Tree
+from torchpose.ops.chamfer import ChamferMatcher, select_bins
+from torchpose.ops.edges import oriented_edges
+from torchpose.stage2.filters import PartFilters
+from torchpose.model.inference import sample_posterior, upward_messages
+from torchpose.ops.templates import orientations
 
 
 def _close(out: np.ndarray, ref: np.ndarray, rtol: float = 1e-3) -> None:
@@ -120,7 +120,7 @@ def test_upward_messages_empty_candidates():
 
 
 def test_hot_stages_patch_time_and_restore():
-    from torchpose import inference
+    from torchpose.model import inference
     from torchpose.bench.run import HotStages
 
     tree = Body.from_height(100.0).trees["single"]

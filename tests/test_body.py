@@ -2,10 +2,10 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from torchpose.body import PARTNER, PARTS, TRUTH_PARTS, Body, Tree, part_type
+from torchpose.core.body import PARTNER, PARTS, TRUTH_PARTS, Body, Tree, part_type
 from torchpose.cli import conf_dir
-from torchpose.errors import ConfigError
-from torchpose.types import Rects
+from torchpose.core.errors import ConfigError
+from torchpose.core.types import Rects
 
 
 def test_sizes_from_height_and_overrides():

@@ -7,14 +7,17 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from torchpose.body import Body
-from torchpose.build import StylisedDetector, build_model, check_build_config, search_indices, to_float
+from torchpose.core.body import Body
+from torchpose.stage1.stylised import StylisedDetector
+from torchpose.stage1.build import build_model, check_build_config
+from torchpose.stage1.frames import search_indices
+from torchpose.io.video import to_float
 from torchpose.cli import conf_dir
-from torchpose.errors import ConfigError, NotFoundError
+from torchpose.core.errors import ConfigError, NotFoundError
 from torchpose.io.video import VideoSource
-from torchpose.metrics import pcp_one_arm, sticks_from_track
-from torchpose.synth import SynthConfig, render_clip, write_clip
-from torchpose.types import Track
+from torchpose.eval.metrics import pcp_one_arm, sticks_from_track
+from torchpose.eval.synth import SynthConfig, render_clip, write_clip
+from torchpose.core.types import Track
 
 
 def _cfg(**build):
@@ -82,8 +85,8 @@ def test_build_model_on_synthetic_walk(walk_clip):
     assert min(r["fraction"] for r in scores if r["person_height"] == res.person_height) == pytest.approx(
         next(r["fraction"] for r in scores if r["index"] == t and r["person_height"] == res.person_height))
     # the appearance model separates the person from the background on another frame
-    from torchpose.appearance import classification_accuracy
-    from torchpose.raster import rect_masks
+    from torchpose.model.appearance import classification_accuracy
+    from torchpose.ops.raster import rect_masks
 
     f = (t + 7) % len(clip.frames)
     frame = torch.from_numpy(clip.frames[f]).permute(2, 0, 1).float() / 255
@@ -128,7 +131,7 @@ def test_rank_sum_against_brute_force():
 
     from omegaconf import OmegaConf
 
-    from torchpose.build import _choose
+    from torchpose.stage1.frames import choose_frame
 
     rng = random.Random(0)
     b = OmegaConf.create({"scale_by": "rank_sum", "score_normalised": True})
@@ -138,7 +141,7 @@ def test_rank_sum_against_brute_force():
                  "fraction": rng.choice([0.1, 0.2, 0.3, rng.random()]), "misclassified": 0, "part_mean": 0.0,
                  "loglik": rng.choice([-30.0, -40.0, -rng.random() * 50])} for i in range(n)]
         found = [r for r in rows if r["found"]]
-        got = _choose(rows, {}, b)
+        got = choose_frame(rows, {}, b)
         if not found:
             assert got is None
             continue
@@ -156,14 +159,14 @@ def test_rank_sum_against_brute_force():
             {"index": 1, "person_height": 120.0, "found": True, "fraction": 0.06, "loglik": -31.0},
             {"index": 2, "person_height": 156.0, "found": True, "fraction": 0.20, "loglik": -30.0},
             {"index": 3, "person_height": 104.4, "found": True, "fraction": 0.10, "loglik": -50.0}]
-    assert _choose(rows, {}, b)[0] == 120.0
+    assert choose_frame(rows, {}, b)[0] == 120.0
     b.scale_by = "frame_score"
-    assert _choose(rows, {}, b)[0] == 90.0
+    assert choose_frame(rows, {}, b)[0] == 90.0
 
 
 def test_shortlist_frames_best_first_and_distinct():
     """The shortlist holds the frames of the best-scoring found rows, each frame once, best first."""
-    from torchpose.build import shortlist_frames
+    from torchpose.stage1.frames import shortlist_frames
 
     b = OmegaConf.create({"score_normalised": True, "chamfer": {"refine_frames": 3}})
     rows = [{"index": 5, "person_height": 90.0, "found": True, "fraction": 0.30},
@@ -218,7 +221,7 @@ def test_strided_search_falls_back_when_a_pass_finds_nothing(walk_clip, monkeypa
     at stride 1: the choice is made from the strided search. Either way a pose is kept, not an error."""
     import dataclasses
 
-    import torchpose.build as build
+    import torchpose.stage1.build as build
 
     _, path = walk_clip
     call = build.StylisedDetector.__call__
@@ -251,9 +254,9 @@ def test_scale_choice_options_run(walk_clip, scale_by):
 
 def test_stylised_orientations_follow_the_hard_constraints():
     """A (type, orientation) pair is kept iff a candidate there can pass the type's absolute hard constraint."""
-    from torchpose.build import stylised_orientations
-    from torchpose.potentials import StylisedParams, angle_window
-    from torchpose.templates import orientations
+    from torchpose.stage1.stylised import stylised_orientations
+    from torchpose.model.potentials import StylisedParams, angle_window
+    from torchpose.ops.templates import orientations
 
     p = StylisedParams()
     a = orientations(12, half_turn=True)
@@ -278,8 +281,8 @@ def _orientation_index(angle, num_orient: int = 12) -> int:
 def test_pruned_orientations_keep_every_possible_candidate(walk_clip):
     """With no candidate cap binding, skipping the ruled-out orientations keeps exactly the candidates at the
     other orientations (so every pose the strict tree allows is still there)."""
-    from torchpose.build import stylised_orientations
-    from torchpose.templates import orientations
+    from torchpose.stage1.stylised import stylised_orientations
+    from torchpose.ops.templates import orientations
 
     clip, _ = walk_clip
     fr = to_float(torch.from_numpy(clip.frames[:3]).permute(0, 3, 1, 2), "cpu")
@@ -302,7 +305,7 @@ def test_pruned_orientations_keep_every_possible_candidate(walk_clip):
 
 
 def test_neighbour_indices_mirror_at_the_ends():
-    from torchpose.build import neighbour_indices
+    from torchpose.stage1.background import neighbour_indices
 
     assert neighbour_indices([0, 5, 9], [-4, 4], 10) == [[4, 4], [1, 9], [5, 5]]
     assert neighbour_indices([1], [-8, 8], 4) == [[3, 0]]  # mirrored past the other end too, then clamped
@@ -335,7 +338,7 @@ def test_moving_camera_gets_a_local_foreground(tmp_path):
     """A panning camera: stage 1 weights its edges by the neighbour-registered foreground, finds the walking
     pose, and hands the foreground config on to stage 2; ``moving_camera=off`` keeps the thesis's unweighted
     edges."""
-    from torchpose.build import local_weight, read_lookup
+    from torchpose.stage1.background import local_weight, read_lookup
 
     folder, truth = _panning_clip(tmp_path)
     cfg = _cfg(max_frames=12, scale_factors=[1.0])
@@ -348,7 +351,7 @@ def test_moving_camera_gets_a_local_foreground(tmp_path):
     te, tv = sticks_from_track(truth[t:t + 1])
     assert pcp_one_arm(pe, pp, te, tv).overall >= 0.9
     # the weight itself: high on the walker, low on the (moving) background
-    from torchpose.raster import rect_masks
+    from torchpose.ops.raster import rect_masks
 
     fr = src.read([20], 1.0)
     w = local_weight(fr.frames, [20], read_lookup(src, 1.0), src.num_frames, cfg.build.foreground)

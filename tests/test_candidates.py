@@ -1,4 +1,4 @@
-"""torchpose.candidates: local maxima against a loop, threshold / top-N / padding, seeded sampling, directions."""
+"""torchpose.ops.candidates: local maxima against a loop, threshold / top-N / padding, seeded sampling, directions."""
 
 import itertools
 import math
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.candidates import expand_directions, extract_candidates, local_maxima
-from torchpose.types import Candidates
+from torchpose.ops.candidates import expand_directions, extract_candidates, local_maxima
+from torchpose.core.types import Candidates
 
 
 def local_maxima_reference(score: np.ndarray, r: int) -> np.ndarray:
@@ -190,7 +190,7 @@ def _sparse_inputs(seed=0):
 
 def _candidate_set(cands):
     """{(type, frame, x, y, angle, logscore)} of the valid, first-direction candidates."""
-    from torchpose.body import PART_TYPES
+    from torchpose.core.body import PART_TYPES
 
     out = set()
     for n, name in enumerate(PART_TYPES):
@@ -205,7 +205,7 @@ def _candidate_set(cands):
 
 
 def test_sparse_candidates_match_dense_local_maxima():
-    from torchpose.build import sparse_candidates
+    from torchpose.ops.candidates import sparse_candidates
 
     score, angles, thr, lengths, widths = _sparse_inputs()
     cands = sparse_candidates(score, angles, thr, lengths, widths, max_candidates=10_000)  # no sampling
@@ -225,7 +225,7 @@ def test_sparse_candidates_match_dense_local_maxima():
 def test_find_peaks_against_pixel_loop(scale):
     """find_peaks (rows first, then the 8 neighbours in two rounds) against a loop over every pixel with the
     raster-order tie rule, on maps with plateaus, a NaN, rows and a whole map of -inf, and both signs of scale."""
-    from torchpose.build import find_peaks
+    from torchpose.ops.candidates import find_peaks
 
     score, _, thr, _, _ = _sparse_inputs(4)
     score = score.round(decimals=1)  # many ties between neighbours
@@ -272,7 +272,7 @@ def test_find_peaks_against_pixel_loop(scale):
 
 def test_sparse_candidates_scale_equals_scaled_copy():
     """Costs passed as they are with ``scale = -1 / k`` give what the negated, divided copy gives (stage 1)."""
-    from torchpose.build import sparse_candidates
+    from torchpose.ops.candidates import sparse_candidates
 
     cost, angles, thr, lengths, widths = _sparse_inputs(1)
     cost = cost.abs() * 3
@@ -290,7 +290,7 @@ def test_sparse_candidates_scale_equals_scaled_copy():
 
 def test_sparse_candidates_blocks_equal_separate_calls():
     """Several bodies in one array (``blocks``) give exactly the per-body calls, random sampling included."""
-    from torchpose.build import sparse_candidates
+    from torchpose.ops.candidates import sparse_candidates
 
     a_in, angles, thr, lengths, widths = _sparse_inputs(2)
     b_in = _sparse_inputs(3)[0] * 2

@@ -1,4 +1,4 @@
-"""torchpose.templates and torchpose.chamfer: rotated templates, orientation-selected distance transforms,
+"""torchpose.ops.templates and torchpose.ops.chamfer: rotated templates, orientation-selected distance transforms,
 chamfer costs against loops of cv2.distanceTransform + cv2.filter2D, and recovery of a drawn rectangle."""
 
 import math
@@ -9,7 +9,7 @@ import pytest
 import torch
 from scipy import ndimage
 
-from torchpose.chamfer import (
+from torchpose.ops.chamfer import (
     ChamferMatcher,
     ChamferResult,
     chamfer_cost,
@@ -19,9 +19,16 @@ from torchpose.chamfer import (
     rects_from_index,
     select_bins,
 )
-from torchpose.edges import Edges, oriented_edges
-from torchpose.templates import canvas_size, orientations, rect_bank, rect_filled, rect_outline, rotate_bank
-from torchpose.types import Rects
+from torchpose.ops.edges import Edges, oriented_edges
+from torchpose.ops.templates import (
+    canvas_size,
+    orientations,
+    rect_bank,
+    rect_filled,
+    rect_outline,
+    rotate_bank,
+)
+from torchpose.core.types import Rects
 
 
 # ----------------------------------------------------------------------------------------------- templates

@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from torchpose.io.poses import PosesFile, read_poses, write_poses
-from torchpose.types import Rects, Track
+from torchpose.core.types import Rects, Track
 
 ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
 
@@ -62,7 +62,7 @@ def test_demo_writes_its_files(tmp_path):
 
 
 def _truth(tmp_path):
-    from torchpose.synth import SynthConfig, render_clip
+    from torchpose.eval.synth import SynthConfig, render_clip
 
     clip = render_clip(SynthConfig(num_frames=5))
     path = tmp_path / "truth.json"
@@ -92,7 +92,7 @@ def test_evaluate_self_shifted_swapped(tmp_path):
 
 
 def test_evaluate_mediapipe_reference(tmp_path, data_dir):
-    from torchpose.datasets import load_mediapipe
+    from torchpose.eval.datasets import load_mediapipe
 
     ref_path = data_dir / "reference" / "mediapipe" / "haggui_walk3.json"
     if not ref_path.is_file():
@@ -109,7 +109,7 @@ def test_evaluate_mediapipe_reference(tmp_path, data_dir):
 
 
 def test_build_writes_model_and_json(tmp_path):
-    from torchpose.synth import SynthConfig, render_clip, write_clip
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
     clip = write_clip(render_clip(SynthConfig(num_frames=6)), tmp_path / "walk.mp4")
     out = tmp_path / "b"
@@ -120,7 +120,7 @@ def test_build_writes_model_and_json(tmp_path):
     assert set(doc) >= {"best_frame", "person_height", "frame_scores", "pose"}
     assert doc["person_height"] == pytest.approx(120.0) and 0 <= doc["best_frame"] < 6
     assert doc["pose"]["parts"]["torso"] is not None and doc["pose"]["parts"]["upper_arm_2"] is None
-    from torchpose.appearance import AppearanceModel
+    from torchpose.model.appearance import AppearanceModel
 
     assert AppearanceModel.load(out / "appearance.pt").weights.shape[0] == 6
 
@@ -141,7 +141,7 @@ def test_build_no_person_one_line_exit_3(tmp_path):
 
 
 def test_bad_build_config_one_line(tmp_path):
-    from torchpose.synth import SynthConfig, render_clip, write_clip
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
     clip = write_clip(render_clip(SynthConfig(num_frames=2)), tmp_path / "w.mp4")
     p = run("build", f"video={clip}", f"output_dir={tmp_path / 'b'}", "build.k=-1")

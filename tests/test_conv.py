@@ -1,4 +1,4 @@
-"""torchpose.conv: 'same' correlation by FFT and directly, against a loop of cv2.filter2D."""
+"""torchpose.ops.conv: 'same' correlation by FFT and directly, against a loop of cv2.filter2D."""
 
 import math
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.conv import AUTO_FFT_MIN_TAPS, FilterBank, correlate, fft_size
+from torchpose.ops.conv import AUTO_FFT_MIN_TAPS, FilterBank, correlate, fft_size
 
 METHODS = ["fft", "direct"]
 
@@ -267,11 +267,11 @@ def test_uncropped_output_is_a_view_of_the_same_values(stride, layout):
 def test_fold_reads_the_aliases_of_the_full_spectrum(P, Q, s):
     """Alias (a, b) of the folded half spectrum's entry (u, v) is the full complex spectrum's entry
     (u + a P/s, v + b Q/s) (fft2, no Hermitian mirror needed there), for even and odd sizes."""
-    from torchpose.conv import _fold, fold_plan
+    from torchpose.ops.conv import fold_spectrum, fold_plan
 
     g = torch.Generator().manual_seed(9)
     x = torch.randn(2, 3, P, Q, generator=g, dtype=torch.float64)
-    folded = _fold(torch.fft.rfft2(x), fold_plan(P, Q, s))
+    folded = fold_spectrum(torch.fft.rfft2(x), fold_plan(P, Q, s))
     full = torch.fft.fft2(x)
     Ps, Qs = P // s, Q // s
     n = Qs // 2 + 1
@@ -311,7 +311,7 @@ def test_shift_and_divide_equal_the_output_shifted_and_divided(method, stride):
 def test_kernel_spectra_are_those_of_the_rolled_kernel(kh, kw, stride):
     """The kernels are written straight to their wrapped places on the FFT canvas: the spectra are bit for bit
     conj(rfft2(roll(zero-padded kernel, (-ch, -cw)))), folded with a stride."""
-    from torchpose.conv import _fold, fft_size, fold_plan
+    from torchpose.ops.conv import fold_spectrum, fft_size, fold_plan
 
     g = torch.Generator().manual_seed(kh * 100 + kw)
     k = torch.rand(3, 2, kh, kw, generator=g)
@@ -321,7 +321,7 @@ def test_kernel_spectra_are_those_of_the_rolled_kernel(kh, kw, stride):
     padded[..., :kh, :kw] = k
     want = torch.fft.rfft2(torch.roll(padded, shifts=(-((kh - 1) // 2), -((kw - 1) // 2)), dims=(-2, -1))).conj_physical()
     if stride > 1:
-        want = _fold(want, fold_plan(P, Q, stride, want.device)).reshape(3, -1, P // stride, (Q // stride) // 2 + 1) / float(stride ** 2)
+        want = fold_spectrum(want, fold_plan(P, Q, stride, want.device)).reshape(3, -1, P // stride, (Q // stride) // 2 + 1) / float(stride ** 2)
     assert torch.equal(bank.spectra, want)
 
 
@@ -347,7 +347,7 @@ def test_column_major_spectra_give_the_row_major_results(stride, layout, size, m
     is a multiple of 8 (33 x 45: 40 x 28 and 20 x 14 entries); otherwise a few entries per spectrum are rounded
     differently, because torch multiplies complex numbers in vectors of 8 and the last ``size % 8`` entries
     of each map, which are other entries in the other layout, one at a time (21 x 26: e.g. 27 x 17 and 15 x 9)."""
-    import torchpose.conv as conv
+    import torchpose.ops.conv as conv
 
     g = torch.Generator().manual_seed(11)
     H, W = size
@@ -383,7 +383,7 @@ def test_column_major_spectra_give_the_row_major_results(stride, layout, size, m
 def test_inverse_rows_is_irfft2_on_the_kept_rows(P, Q, rows, n):
     """``irfft(_inverse_rows(y, rows), n=Q)`` is ``irfft2(y, s=(P, Q))[..., :rows, :]`` bit for bit for
     column-major half spectra (the layout the FFT banks use on the CPU), odd and even sizes."""
-    from torchpose.conv import _inverse_rows
+    from torchpose.ops.conv import _inverse_rows
 
     g = torch.Generator().manual_seed(P * Q)
     y = torch.randn(n, 2, Q // 2 + 1, P, dtype=torch.complex64, generator=g).transpose(-1, -2)

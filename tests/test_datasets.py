@@ -1,4 +1,4 @@
-"""Tests of torchpose.datasets: the loaders on the real files of ../shared/data (skipped when it is absent),
+"""Tests of torchpose.eval.datasets: the loaders on the real files of ../shared/data (skipped when it is absent),
 and bad input on small files made here."""
 
 from __future__ import annotations
@@ -12,14 +12,23 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.body import PARTS, TRUTH_PARTS
-from torchpose.datasets import (
-    MEDIAPIPE_SPEC, Reference, find_reference, load_davis_masks, load_jhmdb_mat, load_mediapipe, load_mmpose,
-    load_reference, load_voc_boxes, natural_key, sticks_from_keypoints,
+from torchpose.core.body import PARTS, TRUTH_PARTS
+from torchpose.eval.datasets import (
+    MEDIAPIPE_SPEC,
+    Reference,
+    find_reference,
+    load_davis_masks,
+    load_jhmdb_mat,
+    load_mediapipe,
+    load_mmpose,
+    load_reference,
+    load_voc_boxes,
+    natural_key,
+    sticks_from_keypoints,
 )
-from torchpose.errors import InputError
+from torchpose.core.errors import InputError
 from torchpose.io.poses import read_poses, write_poses
-from torchpose.metrics import evaluate
+from torchpose.eval.metrics import evaluate
 
 
 def _data_root() -> Path:

@@ -7,16 +7,16 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from torchpose.appearance import fit_appearance
-from torchpose.body import PARTS, Body
-from torchpose.build import to_float
+from torchpose.model.appearance import fit_appearance
+from torchpose.core.body import PARTS, Body
+from torchpose.io.video import to_float
 from torchpose.cli import conf_dir
-from torchpose.detect import Detector, check_detect_config, detect_unary
-from torchpose.errors import ConfigError
-from torchpose.filters import PartFilters
-from torchpose.metrics import pcp, sticks_from_track
-from torchpose.synth import SynthConfig, render_clip
-from torchpose.types import Candidates, Rects
+from torchpose.stage2.detect import Detector, check_detect_config, detect_unary
+from torchpose.core.errors import ConfigError
+from torchpose.stage2.filters import PartFilters
+from torchpose.eval.metrics import pcp, sticks_from_track
+from torchpose.eval.synth import SynthConfig, render_clip
+from torchpose.core.types import Candidates, Rects
 
 
 def _detect_cfg(**over):
@@ -309,8 +309,8 @@ def test_mode_parent_prior_changes_the_posterior(oracle):
     """With a tight motion model and a previous torso far from the true one, the root posterior must move
     towards the candidates near the previous torso (the prior is really applied)."""
     frames, body, model = oracle
-    from torchpose.detect import TemporalState
-    from torchpose.types import Track
+    from torchpose.stage2.detect import TemporalState
+    from torchpose.core.types import Track
 
     mcfg = OmegaConf.create({"model": "bounded_velocity", "v_max": 0.5, "epsilon": 1e-6, "per_part": {}})
     # every pixel (stride 1): this clip's torso map then has distinct placements farther apart than v_max
@@ -343,7 +343,7 @@ def test_tracker_end_to_end_on_synthetic_walk(tmp_path):
     from hydra import compose, initialize_config_dir
 
     from torchpose.io.poses import read_poses
-    from torchpose.synth import write_clip
+    from torchpose.eval.synth import write_clip
     from torchpose.tracker import Tracker
 
     clip = render_clip(SynthConfig(num_frames=16, min_visible=0.5))
@@ -369,8 +369,8 @@ def test_tracker_end_to_end_on_synthetic_walk(tmp_path):
 def test_torso_velocity_prediction_shifts_the_previous_frame(clip, oracle):
     """motion.predict=torso_velocity: the state carries the torso's displacement between the last two frames,
     and the prior compares candidates with the previous modes and samples moved by it."""
-    from torchpose.detect import TemporalState, _predicted
-    from torchpose.types import Track
+    from torchpose.stage2.detect import TemporalState, _predicted
+    from torchpose.core.types import Track
 
     frames, body, model = oracle
     mcfg = OmegaConf.load(f"{conf_dir()}/motion/bounded_velocity.yaml")
@@ -415,9 +415,9 @@ def test_plain_tensors_copies_inference_tensors_out():
     """plain_tensors: every inference tensor of a nested result (dataclasses, named tuples, dicts, lists)
     becomes an ordinary tensor with the same values; shared tensors stay shared; ordinary tensors and
     objects without inference tensors are returned as they are."""
-    from torchpose.inference import RootPosterior
+    from torchpose.model.inference import RootPosterior
     from torchpose.tracker import plain_tensors
-    from torchpose.types import Track
+    from torchpose.core.types import Track
 
     keep = torch.arange(3.0)
     with torch.inference_mode():

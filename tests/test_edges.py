@@ -1,4 +1,4 @@
-"""torchpose.edges: elongated derivatives, anisotropy correction, NMS against a per-pixel loop, bins, threshold."""
+"""torchpose.ops.edges: elongated derivatives, anisotropy correction, NMS against a per-pixel loop, bins, threshold."""
 
 import math
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.edges import (
+from torchpose.ops.edges import (
     Edges,
     derivative_kernels,
     gradient_polar,
@@ -125,7 +125,7 @@ def test_gradients_match_filter2d_with_outer_product_kernel():
 def test_gradients_filtered_a_few_planes_at_a_time_are_the_same(monkeypatch):
     """The CPU path filters the padded planes in blocks that fit the cache: any block size (one plane, a few,
     all) gives bit-identical gradients, and they match cv2.filter2D."""
-    import torchpose.edges as edges
+    import torchpose.ops.edges as edges
 
     g = torch.Generator().manual_seed(1)
     frames = torch.rand(3, 3, 40, 52, generator=g)
@@ -242,8 +242,8 @@ def test_threshold_absolute_relative_and_weight():
 def test_edges_and_foreground_in_frame_blocks_are_the_same(monkeypatch):
     """The CPU paths of oriented_edges and foreground_probability run over blocks of whole frames
     (edges.FRAME_BLOCK_PIXELS): one frame per block, a few, or all at once give bit-identical results."""
-    import torchpose.edges as edges
-    from torchpose.foreground import background_model, foreground_probability
+    import torchpose.ops.edges as edges
+    from torchpose.model.foreground import background_model, foreground_probability
 
     g = torch.Generator().manual_seed(2)
     scene = torch.rand(1, 3, 30, 40, generator=g)  # a still background, a little noise, a moving square

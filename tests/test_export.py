@@ -10,11 +10,11 @@ import sys
 import pytest
 import torch
 
-from torchpose.body import PARTS
-from torchpose.errors import ConfigError, InputError
-from torchpose.export import COCO_KEYPOINTS, PUPPET_KEYPOINTS, to_coco, to_dlc_csv, write_export
+from torchpose.core.body import PARTS
+from torchpose.core.errors import ConfigError, InputError
+from torchpose.io.export import COCO_KEYPOINTS, PUPPET_KEYPOINTS, to_coco, to_dlc_csv, write_export
 from torchpose.io.poses import PosesFile, read_poses, write_poses
-from torchpose.types import Rects, Track
+from torchpose.core.types import Rects, Track
 
 ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
 
@@ -101,7 +101,7 @@ def test_log_scores_give_confidence_one_and_truth_sides():
 
 def _coco_gt(track: Track, image_ids) -> dict:
     """A minimal COCO keypoints ground truth with the given track as its people."""
-    from torchpose.export import coco_keypoints
+    from torchpose.io.export import coco_keypoints
 
     xy, vis, _ = coco_keypoints(_poses(track))
     images, anns = [], []
@@ -144,7 +144,7 @@ def _evaluate_coco(gt: dict, res_path) -> float:
 
 def test_coco_round_trip_pycocotools(tmp_path):
     pytest.importorskip("pycocotools", reason="pycocotools not installed (pip install pycocotools)")
-    from torchpose.synth import SynthConfig, render_clip
+    from torchpose.eval.synth import SynthConfig, render_clip
 
     truth = render_clip(SynthConfig(num_frames=5, clutter=0)).truth
     pred = tmp_path / "poses.json"

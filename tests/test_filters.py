@@ -1,4 +1,4 @@
-"""torchpose.filters: the colour part potentials of thesis 5.1 (eqs. 5.1.2-5.1.7), against cv2.filter2D loops."""
+"""torchpose.stage2.filters: the colour part potentials of thesis 5.1 (eqs. 5.1.2-5.1.7), against cv2.filter2D loops."""
 
 import math
 
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.body import PART_TYPES, Body
-from torchpose.filters import (
+from torchpose.core.body import PART_TYPES, Body
+from torchpose.stage2.filters import (
     HEAD_ANGLE,
     PartFilters,
     candidates_from_potentials,
@@ -18,9 +18,9 @@ from torchpose.filters import (
     part_potentials,
     type_sizes,
 )
-from torchpose.raster import flank_rects, rect_masks
-from torchpose.templates import orientations
-from torchpose.types import Rects
+from torchpose.ops.raster import flank_rects, rect_masks
+from torchpose.ops.templates import orientations
+from torchpose.core.types import Rects
 
 HEAD = PART_TYPES.index("head")
 LIMBS = [n for n in range(6) if n != HEAD]

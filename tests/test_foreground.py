@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.foreground import Background, background_model, foreground_probability
+from torchpose.model.foreground import Background, background_model, foreground_probability
 
 H, W = 96, 128
 
@@ -142,7 +142,12 @@ def test_real_clips_static_and_moving():
 
 
 def test_frame_shifts_and_aligned_background():
-    from torchpose.foreground import background_model, foreground_probability, frame_shifts, shift_images
+    from torchpose.model.foreground import (
+        background_model,
+        foreground_probability,
+        frame_shifts,
+        shift_images,
+    )
 
     g = torch.Generator().manual_seed(0)
     base = torch.nn.functional.avg_pool2d(torch.rand(1, 3, 80, 110, generator=g), 5, 1, 2)  # smooth texture
@@ -168,7 +173,7 @@ def test_foreground_weight_only_for_a_still_camera():
     """The stages' weight: the probability for a still camera's background, None without one or when it moves."""
     import dataclasses
 
-    from torchpose.foreground import foreground_weight
+    from torchpose.model.foreground import foreground_weight
 
     g = torch.Generator().manual_seed(0)
     frames = torch.rand(6, 3, 12, 16, generator=g) * 0.02 + 0.5
@@ -206,7 +211,7 @@ def _homography_sequence(n=7, h=120, w=160, seed=5):
 
 
 def test_neighbour_homographies_recover_the_camera():
-    from torchpose.foreground import neighbour_homographies
+    from torchpose.model.foreground import neighbour_homographies
 
     frames, homs, _ = _homography_sequence()
     t, nbs = 3, [0, 1, 5, 6]
@@ -272,7 +277,7 @@ def _local_foreground_loop(frame, neighbours, homs, ok, radius, sigma):
 
 @pytest.mark.parametrize("radius", [0, 1])
 def test_local_foreground_against_pixel_loop(radius):
-    from torchpose.foreground import local_foreground
+    from torchpose.model.foreground import local_foreground
 
     g = torch.Generator().manual_seed(1)
     h, w = 14, 18
@@ -294,7 +299,7 @@ def test_local_foreground_against_pixel_loop(radius):
 
 
 def test_local_foreground_finds_the_walker_on_a_panning_camera():
-    from torchpose.foreground import local_foreground, neighbour_homographies
+    from torchpose.model.foreground import local_foreground, neighbour_homographies
 
     frames, homs, boxes = _homography_sequence()
     t, nbs = 3, [0, 1, 5, 6]

@@ -51,7 +51,7 @@ from hypothesis import strategies as st  # noqa: E402
 
 from torchpose import cli  # noqa: E402
 from torchpose.io.poses import read_poses  # noqa: E402
-from torchpose.synth import SynthConfig, render_clip, write_clip  # noqa: E402
+from torchpose.eval.synth import SynthConfig, render_clip, write_clip  # noqa: E402
 
 EXAMPLES = int(os.environ.get("TORCHPOSE_FUZZ_EXAMPLES", "30"))
 LONG = "TORCHPOSE_FUZZ_EXAMPLES" in os.environ

@@ -6,8 +6,8 @@ import math
 import pytest
 import torch
 
-from torchpose.body import Body, Tree
-from torchpose.inference import (
+from torchpose.core.body import Body, Tree
+from torchpose.model.inference import (
     RootPosterior,
     best_sample,
     logsumexp_safe,
@@ -544,7 +544,7 @@ def test_normalise_log_all_inf_row():
     "num_rows,num_draws", [(4, 40000), (20000, 40000)]
 )  # searchsorted on one sequence / on gathered rows
 def test_draw_matches_softmax_on_both_paths(num_rows, num_draws):
-    from torchpose.inference import _draw
+    from torchpose.model.inference import _draw
 
     base = torch.tensor(
         [[0.0, NEG, 1.0, -0.5, NEG, 2.0], [NEG] * 6, [NEG, NEG, NEG, NEG, NEG, 0.0], [-90.0, 0.0, NEG, 0.0, 0.0, -0.2]]

@@ -7,13 +7,25 @@ import math
 import pytest
 import torch
 
-from torchpose.body import PARTS, Body, Tree
-from torchpose.learn import (LearnedKinematics, LearnedMotion, configuration_score, correct_candidates,
-                             edge_features, fit, learned_edge, learned_pairwise, log_partition,
-                             motion_log_likelihood, potential_at, reference_rects, set_log_likelihood,
-                             tree_log_likelihood)
-from torchpose.motion import MotionParams
-from torchpose.types import Rects
+from torchpose.core.body import PARTS, Body, Tree
+from torchpose.model.learn import (
+    LearnedKinematics,
+    LearnedMotion,
+    configuration_score,
+    correct_candidates,
+    edge_features,
+    fit,
+    learned_edge,
+    learned_pairwise,
+    log_partition,
+    motion_log_likelihood,
+    potential_at,
+    reference_rects,
+    set_log_likelihood,
+    tree_log_likelihood,
+)
+from torchpose.model.motion import MotionParams
+from torchpose.core.types import Rects
 
 BODY = Body.from_height(120.0)
 TORSO, UA, LA = PARTS.index("torso"), PARTS.index("upper_arm_1"), PARTS.index("lower_arm_1")
@@ -218,7 +230,7 @@ def test_fit_recovers_motion_parameters():
                 torch.full((B, K), 20.0), torch.full((B, K), 6.0))
     logw = torch.zeros(B, K)
     true = MotionParams("gaussian_von_mises", sigma_x=6.0, sigma_y=12.0, kappa=3.0)
-    from torchpose.motion import motion_log_potential
+    from torchpose.model.motion import motion_log_potential
 
     with torch.no_grad():
         lp = motion_log_potential(prev, cur, true, "upper_leg")[..., 0]

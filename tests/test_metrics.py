@@ -1,4 +1,4 @@
-"""Tests of torchpose.metrics: PCP (strict/loose/side-agnostic), PCK, candidate precision, box and mask scores.
+"""Tests of torchpose.eval.metrics: PCP (strict/loose/side-agnostic), PCK, candidate precision, box and mask scores.
 
 Known values on a hand-made stick figure, and every batched op against a slow per-frame Python loop.
 """
@@ -11,15 +11,29 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.body import PARTNER
-from torchpose.errors import InputError
+from torchpose.core.body import PARTNER
+from torchpose.core.errors import InputError
 from torchpose.io.poses import PosesFile, from_dict, to_dict
-from torchpose.metrics import (
-    ARMS, JOINT_NAMES, LEGS, TYPE_PARTS, align_frames, box_hit_rate, candidate_correct, candidate_precision, evaluate,
-    evaluation_table, joints_from_sticks, mask_coverage, pck, pcp, rasterize_rects, stick_match,
-    sticks_from_track, torso_scale,
+from torchpose.eval.metrics import (
+    ARMS,
+    LEGS,
+    TYPE_PARTS,
+    align_frames,
+    box_hit_rate,
+    candidate_correct,
+    candidate_precision,
+    evaluate,
+    evaluation_table,
+    mask_coverage,
+    pck,
+    pcp,
+    rasterize_rects,
+    stick_match,
+    sticks_from_track,
+    torso_scale,
 )
-from torchpose.types import Rects, Track
+from torchpose.core.body import JOINT_NAMES, joints_from_sticks
+from torchpose.core.types import Rects, Track
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -485,7 +499,7 @@ def test_sticks_from_track_roundtrip():
 
 
 def test_pcp_one_arm_matches_either_arm_and_ignores_the_other():
-    from torchpose.metrics import pcp_one_arm
+    from torchpose.eval.metrics import pcp_one_arm
 
     g = torch.Generator().manual_seed(3)
     ref = torch.rand(4, 10, 2, 2, generator=g) * 100

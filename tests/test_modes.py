@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.body import PARTS, Body
-from torchpose.modes import (
+from torchpose.core.body import PARTS, Body
+from torchpose.model.modes import (
     find_modes,
     mean_shift,
     modes_from_samples,
@@ -15,7 +15,7 @@ from torchpose.modes import (
     pool_samples,
     rect_features,
 )
-from torchpose.types import Rects, Track
+from torchpose.core.types import Rects, Track
 
 I = {n: i for i, n in enumerate(PARTS)}
 
@@ -452,7 +452,7 @@ def test_modes_from_samples_pool_smooths_outlier_frame():
 
 
 def test_find_modes_chunked_rows_equal(monkeypatch):
-    import torchpose.modes as modes
+    import torchpose.model.modes as modes
 
     rows = [sample_rects(*synthetic(fractions=f, seed=s)[::2]) for s, f in enumerate([(0.7, 0.3), (0.4, 0.6), (0.8, 0.2)])]
     R, P = Rects.cat([r for r, _ in rows], 0), torch.cat([p for _, p in rows], 0)
@@ -468,7 +468,7 @@ def test_mean_shift_with_and_without_packing_matches_loop_and_each_other(monkeyp
     masked (10**9: never) follow the same trajectories: equal to the loop reference, and bit-identical to
     each other, on rows whose starts settle after different numbers of steps (the packing's sort runs), as
     the stage-2 trees use both (small rows unpacked, large ones packed)."""
-    import torchpose.modes as modes
+    import torchpose.model.modes as modes
 
     g = torch.Generator().manual_seed(7)
     B, M, D = 4, 60, 4

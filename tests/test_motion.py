@@ -8,9 +8,9 @@ import torch
 from omegaconf import OmegaConf
 from scipy import special, stats
 
-from torchpose.errors import ConfigError
-from torchpose.motion import MOTION_MODELS, MotionParams, motion_log_potential, motion_params
-from torchpose.types import Rects
+from torchpose.core.errors import ConfigError
+from torchpose.model.motion import MOTION_MODELS, MotionParams, motion_log_potential, motion_params
+from torchpose.core.types import Rects
 
 CONF = Path(__file__).resolve().parents[1] / "conf" / "motion"
 

@@ -10,7 +10,7 @@ from cache import clip_input, compose  # noqa: E402
 from oracle_build import oracle_build, oracle_frame, spread_rows  # noqa: E402
 from detection import scores  # noqa: E402
 
-from torchpose.datasets import Reference  # noqa: E402
+from torchpose.eval.datasets import Reference  # noqa: E402
 from torchpose.io.video import VideoSource  # noqa: E402
 from torchpose.tracker import Tracker  # noqa: E402
 

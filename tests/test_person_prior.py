@@ -10,9 +10,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 from cache import clip_input, compose  # noqa: E402
 from person_prior import box_weight, chosen_parts, hog_detector, person_prior  # noqa: E402
 
-import torchpose.build as B  # noqa: E402
-from torchpose.build import build_model  # noqa: E402
-from torchpose.errors import NotFoundError  # noqa: E402
+import torchpose.stage1.build as B  # noqa: E402
+from torchpose.stage1.build import build_model  # noqa: E402
+from torchpose.core.errors import NotFoundError  # noqa: E402
 from torchpose.io.video import VideoSource  # noqa: E402
 from torchpose.tracker import processing_scale  # noqa: E402
 

@@ -3,10 +3,10 @@ import json
 import pytest
 import torch
 
-from torchpose.body import PARTS, TRUTH_PARTS
-from torchpose.errors import InputError
+from torchpose.core.body import PARTS, TRUTH_PARTS
+from torchpose.core.errors import InputError
 from torchpose.io.poses import FORMAT, PosesFile, read_poses, write_poses
-from torchpose.types import Rects, Track
+from torchpose.core.types import Rects, Track
 
 
 def _track(T=3):

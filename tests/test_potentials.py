@@ -6,9 +6,9 @@ import math
 import pytest
 import torch
 
-from torchpose.body import PARTS, Body, Tree, part_type
-from torchpose.inference import sample_posterior
-from torchpose.potentials import (
+from torchpose.core.body import PARTS, Body, Tree, part_type
+from torchpose.model.inference import sample_posterior
+from torchpose.model.potentials import (
     GeneralParams,
     StylisedParams,
     away_preference,
@@ -20,7 +20,7 @@ from torchpose.potentials import (
     torso_upright,
     wrist_shoulder_penalty,
 )
-from torchpose.types import Rects
+from torchpose.core.types import Rects
 
 NEG = float("-inf")
 IDX = {n: i for i, n in enumerate(PARTS)}
@@ -467,7 +467,7 @@ def test_puppet_is_recovered_by_inference():
 
 
 def test_float32_distances_at_image_scale():
-    from torchpose.potentials import _pair_d2
+    from torchpose.model.potentials import _pair_d2
 
     g = torch.Generator().manual_seed(0)
     a = torch.rand(2, 300, 2, generator=g, dtype=torch.float64) * torch.tensor([1280.0, 720.0], dtype=torch.float64)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.raster import flank_rects, rect_masks
-from torchpose.types import Rects
+from torchpose.ops.raster import flank_rects, rect_masks
+from torchpose.core.types import Rects
 
 
 def _loop_mask(cx, cy, angle, length, width, H, W):

@@ -14,8 +14,8 @@ from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
 
 from torchpose.cli import conf_dir
-from torchpose.errors import ConfigError
-from torchpose.schema import SCHEMAS, SECTIONS, validate, validate_section
+from torchpose.core.errors import ConfigError
+from torchpose.core.config import SCHEMAS, SECTIONS, validate, validate_section
 
 CONF = Path(conf_dir())
 GROUPS = ("motion", "variant", "preset")
@@ -118,9 +118,9 @@ def test_validate_section_names_the_full_key():
 
 
 def test_synth_and_motion_schemas_mirror_their_dataclasses():
-    from torchpose.motion import MotionParams
-    from torchpose.schema import MotionSchema, SynthSchema
-    from torchpose.synth import SynthConfig
+    from torchpose.model.motion import MotionParams
+    from torchpose.core.config import MotionSchema, SynthSchema
+    from torchpose.eval.synth import SynthConfig
 
     names = lambda c: [f.name for f in dataclasses.fields(c)]
     assert names(SynthSchema) == names(SynthConfig)
@@ -238,9 +238,9 @@ INTS = ["-1", "0", "1", "2", "7"]
 def test_schema_agrees_with_the_stage_validators(group):
     """Where a stage checks a value itself (check_detect_config, check_build_config, motion_params), the schema
     accepts and rejects exactly the same values."""
-    from torchpose.build import check_build_config
-    from torchpose.detect import check_detect_config
-    from torchpose.motion import motion_params
+    from torchpose.stage1.build import check_build_config
+    from torchpose.stage2.detect import check_detect_config
+    from torchpose.model.motion import motion_params
 
     stage = {"detect": check_detect_config, "build": check_build_config, "motion": motion_params}[group]
     base = ["motion=bounded_velocity" if group == "motion" else "motion=none"]
@@ -298,7 +298,8 @@ def test_cli_invalid_value_one_line_exit_2(tmp_path, command, overrides, message
 def test_scale_by_choices_match_model_building():
     """The schema accepts every ``build.scale_by`` that model building implements, and both stages reject the same
     unknown value."""
-    from torchpose.build import SCALE_BY, check_build_config
+    from torchpose.stage1.frames import SCALE_BY
+    from torchpose.stage1.build import check_build_config
 
     for v in SCALE_BY:
         cfg = _compose("track", [f"build.scale_by={v}"])

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchpose.types import Rects
+from torchpose.core.types import Rects
 
 REPO = Path(__file__).resolve().parents[1]
 EXPERIMENTS = REPO / "experiments"
@@ -70,7 +70,7 @@ def test_part_precision_either_side():
 @pytest.fixture(scope="module")
 def tiny_clip(tmp_path_factory):
     """A 6-frame synthetic walk (240 x 320, person 120 px) and its truth file."""
-    from torchpose.synth import SynthConfig, render_clip, write_clip
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
     d = tmp_path_factory.mktemp("clip")
     sc = SynthConfig(num_frames=6, seed=0, min_visible=0.5)
@@ -79,7 +79,7 @@ def tiny_clip(tmp_path_factory):
 
 
 def test_reference_heights_and_walking_frames(tiny_clip):
-    from torchpose.datasets import load_reference
+    from torchpose.eval.datasets import load_reference
 
     _, truth, height = tiny_clip
     ref = load_reference(truth)

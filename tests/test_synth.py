@@ -1,4 +1,4 @@
-"""Tests of torchpose.synth: the synthetic puppet clips and their exact ground truth."""
+"""Tests of torchpose.eval.synth: the synthetic puppet clips and their exact ground truth."""
 
 from __future__ import annotations
 
@@ -9,12 +9,19 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose import synth
-from torchpose.body import PARTS, Body, part_type
-from torchpose.errors import ConfigError, InputError
+from torchpose.eval import synth
+from torchpose.core.body import PARTS, Body, part_type
+from torchpose.core.errors import ConfigError, InputError
 from torchpose.io.poses import read_poses
-from torchpose.synth import DEFAULT_COLOURS, SynthClip, SynthConfig, render_clip, walking_pose, write_clip
-from torchpose.types import Rects
+from torchpose.eval.synth import (
+    DEFAULT_COLOURS,
+    SynthClip,
+    SynthConfig,
+    render_clip,
+    walking_pose,
+    write_clip,
+)
+from torchpose.core.types import Rects
 
 # (child, parent) pairs of the puppet: every child's proximal end is at its hinge on the parent
 CHAIN = [(1, 0), (2, 0), (3, 2), (4, 0), (5, 4), (6, 0), (7, 6), (8, 0), (9, 8)]

@@ -10,13 +10,13 @@ from omegaconf import OmegaConf
 from pathlib import Path
 from scipy import stats
 
-import torchpose.temporal as temporal
-from torchpose.body import PARTS, Tree
-from torchpose.errors import ConfigError
-from torchpose.inference import root_log_posterior, sample_tree, upward_messages
-from torchpose.motion import MotionParams
-from torchpose.temporal import VARIANTS, check_variant, mode_parent_prior, sample_marginal_prior
-from torchpose.types import Rects, Track
+import torchpose.temporal.priors as temporal
+from torchpose.core.body import PARTS, Tree
+from torchpose.core.errors import ConfigError
+from torchpose.model.inference import root_log_posterior, sample_tree, upward_messages
+from torchpose.model.motion import MotionParams
+from torchpose.temporal.priors import VARIANTS, check_variant, mode_parent_prior, sample_marginal_prior
+from torchpose.core.types import Rects, Track
 
 P = {n: i for i, n in enumerate(PARTS)}
 GVM = MotionParams("gaussian_von_mises", sigma_x=8.0, sigma_y=12.0, kappa=2.0)

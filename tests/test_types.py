@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from torchpose.types import Candidates, Pose, Rects, Track
+from torchpose.core.types import Candidates, Pose, Rects, Track
 
 
 def test_from_ends_roundtrip():
@@ -76,7 +76,7 @@ def test_rects_direct_indexing_matches_the_general_path():
     """Indices of the leading batch dims (ints, slices, adjacent tensors, masks) index the fields directly;
     the result equals indexing ``center`` with its coordinate axis moved first (the general path, which
     Ellipsis, None and non-adjacent tensors still take)."""
-    from torchpose.types import _leading_index
+    from torchpose.core.types import _leading_index
 
     g = torch.Generator().manual_seed(0)
     r = Rects(torch.rand(4, 5, 6, 2, generator=g), torch.rand(4, 5, 6, generator=g), torch.rand(4, 5, 6, generator=g),

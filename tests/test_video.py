@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.errors import InputError
+from torchpose.core.errors import InputError
 from torchpose.io.video import OverlayWriter, VideoSource, draw_label, draw_pose, list_frames, write_overlay
-from torchpose.types import Rects, Track
+from torchpose.core.types import Rects, Track
 
 
 def _write_video(path, n=10, w=64, h=48, gray=False):

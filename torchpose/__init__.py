@@ -11,8 +11,8 @@ import os as _os
 _os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 _os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 
-from .body import PARTS, Body
-from .types import Candidates, Pose, Rects, Track
+from torchpose.core.body import PARTS, Body
+from torchpose.core.types import Candidates, Pose, Rects, Track
 
 __version__ = "0.1.0"
 

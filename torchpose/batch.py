@@ -12,7 +12,7 @@ share a stem) and ``<hash>`` the first 8 hex digits of the SHA-256 of the resolv
 ``video``, ``output_dir`` and ``batch`` (:func:`config_hash`): a run with other settings writes beside the
 old one instead of over it. ``done.json`` is written last, atomically; it records the config hash and the
 input's size and modification time, and a re-run skips an input only when all three still match and the
-files it lists exist. One failing input (a :class:`~torchpose.errors.TorchposeError` or an OpenCV decoding
+files it lists exist. One failing input (a :class:`~torchpose.core.errors.TorchposeError` or an OpenCV decoding
 error) is reported and written to its ``error.txt``; the others go on.
 """
 
@@ -31,9 +31,9 @@ from typing import Any
 
 import cv2
 
-from .errors import TorchposeError
-from .io.atomic import write_text
-from .io.video import VIDEO_EXTENSIONS, _natural_key, list_frames
+from torchpose.core.errors import TorchposeError
+from torchpose.io.atomic import write_text
+from torchpose.io.video import VIDEO_EXTENSIONS, natural_key, list_frames
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +69,7 @@ def list_batch(folder: str | os.PathLike, exclude: Sequence[str | os.PathLike] =
         return []
     skip = {Path(p).resolve() for p in exclude}
     out = []
-    for p in sorted(folder.iterdir(), key=_natural_key):
+    for p in sorted(folder.iterdir(), key=natural_key):
         if p.name.startswith(".") or p.resolve() in skip:
             continue
         if p.is_file() and p.suffix.lower() in VIDEO_EXTENSIONS:
@@ -190,7 +190,7 @@ def run_batch(cfg: Any, inputs: Sequence[str | os.PathLike], output_dir: str | o
     """Track every input into ``output_dir/<name>-<config hash>/``, skipping finished ones (``resume``).
 
     ``track_one`` gets a copy of ``cfg`` whose ``video`` and ``output_dir`` are the input's. A
-    :class:`~torchpose.errors.TorchposeError` or ``cv2.error`` of one input removes its partial outputs,
+    :class:`~torchpose.core.errors.TorchposeError` or ``cv2.error`` of one input removes its partial outputs,
     writes ``error.txt`` and calls ``report`` (default: ``torchpose: error: <input>: <message>`` on
     stderr); any other exception propagates. ``done.json`` is written last, atomically.
     """

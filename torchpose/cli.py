@@ -18,7 +18,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from .errors import ConfigError, TorchposeError
+from torchpose.core.errors import ConfigError, TorchposeError
 
 log = logging.getLogger("torchpose")
 
@@ -56,7 +56,7 @@ def _guard(fn: Callable) -> Callable:
         try:
             _check_config(fn.__name__.removeprefix("cmd_"), cfg)
             if cfg.get("retain_freed_memory", True):
-                from .runtime import retain_freed_memory
+                from torchpose.runtime import retain_freed_memory
 
                 retain_freed_memory()
             return fn(cfg)
@@ -91,7 +91,7 @@ def _check_config(command: str, cfg) -> None:
     """Check the composed config before any work: the structured config of the command (torchpose/schema.py:
     every key, type and range, one line per problem) where it composes the pipeline sections (track, build,
     demo, bench), then the top-level values of every command. The stages check their own sections again."""
-    from .schema import SCHEMAS, validate
+    from torchpose.core.config import SCHEMAS, validate
 
     if command in SCHEMAS:
         validate(cfg, command)
@@ -112,7 +112,7 @@ def cmd_track(cfg) -> float | None:
     """One clip into ``output_dir``; a folder of videos / clip folders (or, in a ``--multirun`` with one
     ``output_dir`` for every job, each job's video) into ``output_dir/<name>-<config hash>/`` with resume
     (torchpose/batch.py)."""
-    from .batch import list_batch, run_batch
+    from torchpose.batch import list_batch, run_batch
 
     _check_track_config(cfg)
     cfg.video = str(cfg.video)  # video=3 (a file named 3) parses as an int
@@ -133,7 +133,7 @@ def cmd_track(cfg) -> float | None:
 def _track_one(cfg, output_dir: Path, stats: bool = False):
     """Track ``cfg.video`` into ``output_dir``: the files written (``{name: path}``), or with ``stats``
     ``(frames with a person, frames)``."""
-    from .tracker import Tracker
+    from torchpose.tracker import Tracker
 
     _check_frame_size(cfg)
     tracker = Tracker(cfg)
@@ -166,9 +166,9 @@ def _check_frame_size(cfg) -> None:
     """Stop-gap (found by tests/test_fuzz.py): frames smaller than half the person at the processing scale
     (a 1x1 or 3x1000 video) end in one InputError instead of a crash of the FFT filter banks (conv.fft_size
     gives a padded size below the kernel's when the image is less than about half the template)."""
-    from .errors import InputError
-    from .io.video import VideoSource
-    from .tracker import processing_scale
+    from torchpose.core.errors import InputError
+    from torchpose.io.video import VideoSource
+    from torchpose.tracker import processing_scale
 
     source = VideoSource(cfg.video)
     s = processing_scale(source, cfg)
@@ -193,7 +193,7 @@ def _shared_multirun_output(cfg) -> bool:
 
 
 def cmd_build(cfg) -> float:
-    from .tracker import Tracker, write_build
+    from torchpose.tracker import Tracker, write_build
 
     tracker = Tracker(cfg)
     source, build = tracker.build(cfg.video)
@@ -204,11 +204,11 @@ def cmd_build(cfg) -> float:
 
 
 def cmd_demo(cfg) -> float:
-    from .metrics import evaluate
-    from .io.poses import read_poses
-    from .io.atomic import write_text
-    from .synth import SynthConfig, render_clip, write_clip
-    from .tracker import Tracker
+    from torchpose.eval.metrics import evaluate
+    from torchpose.io.poses import read_poses
+    from torchpose.io.atomic import write_text
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
+    from torchpose.tracker import Tracker
 
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -229,10 +229,10 @@ def cmd_demo(cfg) -> float:
 
 
 def cmd_evaluate(cfg) -> float:
-    from .datasets import load_reference
-    from .io.atomic import write_text
-    from .io.poses import read_poses
-    from .metrics import evaluate
+    from torchpose.eval.datasets import load_reference
+    from torchpose.io.atomic import write_text
+    from torchpose.io.poses import read_poses
+    from torchpose.eval.metrics import evaluate
 
     pred = read_poses(cfg.prediction)
     truth = load_reference(cfg.truth)
@@ -245,7 +245,7 @@ def cmd_evaluate(cfg) -> float:
 
 
 def cmd_export(cfg) -> None:
-    from .export import write_export
+    from torchpose.io.export import write_export
 
     out = write_export(cfg.prediction, str(cfg.format), cfg.get("output"), image_id_offset=int(cfg.image_id_offset),
                        category_id=int(cfg.category_id), scorer=str(cfg.scorer))

@@ -22,14 +22,16 @@ from torch import Tensor
 
 from tqdm.auto import tqdm
 
-from .build import BuildResult, build_model, local_weight, to_float
-from .detect import Detection, Detector
-from .errors import ConfigError
-from .foreground import foreground_weight
-from .io.poses import PosesFile, write_poses
-from .io.video import Chunk, VideoSource, write_overlay
-from .runtime import retain_freed_memory
-from .types import Track
+from torchpose.stage1.build import BuildResult, build_model
+from torchpose.stage1.background import local_weight
+from torchpose.io.video import to_float
+from torchpose.stage2.detect import Detection, Detector
+from torchpose.core.errors import ConfigError
+from torchpose.model.foreground import foreground_weight
+from torchpose.io.poses import PosesFile, write_poses
+from torchpose.io.video import Chunk, VideoSource, write_overlay
+from torchpose.runtime import retain_freed_memory
+from torchpose.core.types import Track
 
 log = logging.getLogger(__name__)
 
@@ -114,7 +116,7 @@ class Tracker:
         return source, plain_tensors(res)
 
     def detector(self, build: BuildResult, image_size: tuple[int, int]) -> Detector:
-        """The stage-2 :class:`~torchpose.detect.Detector` for a model-building result and a frame size."""
+        """The stage-2 :class:`~torchpose.stage2.detect.Detector` for a model-building result and a frame size."""
         c = self.cfg
         return Detector(build.body, build.appearance, image_size, c.detect, self.device, motion=c.get("motion"),
                         variant=str((c.get("variant") or {}).get("name", "single_frame")))
@@ -125,7 +127,7 @@ class Tracker:
         every frame of ``video``.
 
         Args:
-            keep_samples: keep every chunk's :class:`~torchpose.detect.Detection` (samples, candidates, unary,
+            keep_samples: keep every chunk's :class:`~torchpose.stage2.detect.Detection` (samples, candidates, unary,
                 root posterior; on the CPU) in ``result.stages["detect"]``.
             keep_potentials: also keep the ``(T, 6, O, H, W)`` potentials (large: ~3.5 MB per frame at 240x320).
             build: a model-building result of this video to reuse (e.g. to compare detection settings).
@@ -235,7 +237,7 @@ def plain_tensors(obj: Any, memo: dict | None = None) -> Any:
 def windowed(chunks: Iterable[Chunk], back: int, ahead: int) -> Iterator[tuple[Chunk, dict[int, Tensor]]]:
     """Each chunk with a window ``{frame index: (3, H, W) uint8}`` of the decoded frames from ``back`` frames
     before its first to ``ahead`` frames after its last (those the video has), for
-    :func:`~torchpose.build.local_weight`. Chunks are delayed until their look-ahead is decoded; the window holds
+    :func:`~torchpose.stage1.background.local_weight`. Chunks are delayed until their look-ahead is decoded; the window holds
     at most ``back + ahead`` frames besides the chunk and the next one, so memory does not grow with the video.
     With ``back = ahead = 0`` each chunk comes at once with its own frames."""
     window: dict[int, Tensor] = {}
@@ -262,7 +264,7 @@ def windowed(chunks: Iterable[Chunk], back: int, ahead: int) -> Iterator[tuple[C
 def _to_cpu(det: Detection) -> Detection:
     import dataclasses
 
-    from .inference import RootPosterior
+    from torchpose.model.inference import RootPosterior
 
     cpu = lambda x: None if x is None else x.to("cpu")
     r = det.root
@@ -278,8 +280,8 @@ def write_build(build: BuildResult, source: VideoSource, output_dir: str | os.Pa
     """Write ``appearance.pt`` and ``model_building.json`` (pose in input-pixel coordinates) atomically."""
     import json
 
-    from .io.atomic import write_text
-    from .io.poses import PosesFile, to_dict
+    from torchpose.io.atomic import write_text
+    from torchpose.io.poses import PosesFile, to_dict
 
     out = Path(output_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -5,7 +5,7 @@ one ``cv2`` call per map and kernel, one numpy reduction per parent candidate. `
 that each equals torchpose's output on random inputs, so the timings of :mod:`torchpose.bench.run` compare
 equal work.
 
-1. **Chamfer cost maps** (:func:`chamfer_costs`, = ``torchpose.chamfer.ChamferMatcher(edges, reduce=False).cost``):
+1. **Chamfer cost maps** (:func:`chamfer_costs`, = ``torchpose.ops.chamfer.ChamferMatcher(edges, reduce=False).cost``):
    for each template orientation ``o`` the edge pixels whose orientation bin is the one nearest the template's
    normal (``angle + pi/2``), its ``tolerance_bins`` neighbours and the opposite bins
    (:func:`select_bins`); ``cv2.distanceTransform`` (``DIST_L2``, ``DIST_MASK_PRECISE``: exact) of each
@@ -13,18 +13,18 @@ equal work.
    outline (the matcher's own ``templates``, ``(N, O, k, k)``), divided by the template's mass. Template points
    off the image count as ``max_distance``: correlate ``d - fill`` with zero padding (``BORDER_CONSTANT``) and add
    ``fill`` back after the division, exactly as the matcher does.
-2. **Part log-potentials** (:func:`part_potentials`, = ``torchpose.filters.part_potentials``):
+2. **Part log-potentials** (:func:`part_potentials`, = ``torchpose.stage2.filters.part_potentials``):
    ``log Phi[t, i, o] = cv2.filter2D(I[t, i], K[i, o], BORDER_CONSTANT) - c[i, o]`` with
    ``K = PartFilters.bank.combined`` and ``c = PartFilters.bank.constant`` (``I = 0`` off the image); the head is
    defined at orientation 0 only (``[:, 1, 1:] = -inf``), so its 11 other orientations are not computed (61
    ``filter2D`` calls per frame, not 72: favourable to the baseline).
-3. **Tree messages** (:func:`upward_messages`, = ``torchpose.inference.upward_messages``): leaf to root, for every
+3. **Tree messages** (:func:`upward_messages`, = ``torchpose.model.inference.upward_messages``): leaf to root, for every
    frame and every parent candidate ``x_p`` one ``logsumexp`` over the child's candidates of
    ``u_j + psi_j(., x_p) + sum of the child's own incoming messages``, then each message normalised over the
    parent's candidates. All ``-inf`` rows stay all ``-inf``.
 
 ``cv2.filter2D`` is a correlation (no kernel flip) anchored at the kernel's centre for odd kernels (the default
-``anchor=(-1, -1)``), the same convention as :mod:`torchpose.conv`; every kernel here is odd. For large kernels
+``anchor=(-1, -1)``), the same convention as :mod:`torchpose.ops.conv`; every kernel here is odd. For large kernels
 OpenCV itself switches to a DFT, so the baseline is not a naive spatial loop.
 
 Arrays are numpy; :func:`chamfer_costs_like`, :func:`part_potentials_like` and :func:`messages_like` take
@@ -51,7 +51,7 @@ __all__ = [
     "messages_like",
 ]
 
-HEAD = 1  # index of the head in torchpose.body.PART_TYPES
+HEAD = 1  # index of the head in torchpose.core.body.PART_TYPES
 
 
 def _np(x) -> np.ndarray:
@@ -140,8 +140,8 @@ def chamfer_costs(bins: np.ndarray, templates: np.ndarray, angles, num_bins: int
 
 
 def chamfer_costs_like(matcher, edges) -> np.ndarray:
-    """:func:`chamfer_costs` with the templates and settings of a ``torchpose.chamfer.ChamferMatcher`` on
-    ``torchpose.edges.Edges``: equals ``matcher(edges, reduce=False).cost``."""
+    """:func:`chamfer_costs` with the templates and settings of a ``torchpose.ops.chamfer.ChamferMatcher`` on
+    ``torchpose.ops.edges.Edges``: equals ``matcher(edges, reduce=False).cost``."""
     short = None if matcher.short_templates is None else _np(matcher.short_templates)
     active = None if matcher.active is None else _np(matcher.active)
     return chamfer_costs(_np(edges.bins), _np(matcher.templates), _np(matcher.angles), int(edges.num_bins),
@@ -178,7 +178,7 @@ def part_potentials(prob: np.ndarray, combined: np.ndarray, constant: np.ndarray
 
 
 def part_potentials_like(filters, prob, divide=None) -> np.ndarray:
-    """:func:`part_potentials` with the kernels of a ``torchpose.filters.PartFilters``: equals
+    """:func:`part_potentials` with the kernels of a ``torchpose.stage2.filters.PartFilters``: equals
     ``filters(prob, divide)``."""
     return part_potentials(_np(prob), _np(filters.bank.combined), _np(filters.constant), filters.binarize,
                            divide=None if divide is None else np.asarray(_np(divide), dtype=np.float32))
@@ -203,7 +203,7 @@ def upward_messages(tree, unary: Mapping[int, np.ndarray], pairwise: Mapping[int
     ``logsumexp`` per frame and parent candidate (Python loops over frames and parent candidates).
 
     Args:
-        tree: ``torchpose.body.Tree`` (``nodes`` root first, ``parent``).
+        tree: ``torchpose.core.body.Tree`` (``nodes`` root first, ``parent``).
         unary: ``{part: (B, K_part)}``; pairwise: ``{child: (B, K_child, K_parent)}``; extra_unary: optional
             ``{part: (B, K_part)}`` added to the unary.
     """
@@ -234,6 +234,6 @@ def upward_messages(tree, unary: Mapping[int, np.ndarray], pairwise: Mapping[int
 
 
 def messages_like(tree, unary, pairwise, extra_unary=None) -> dict[int, np.ndarray]:
-    """:func:`upward_messages` on torch tensors (the arguments of ``torchpose.inference.upward_messages``)."""
+    """:func:`upward_messages` on torch tensors (the arguments of ``torchpose.model.inference.upward_messages``)."""
     conv = lambda d: None if d is None else {k: _np(v) for k, v in d.items()}
     return upward_messages(tree, conv(unary), conv(pairwise), conv(extra_unary))

@@ -4,7 +4,7 @@
                     [output=PATH.json]
 
 For each frame size ``(H, W)`` a synthetic lateral walk of ``frames`` frames is rendered
-(:func:`torchpose.synth.render_clip`, written as mp4 by :func:`~torchpose.synth.write_clip`) with the person
+(:func:`torchpose.eval.synth.render_clip`, written as mp4 by :func:`~torchpose.eval.synth.write_clip`) with the person
 ``max(person_fraction x H, min_person_height)`` tall (120 px at 240 rows, 240 px at 480 rows; 48 px at 60 rows,
 where half the height would be too small for model building to find the stylised pose). The frames are processed
 **at their input size**: ``processing.person_height``, ``processing.input_person_height`` and
@@ -14,7 +14,7 @@ body model matches the person (model building still searches its ``build.scale_f
 Timed, per size, medians over ``repeats`` (wall clock; on CUDA after ``torch.cuda.synchronize``):
 
 * **build** -- :meth:`Tracker.build <torchpose.tracker.Tracker.build>` (stage 1 on the clip) per searched frame
-  (:func:`torchpose.build.search_indices`: ``build.max_frames`` = 48 of the default 250 frames, every frame of
+  (:func:`torchpose.stage1.frames.search_indices`: ``build.max_frames`` = 48 of the default 250 frames, every frame of
   a clip of 48 frames or fewer);
 * **detect** -- :meth:`Tracker.track <torchpose.tracker.Tracker.track>` given that build result (stage 2 on every
   frame, video decoding included) per frame;
@@ -22,7 +22,7 @@ Timed, per size, medians over ``repeats`` (wall clock; on CUDA after ``torch.cud
 
 **torchpose** is the pipeline as it is. **baseline** is the same pipeline with its three hot stages done by
 :mod:`torchpose.bench.baseline` instead: the chamfer cost maps (``ChamferMatcher.__call__``), the stage-2 part
-log-potentials (``torchpose.filters.part_potentials``) and the tree messages (``torchpose.inference.upward_messages``,
+log-potentials (``torchpose.stage2.filters.part_potentials``) and the tree messages (``torchpose.model.inference.upward_messages``,
 both stages). It is not a separate program: its time is
 
     baseline(stage) = torchpose(stage) - hot_torchpose(stage) + hot_baseline(stage)
@@ -80,7 +80,7 @@ def compose(overrides: Sequence[str] = ()) -> Any:
     """The ``bench`` config with Hydra ``overrides`` (outside a Hydra app)."""
     from hydra import compose as hcompose, initialize_config_dir
 
-    from ..cli import conf_dir
+    from torchpose.cli import conf_dir
 
     with initialize_config_dir(conf_dir(), version_base="1.3"):
         return hcompose("bench", overrides=list(overrides))
@@ -121,8 +121,8 @@ def _np(x):
 class HotStages:
     """Times torchpose's three hot stages while active and, with ``baseline``, runs the baseline on the same inputs.
 
-    Patches (and restores on exit) ``ChamferMatcher.__call__``, ``torchpose.filters.part_potentials`` and
-    ``torchpose.inference.upward_messages`` -- the functions themselves and every ``torchpose.*`` module attribute
+    Patches (and restores on exit) ``ChamferMatcher.__call__``, ``torchpose.stage2.filters.part_potentials`` and
+    ``torchpose.model.inference.upward_messages`` -- the functions themselves and every ``torchpose.*`` module attribute
     bound to them -- so the pipeline modules are unchanged.
 
     Attributes:
@@ -140,7 +140,7 @@ class HotStages:
 
     # each wrapper: time torchpose, then (outside that timer) the baseline on the same inputs
     def _chamfer(self, orig):
-        from . import baseline as bl
+        from torchpose.bench import baseline as bl
 
         def wrapped(matcher, edges, reduce=True, frame_chunk=4):
             t0 = self.clock()
@@ -168,7 +168,7 @@ class HotStages:
     def _orientation_costs(self, orig):
         """Model building's streaming chamfer (one orientation at a time): the generator's own steps are timed
         (not its consumer's), the baseline computes the same active (template, orientation) pairs."""
-        from . import baseline as bl
+        from torchpose.bench import baseline as bl
 
         def wrapped(matcher, edges):
             gen = orig(matcher, edges)
@@ -198,7 +198,7 @@ class HotStages:
         return wrapped
 
     def _potentials(self, orig):
-        from . import baseline as bl
+        from torchpose.bench import baseline as bl
 
         def wrapped(prob_maps, bank, divide=None):
             t0 = self.clock()
@@ -218,7 +218,7 @@ class HotStages:
         return wrapped
 
     def _messages(self, orig):
-        from . import baseline as bl
+        from torchpose.bench import baseline as bl
 
         def wrapped(tree, unary, pairwise, extra_unary=None):
             t0 = self.clock()
@@ -257,8 +257,12 @@ class HotStages:
                     self._undo.append(lambda m=m, attr=attr: setattr(m, attr, orig))
 
     def __enter__(self) -> "HotStages":
-        from .. import build, detect, filters, inference, tracker  # noqa: F401 - load before patching
-        from ..chamfer import ChamferMatcher
+        # load the pipeline's modules before patching (every module attribute bound to a patched function)
+        from torchpose import tracker  # noqa: F401
+        from torchpose.model import inference  # noqa: F401
+        from torchpose.stage1 import build  # noqa: F401
+        from torchpose.stage2 import detect, filters  # noqa: F401
+        from torchpose.ops.chamfer import ChamferMatcher
 
         orig = ChamferMatcher.__call__
         ChamferMatcher.__call__ = self._chamfer(orig)
@@ -266,8 +270,8 @@ class HotStages:
         orig_oc = ChamferMatcher.orientation_costs
         ChamferMatcher.orientation_costs = self._orientation_costs(orig_oc)
         self._undo.append(lambda: setattr(ChamferMatcher, "orientation_costs", orig_oc))
-        self._patch_function("torchpose.filters", "part_potentials", self._potentials)
-        self._patch_function("torchpose.inference", "upward_messages", self._messages)
+        self._patch_function("torchpose.stage2.filters", "part_potentials", self._potentials)
+        self._patch_function("torchpose.model.inference", "upward_messages", self._messages)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -287,7 +291,7 @@ def size_config(cfg: Any, person_height: float) -> Any:
 
 def render(folder: Path, height: int, width: int, frames: int, person_height: float, seed: int = 0) -> Path:
     """A synthetic lateral-walk clip ``folder/clip_HxW.mp4`` (and its truth beside it)."""
-    from ..synth import SynthConfig, render_clip, write_clip
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
     folder.mkdir(parents=True, exist_ok=True)
     clip = render_clip(SynthConfig(height=int(height), width=int(width), num_frames=int(frames),
@@ -315,9 +319,9 @@ def _peak_mib(device) -> float:
 
 def bench_size(cfg: Any, height: int, width: int, video: Path, repeats: int, baseline: bool = True) -> dict:
     """Times of one size (see the module docstring): a row of the table, seconds per frame and frames/s."""
-    from ..build import search_indices
-    from ..io.video import VideoSource
-    from ..tracker import Tracker
+    from torchpose.stage1.frames import search_indices
+    from torchpose.io.video import VideoSource
+    from torchpose.tracker import Tracker
 
     tracker = Tracker(cfg)
     dev = tracker.device
@@ -434,7 +438,7 @@ def run_bench(cfg: Any, echo: bool = True) -> dict:
     import cv2
     import torch
 
-    from ..errors import ConfigError
+    from torchpose.core.errors import ConfigError
 
     sizes = [tuple(int(v) for v in s) for s in cfg.sizes]
     if not sizes or any(len(s) != 2 or min(s) < 16 for s in sizes):
@@ -473,7 +477,7 @@ def _run_sizes(cfg: Any, sizes: list[tuple[int, int]], frames: int, repeats: int
             video = render(Path(tmp), H, W, frames, ph, int(cfg.get("seed", 0)))
             c = size_config(cfg, ph)
             if bool(cfg.get("warmup", True)) and not rows:  # one untimed short run: imports, kernels, caches
-                from ..tracker import Tracker
+                from torchpose.tracker import Tracker
 
                 short = render(Path(tmp) / "warmup", H, W, min(frames, 4), ph, int(cfg.get("seed", 0)))
                 try:

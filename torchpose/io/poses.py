@@ -25,10 +25,10 @@ from pathlib import Path
 
 import torch
 
-from ..body import PARTS, TRUTH_PARTS
-from ..errors import InputError
-from ..types import Rects, Track
-from .atomic import write_text
+from torchpose.core.body import PARTS, TRUTH_PARTS
+from torchpose.core.errors import InputError
+from torchpose.core.types import Rects, Track
+from torchpose.io.atomic import write_text
 
 FORMAT = "torchpose.poses/1"
 

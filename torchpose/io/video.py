@@ -9,7 +9,7 @@ Damaged inputs are tracked over what can be read, with one notice line on stderr
 video that ends before the frame count its container states (a truncated download) yields the frames that
 decode; an unreadable image in a frames folder is skipped, and the other frames keep their position in the
 sorted folder as their index (so ``poses.json`` stays aligned with the folder). Nothing readable at all is
-an :class:`~torchpose.errors.InputError`.
+an :class:`~torchpose.core.errors.InputError`.
 """
 
 from __future__ import annotations
@@ -30,9 +30,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..body import PARTS, part_type
-from ..errors import InputError
-from ..types import Track
+from torchpose.core.body import PARTS, part_type
+from torchpose.core.errors import InputError
+from torchpose.core.types import Track
 
 log = logging.getLogger(__name__)
 
@@ -47,14 +47,14 @@ def notice(message: str) -> None:
     print(f"torchpose: notice: {message}", file=sys.stderr, flush=True)
 
 
-def _natural_key(p: Path):
+def natural_key(p: Path):
     return [int(s) if s.isdigit() else s.lower() for s in re.split(r"(\d+)", p.name)]
 
 
 def list_frames(folder: str | os.PathLike) -> list[Path]:
     """Image files of ``folder`` sorted by the numbers in their names (natural order)."""
     folder = Path(folder)
-    return sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()), key=_natural_key)
+    return sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()), key=natural_key)
 
 
 @dataclass
@@ -424,3 +424,7 @@ def write_overlay(source: VideoSource, track: Track, path: str | os.PathLike) ->
             draw_label(img, f"frame {i}")
             w.write(img)
     return Path(path)
+
+
+def to_float(frames_u8: Tensor, device) -> Tensor:
+    return frames_u8.to(device=device, dtype=torch.float32).div_(255.0)

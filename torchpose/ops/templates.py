@@ -5,7 +5,7 @@ Conventions:
 * A template is a ``(k, k)`` canvas (``k`` odd) whose centre pixel ``((k - 1) / 2, (k - 1) / 2)`` is the
   template's centre. Its long axis at angle 0 lies along ``+x``.
 * An angle ``theta`` (radians) turns the long axis to the direction ``(cos theta, sin theta)`` in image
-  coordinates (``y`` down), i.e. positive angles turn **clockwise on screen**, as in :class:`torchpose.types.Rects`.
+  coordinates (``y`` down), i.e. positive angles turn **clockwise on screen**, as in :class:`torchpose.core.types.Rects`.
   (kornia's :func:`kornia.geometry.rotate` turns counter-clockwise on screen for positive degrees; we pass
   ``-degrees(theta)``.)
 * Rectangles are symmetric under a half turn, so ``theta`` and ``theta + pi`` give the same template;
@@ -126,7 +126,7 @@ def rect_outline(
     (``|v| - width / 2`` within ``thickness / 2``, ``|u| <= length / 2``) and, with ``short_sides``, the two
     short sides (``|u| - length / 2`` within ``thickness / 2``, ``|v| <= width / 2``). The default omits the
     short sides: limbs meet their neighbours at the joints, where there is no edge to match
-    (the chamfer matcher of :mod:`torchpose.chamfer` pairs short sides with edges of the other orientation).
+    (the chamfer matcher of :mod:`torchpose.ops.chamfer` pairs short sides with edges of the other orientation).
     Pixels hold area coverage (``samples x samples`` sub-points), so the mass is ``~ 2 length thickness``.
 
     Args:

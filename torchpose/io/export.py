@@ -2,8 +2,8 @@
 
 The puppet's 10 sticks define 13 of the 17 COCO keypoints (:data:`COCO_KEYPOINTS`); the eyes and ears are
 never written (``v = 0``, NaN). Each keypoint comes from the sticks' ends exactly as
-:func:`torchpose.metrics.joints_from_sticks` derives joints (sticks' proximal end first, see
-:mod:`torchpose.types`):
+:func:`torchpose.core.body.joints_from_sticks` derives joints (sticks' proximal end first, see
+:mod:`torchpose.core.types`):
 
 =================  ==================================================================================
 keypoint           source
@@ -46,11 +46,11 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from .body import PARTS
-from .errors import ConfigError
-from .io.atomic import write_text
-from .io.poses import PosesFile, read_poses
-from .metrics import JOINT_NAMES, joints_from_sticks
+from torchpose.core.body import PARTS
+from torchpose.core.errors import ConfigError
+from torchpose.io.atomic import write_text
+from torchpose.io.poses import PosesFile, read_poses
+from torchpose.core.body import JOINT_NAMES, joints_from_sticks
 
 log = logging.getLogger(__name__)
 
@@ -60,7 +60,7 @@ COCO_KEYPOINTS: tuple[str, ...] = (
     "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
     "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
 )
-#: COCO keypoint -> joint of :data:`torchpose.metrics.JOINT_NAMES` (``_1`` = left); the nose is the head point.
+#: COCO keypoint -> joint of :data:`torchpose.core.body.JOINT_NAMES` (``_1`` = left); the nose is the head point.
 COCO_FROM_JOINT: dict[str, str] = {
     f"{side}_{j}": f"{j}_{s}" for s, side in ((1, "left"), (2, "right"))
     for j in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle")

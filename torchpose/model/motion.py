@@ -15,17 +15,17 @@ Two models of the thesis, plus ``none``:
   a **normalised** density in ``(x, y, theta)`` per unit pixel^2 radian. ``sigma_x``, ``sigma_y`` are standard
   deviations in pixels (the thesis calls them "covariances" but writes ``N(x; mu, sigma)``; the values it
   tried, 7 to 14, are plausible as pixel standard deviations at its person scale). ``dtheta`` is the plain
-  difference of the part angles: a part has a direction (proximal -> distal, see :mod:`torchpose.types`), so
-  a flipped limb is a large rotation, as it is for the mean-shift features of :mod:`torchpose.modes`.
+  difference of the part angles: a part has a direction (proximal -> distal, see :mod:`torchpose.core.types`), so
+  a flipped limb is a large rotation, as it is for the mean-shift features of :mod:`torchpose.model.modes`.
   ``log I0(kappa)`` is evaluated as ``log(i0e(kappa)) + kappa`` (no overflow for large ``kappa``).
 * ``none``: ``log P = 0`` (the single-frame algorithm).
 
-Both normalising conventions are harmless for the temporal variants of :mod:`torchpose.temporal`: the prior
+Both normalising conventions are harmless for the temporal variants of :mod:`torchpose.temporal.priors`: the prior
 of a node enters the tree as a per-candidate factor, so any constant factor of a frame's node cancels.
 
 **Parameters per part** (thesis future work item 3): one shared set by default, as in the thesis ("we use the
 same ``v_max`` for all body parts"), with optional overrides ``per_part: {part_type: {key: value}}``, keyed by
-part type (``upper_arm``, ...) or by part class (``arm``, ``leg``; :data:`torchpose.body.PART_CLASS`), the type
+part type (``upper_arm``, ...) or by part class (``arm``, ``leg``; :data:`torchpose.core.body.PART_CLASS`), the type
 taking precedence.
 
 The float parameters may be tensors (0-dim, or broadcastable to ``(B, 1, 1)``), so an experiment can learn
@@ -50,9 +50,9 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .body import PART_CLASS, PART_TYPES, part_type as _part_type
-from .errors import ConfigError
-from .types import Rects
+from torchpose.core.body import PART_CLASS, PART_TYPES, part_type as _part_type
+from torchpose.core.errors import ConfigError
+from torchpose.core.types import Rects
 
 __all__ = ["MOTION_MODELS", "MotionParams", "motion_params", "motion_log_potential"]
 

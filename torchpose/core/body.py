@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from .errors import ConfigError
-from .types import Rects
+from torchpose.core.errors import ConfigError
+from torchpose.core.types import Rects
 
 PARTS: tuple[str, ...] = (
     "torso", "head",
@@ -188,3 +188,62 @@ class Body:
         e = parent.ends()
         h = self.hinge[child].to(e)
         return e[..., 0, :] + h * (e[..., 1, :] - e[..., 0, :])
+
+
+# -- joints of the puppet's sticks (keypoint formats) --------------------------------------------------------
+
+#: Joints derived from sticks by :func:`joints_from_sticks`.
+JOINT_NAMES: tuple[str, ...] = (
+    "neck", "pelvis", "head_top",
+    "shoulder_1", "elbow_1", "wrist_1", "shoulder_2", "elbow_2", "wrist_2",
+    "hip_1", "knee_1", "ankle_1", "hip_2", "knee_2", "ankle_2",
+)
+#: For each joint, the (part, end) stick ends that give it (averaged over those present).
+JOINT_SOURCES: dict[str, tuple[tuple[str, int], ...]] = {
+    "neck": (("torso", 0), ("head", 0)), "pelvis": (("torso", 1),), "head_top": (("head", 1),),
+    **{f"shoulder_{s}": ((f"upper_arm_{s}", 0),) for s in (1, 2)},
+    **{f"elbow_{s}": ((f"upper_arm_{s}", 1), (f"lower_arm_{s}", 0)) for s in (1, 2)},
+    **{f"wrist_{s}": ((f"lower_arm_{s}", 1),) for s in (1, 2)},
+    **{f"hip_{s}": ((f"upper_leg_{s}", 0),) for s in (1, 2)},
+    **{f"knee_{s}": ((f"upper_leg_{s}", 1), (f"lower_leg_{s}", 0)) for s in (1, 2)},
+    **{f"ankle_{s}": ((f"lower_leg_{s}", 1),) for s in (1, 2)},
+}
+
+
+def check_sticks(name: str, ends: Tensor, flags: Tensor, flag_name: str) -> None:
+    if not isinstance(ends, Tensor) or ends.ndim != 4 or tuple(ends.shape[1:]) != (len(PARTS), 2, 2):
+        shape = tuple(ends.shape) if isinstance(ends, Tensor) else type(ends).__name__
+        raise ValueError(f"{name} must have shape (T, {len(PARTS)}, 2, 2), got {shape}")
+    if not isinstance(flags, Tensor) or tuple(flags.shape) != tuple(ends.shape[:2]):
+        shape = tuple(flags.shape) if isinstance(flags, Tensor) else type(flags).__name__
+        raise ValueError(f"{flag_name} must have shape {tuple(ends.shape[:2])}, got {shape}")
+
+
+def joints_from_sticks(ends: Tensor, visible: Tensor) -> tuple[Tensor, Tensor]:
+    """Named joints (:data:`JOINT_NAMES`) from sticks, so that PCK can score puppets of rectangles.
+
+    Each joint is the mean of the stick ends that give it (:data:`JOINT_SOURCES`, e.g. the elbow is the
+    distal end of the upper arm and the proximal end of the lower arm) among the sticks that are visible;
+    it is not visible when none is. Sticks must have their proximal end first (as tracks and the loaders
+    of :mod:`torchpose.eval.datasets` give them).
+
+    Args:
+        ends: ``(T, 10, 2, 2)`` sticks.
+        visible: ``(T, 10)`` bool.
+
+    Returns:
+        ``joints`` ``(T, 15, 2)`` (zeros where not visible) and ``joint_visible`` ``(T, 15)`` bool.
+    """
+    check_sticks("ends", ends, visible, "visible")
+    if not ends.is_floating_point():
+        ends = ends.float()
+    weight = torch.zeros(len(JOINT_NAMES), len(PARTS), 2, dtype=ends.dtype, device=ends.device)
+    for j, name in enumerate(JOINT_NAMES):
+        for part, end in JOINT_SOURCES[name]:
+            weight[j, PARTS.index(part), end] = 1.0
+    vis = visible.bool()
+    safe = torch.where(vis[..., None, None], ends, torch.zeros((), dtype=ends.dtype, device=ends.device))
+    w = weight[None] * vis[:, None, :, None].to(ends.dtype)  # (T, J, P, 2)
+    total = w.sum((2, 3))
+    joints = torch.einsum("tjpe,tpec->tjc", w, safe) / total.clamp_min(1.0)[..., None]
+    return joints, total > 0

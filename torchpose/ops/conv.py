@@ -83,7 +83,7 @@ class FoldPlan:
     ``(P, Q/2 + 1)`` of a real ``(P, Q)`` image: alias ``(a, b)`` of entry ``(u, v)`` is entry
     ``(u + a P/s, v + b Q/s)``, read from its Hermitian mirror ``conj(X[(P - r) % P, Q - c])`` where the column
     ``c`` is past ``Q/2``. For each alias the columns split into one direct block and one mirrored block, so
-    :func:`_fold` copies slices (and conjugates the mirrored ones), with no gather.
+    :func:`fold_spectrum` copies slices (and conjugates the mirrored ones), with no gather.
 
     Attributes:
         P, Q, s: full size and stride.
@@ -119,7 +119,7 @@ def fold_plan(P: int, Q: int, s: int, device=None) -> FoldPlan:
     return FoldPlan(P, Q, s, tuple(blocks), rows)
 
 
-def _fold(X: Tensor, plan: FoldPlan) -> Tensor:
+def fold_spectrum(X: Tensor, plan: FoldPlan) -> Tensor:
     """``X`` ``(..., P, Q/2 + 1)`` half spectra -> ``(..., s*s, P/s, (Q/s)//2 + 1)`` aliases (see
     :class:`FoldPlan`): slices copied (mirrored ones flipped and conjugated), so exact; autograd follows."""
     s = plan.s
@@ -310,7 +310,7 @@ class FilterBank:
                     # itself (its s x s aliases summed): the kernel spectra are kept as their aliases, so each
                     # output needs one product per alias (the same work as one full product) and an s^2 times
                     # smaller inverse FFT
-                    sp = _fold(sp, self.fold).reshape(sp.shape[0], Cg * st * st, P // st, (Q // st) // 2 + 1)
+                    sp = fold_spectrum(sp, self.fold).reshape(sp.shape[0], Cg * st * st, P // st, (Q // st) // 2 + 1)
                     sp = sp / float(st * st)
                 self.spectra[f0:f0 + sp.shape[0]] = sp
 
@@ -486,7 +486,7 @@ class FilterBank:
         else:
             X = torch.fft.rfft2(images, s=(P, Q))
         if st > 1:
-            X = _fold(X, self.fold)
+            X = fold_spectrum(X, self.fold)
         X = X.reshape(images.shape[0], self.groups, self.kernels.shape[1] * st * st, P // st, (Q // st) // 2 + 1)
         return _spectral_layout(X)
 

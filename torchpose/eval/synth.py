@@ -1,13 +1,13 @@
 """Synthetic puppet clips with exact ground truth: the built-in input of ``torchpose demo`` and of the tests.
 
-A person is a puppet of the 10 rectangles of :data:`torchpose.body.PARTS`, sized by
-:meth:`torchpose.body.Body.from_height`, seen from the side (the *lateral* view in which the stylised
+A person is a puppet of the 10 rectangles of :data:`torchpose.core.body.PARTS`, sized by
+:meth:`torchpose.core.body.Body.from_height`, seen from the side (the *lateral* view in which the stylised
 walking pose of Ramanan, Forsyth & Zisserman is detected). Each part is drawn as a slightly rounded,
 anti-aliased, soft-edged rectangle in its clothing colour (left and right limbs alike), shaded across its
 width as if lit from the upper left, over a textured and cluttered static background, with optional
 motion blur and Gaussian pixel noise. The ground truth is the exact rectangle of every part (float
-coordinates, the puppet convention of :mod:`torchpose.types`): the joints chain exactly, so the proximal
-end of every child lies on its parent at :attr:`torchpose.body.Body.hinge`.
+coordinates, the puppet convention of :mod:`torchpose.core.types`): the joints chain exactly, so the proximal
+end of every child lies on its parent at :attr:`torchpose.core.body.Body.hinge`.
 
 Conventions:
 
@@ -46,12 +46,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from torch import Tensor
 
-from .body import PART_TYPES, PARTS, Body, part_type
-from .errors import ConfigError, InputError
-from .io.atomic import atomic_path
-from .io.poses import PosesFile, write_poses
-from .types import Rects, Track
+from torchpose.core.body import PART_TYPES, PARTS, Body, part_type
+from torchpose.core.errors import ConfigError, InputError
+from torchpose.io.atomic import atomic_path
+from torchpose.io.poses import PosesFile, write_poses
+from torchpose.core.types import Rects, Track
 
 __all__ = ["MOTIONS", "DISTRACTORS", "DEFAULT_COLOURS", "SynthConfig", "SynthClip", "SynthConfigError",
            "render_clip", "walking_pose", "write_clip"]
@@ -169,7 +170,7 @@ class SynthClip:
 
     Attributes:
         frames: ``(T, H, W, 3)`` uint8 RGB.
-        truth: :class:`~torchpose.types.Track` ``(T, 10)`` float32, PARTS order, ``_1`` = left and ``_2`` =
+        truth: :class:`~torchpose.core.types.Track` ``(T, 10)`` float32, PARTS order, ``_1`` = left and ``_2`` =
             right limbs, score 1 where present; a part entirely outside the image is not present.
         fps: frame rate.
         config: the :class:`SynthConfig` it was rendered from.
@@ -575,9 +576,9 @@ def _background(cfg: SynthConfig, ground_y: float, rng: np.random.Generator) -> 
 
 def visible_fraction(rects: Rects, directions: Tensor, height: int, width: int) -> Tensor:
     """``(T, 10)`` fraction of each part's in-image pixels not covered by the parts drawn in front of it
-    (:func:`_draw_order`; rectangles rasterised by :func:`torchpose.raster.rect_masks`). 0 for a part with no
+    (:func:`_draw_order`; rectangles rasterised by :func:`torchpose.ops.raster.rect_masks`). 0 for a part with no
     pixel in the image."""
-    from .raster import rect_masks
+    from torchpose.ops.raster import rect_masks
 
     masks = rect_masks(rects, height, width)  # (T, 10, H, W)
     out = torch.zeros(masks.shape[:2])

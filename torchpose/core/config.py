@@ -4,7 +4,7 @@
 :func:`validate` is the command line's first check of a composed config, before any work: it merges the
 config into ``OmegaConf.structured(schema)`` (an unknown key or a value of the wrong type is one line,
 not an omegaconf traceback) and builds the dataclasses (``OmegaConf.to_object``), whose ``__post_init__``
-checks every range. Each problem is one :class:`~torchpose.errors.ConfigError` line naming the key, what is
+checks every range. Each problem is one :class:`~torchpose.core.errors.ConfigError` line naming the key, what is
 allowed and the bad value, e.g. ``detect.thresholds.torso must be > 0 (a fraction of an empty part's cost),
 got -0.5``. The stages keep their own checks (``check_build_config``, ``check_detect_config``,
 ``motion_params``, ``check_variant``, ``Body.from_height``) as a second line for callers from Python.
@@ -20,7 +20,7 @@ Example:
     >>> validate(OmegaConf.create({"video": "clip.mp4", "output_dir": "out", "detect": {"k": 0}}), "track")
     Traceback (most recent call last):
     ...
-    torchpose.errors.ConfigError: detect.k must be > 0, got 0.0
+    torchpose.core.errors.ConfigError: detect.k must be > 0, got 0.0
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from typing import Any, Dict, List, Optional
 from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
-from .errors import ConfigError
+from torchpose.core.errors import ConfigError
 
 __all__ = ["SCHEMAS", "TrackSchema", "BuildCommandSchema", "DemoSchema", "BenchSchema", "BodySchema",
            "BuildSchema", "DetectSchema", "MotionSchema", "VariantSchema", "ProcessingSchema", "SECTIONS",
@@ -153,7 +153,7 @@ class BodySchema:
     trees: Dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self):
-        from .body import PART_TYPES, Tree
+        from torchpose.core.body import PART_TYPES, Tree
 
         _gt0("body.person_height", self.person_height)
         for t in PART_TYPES:
@@ -252,7 +252,7 @@ class ForegroundSchema:
 
 @dataclass
 class BuildSchema:
-    """``build``: conf/build/default.yaml (ranges as :func:`torchpose.build.check_build_config`)."""
+    """``build``: conf/build/default.yaml (ranges as :func:`torchpose.stage1.build.check_build_config`)."""
 
     enabled: bool = True
     frame_stride: Optional[int] = None
@@ -272,8 +272,8 @@ class BuildSchema:
     foreground: ForegroundSchema = field(default_factory=ForegroundSchema)
 
     def __post_init__(self):
-        from .appearance import COLOUR_SPACES
-        from .build import SCALE_BY
+        from torchpose.model.appearance import COLOUR_SPACES
+        from torchpose.stage1.frames import SCALE_BY
 
         _need(_is_num(self.k) and self.k > 0, "build.k", "> 0", self.k)
         _int_ge("build.num_samples", self.num_samples, 1)
@@ -354,7 +354,7 @@ class GeneralConstraintsSchema:
 
 @dataclass
 class DetectSchema:
-    """``detect``: conf/detect/default.yaml (ranges as :func:`torchpose.detect.check_detect_config`)."""
+    """``detect``: conf/detect/default.yaml (ranges as :func:`torchpose.stage2.detect.check_detect_config`)."""
 
     units: str = "relative"
     k: float = 0.5
@@ -425,7 +425,7 @@ class DetectSchema:
 @dataclass
 class MotionSchema:
     """``motion``: one of conf/motion/*.yaml; the keys a model does not use keep
-    :class:`torchpose.motion.MotionParams`'s defaults. Ranges and messages: :func:`torchpose.motion.motion_params`."""
+    :class:`torchpose.model.motion.MotionParams`'s defaults. Ranges and messages: :func:`torchpose.model.motion.motion_params`."""
 
     model: str = "none"
     v_max: float = 8.0
@@ -441,7 +441,7 @@ class MotionSchema:
     limb_scale: float = 1.0
 
     def __post_init__(self):
-        from .motion import MotionParams
+        from torchpose.model.motion import MotionParams
 
         known = {f.name for f in dataclasses.fields(MotionParams)}
         MotionParams(**{f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name in known})
@@ -454,7 +454,7 @@ class VariantSchema:
     name: str = "single_frame"
 
     def __post_init__(self):
-        from .temporal import check_variant
+        from torchpose.temporal.priors import check_variant
 
         check_variant(self.name)
 
@@ -527,7 +527,7 @@ class BuildCommandSchema(CommonSchema):
 
 @dataclass
 class SynthSchema:
-    """``synth`` of ``torchpose demo``: the fields of :class:`torchpose.synth.SynthConfig` (which checks them)."""
+    """``synth`` of ``torchpose demo``: the fields of :class:`torchpose.eval.synth.SynthConfig` (which checks them)."""
 
     height: int = 240
     width: int = 320
@@ -555,7 +555,7 @@ class DemoSchema(CommonSchema):
 
     def __post_init__(self):
         super().__post_init__()
-        from .synth import SynthConfig
+        from torchpose.eval.synth import SynthConfig
 
         SynthConfig(**dataclasses.asdict(self.synth)).validate()
 

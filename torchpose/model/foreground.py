@@ -1,7 +1,7 @@
 """A per-pixel background model of a static-camera clip, and a soft foreground probability.
 
 Not in the thesis: an optional cue for the detection stage (e.g. to weight the part probability maps of
-:mod:`torchpose.appearance`, which separate the person from the background far better than one part from
+:mod:`torchpose.model.appearance`, which separate the person from the background far better than one part from
 another, see ``notes/appearance-upper-bound.md``). The background is the per-pixel median of frames sampled
 across the clip, its spread the per-pixel median absolute deviation (MAD). A moving camera breaks the per-pixel
 model, so :func:`background_model` tests for camera motion and :func:`foreground_probability` then returns all
@@ -46,7 +46,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .edges import frames_per_block
+from torchpose.ops.edges import frames_per_block
 
 __all__ = ["Background", "background_model", "foreground_probability", "foreground_weight", "frame_shifts",
            "local_foreground", "neighbour_homographies",

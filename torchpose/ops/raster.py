@@ -1,8 +1,8 @@
 """Rasterising oriented rectangles: pixel masks and the flanking rectangles of a part.
 
 A pixel belongs to a rectangle when its centre lies inside it (boundary included), with the convention of
-:mod:`torchpose.types`: pixel ``(row i, column j)`` has its centre at ``(x, y) = (j, i)``. This is the same test as
-:meth:`torchpose.types.Rects.contains`, evaluated only inside each rectangle's bounding box, so the cost grows with
+:mod:`torchpose.core.types`: pixel ``(row i, column j)`` has its centre at ``(x, y) = (j, i)``. This is the same test as
+:meth:`torchpose.core.types.Rects.contains`, evaluated only inside each rectangle's bounding box, so the cost grows with
 the rectangles' areas, not with ``N x H x W``.
 
 The flanking rectangles (thesis 4.3.3, Figure 4.19; also the exterior filter of 5.1) are the two rectangles of
@@ -17,7 +17,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from .types import Rects
+from torchpose.core.types import Rects
 
 __all__ = ["rect_masks", "flank_rects"]
 

@@ -6,7 +6,7 @@ has ``K_p`` candidates (padded candidates carry a log image likelihood of ``-inf
 
 Inputs shared by the functions below:
 
-* ``tree`` -- a :class:`torchpose.body.Tree`; ``tree.nodes`` is the topological order (root first), and the
+* ``tree`` -- a :class:`torchpose.core.body.Tree`; ``tree.nodes`` is the topological order (root first), and the
   last axis of a sample tensor follows that order.
 * ``unary`` -- ``{part: (B, K_part)}`` log image likelihoods ``log P(I | P^i, C^i)`` (thesis eq. 3.2.2), for
   every node of the tree; ``-inf`` marks invalid / padded candidates.
@@ -50,7 +50,7 @@ from typing import Literal, NamedTuple
 import torch
 from torch import Tensor
 
-from .body import Tree
+from torchpose.core.body import Tree
 
 __all__ = [
     "EXP_CLAMP",
@@ -134,7 +134,7 @@ def normalise_potentials(
       ``P(x) = exp(-phi(x)/k) / sum_x exp(-phi(x)/k)``, i.e. ``log_softmax(-phi / k)``. Forbidden entries
       are ``+inf``.
     * ``kind="score"`` -- ``phi`` is a log-potential or score (higher is better, what
-      :mod:`torchpose.potentials` returns): ``log_softmax(phi / k)``. Forbidden entries are ``-inf``.
+      :mod:`torchpose.model.potentials` returns): ``log_softmax(phi / k)``. Forbidden entries are ``-inf``.
 
     The normalisation runs over the last ``event_dims`` axes: ``1`` for a unary ``(B, K)`` (over the
     candidates of one frame); ``2`` for a pairwise ``(B, K_child, K_parent)``, normalised over *all pairs*
@@ -263,7 +263,7 @@ def upward_messages(
         child has no valid candidate compatible with any parent candidate.
 
     Example:
-        >>> from torchpose.body import Tree
+        >>> from torchpose.core.body import Tree
         >>> t = Tree((0, 1), (-1, 0))
         >>> m = upward_messages(t, {0: torch.zeros(1, 2), 1: torch.zeros(1, 3)}, {1: torch.zeros(1, 3, 2)})
         >>> m[1].exp()

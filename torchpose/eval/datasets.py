@@ -1,9 +1,9 @@
 """Loaders of ground truth and reference files into one form: sticks.
 
 Every loader of poses returns a :class:`Reference`: ``ends`` ``(T, 10, 2, 2)`` (part, end, xy; the end at
-the parent joint first) in the order of :data:`torchpose.body.PARTS` with ``_1`` = the person's **left** and
+the parent joint first) in the order of :data:`torchpose.core.body.PARTS` with ``_1`` = the person's **left** and
 ``_2`` = the **right**, ``visible`` ``(T, 10)`` bool and the frame ``index`` ``(T,)``. The metrics of
-:mod:`torchpose.metrics` take exactly these. Pixel coordinates as everywhere in torchpose (x right, y down);
+:mod:`torchpose.eval.metrics` take exactly these. Pixel coordinates as everywhere in torchpose (x right, y down);
 MATLAB-made files (MPII, JHMDB) are 1-based and shifted by -1; no other half-pixel shifts are applied.
 
 **Sticks from keypoints** (``../shared/data/README.md``, written there for MediaPipe and applied to every
@@ -29,7 +29,7 @@ JHMDB-15   neck (0)              mid(5, 6)   head + 0.6 (head - neck), head (2) 
 frame number of a video, or the rank of the image in a frames folder sorted by the number in its name
 (``output_image-1.jpg`` -> 0, ``00001.png`` -> 0 when the folder starts there, ``00000.jpg`` -> 0).
 
-Unknown or corrupt input raises :class:`torchpose.errors.InputError` naming the file.
+Unknown or corrupt input raises :class:`torchpose.core.errors.InputError` naming the file.
 
 References:
     V. Bazarevsky et al. BlazePose: On-device Real-time Body Pose tracking. CVPR Workshops 2020 (33 landmarks).
@@ -56,11 +56,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .body import DEFAULT_PROPORTIONS, PARTNER, PARTS, part_type
-from .errors import InputError
-from .io.poses import FORMAT as POSES_FORMAT
-from .io.poses import PosesFile, from_dict as poses_from_dict
-from .types import Rects, Track
+from torchpose.core.body import DEFAULT_PROPORTIONS, PARTNER, PARTS, part_type
+from torchpose.core.errors import InputError
+from torchpose.io.poses import FORMAT as POSES_FORMAT
+from torchpose.io.poses import PosesFile, from_dict as poses_from_dict
+from torchpose.core.types import Rects, Track
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
@@ -122,11 +122,11 @@ class Reference:
         return dataclasses.replace(self, ends=self.ends[:, perm], visible=self.visible[:, perm])
 
     def to_track(self, width_fraction: float | Sequence[float] | Tensor | None = None) -> Track:
-        """The sticks as a :class:`~torchpose.types.Track` of rectangles.
+        """The sticks as a :class:`~torchpose.core.types.Track` of rectangles.
 
         References have no widths: each rectangle's width is ``width_fraction`` times its stick's length,
         one number or ``(10,)`` per part; by default the body model's width/length proportion of the
-        part type (:data:`torchpose.body.DEFAULT_PROPORTIONS`, e.g. torso 0.5, lower arm 0.28).
+        part type (:data:`torchpose.core.body.DEFAULT_PROPORTIONS`, e.g. torso 0.5, lower arm 0.28).
         ``present`` = ``visible``, ``score`` = 1 where visible.
         """
         if width_fraction is None:
@@ -638,7 +638,7 @@ def load_mmpose(path: str | os.PathLike) -> list[Reference]:
 
 
 def load_reference(path: str | os.PathLike) -> Reference:
-    """A single-person truth for :func:`torchpose.metrics.evaluate`, whatever its file.
+    """A single-person truth for :func:`torchpose.eval.metrics.evaluate`, whatever its file.
 
     * a poses.json (``torchpose.poses/1``, truth files name limbs ``_left``/``_right``);
     * a MediaPipe reference file (:func:`load_mediapipe`);

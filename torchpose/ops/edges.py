@@ -42,7 +42,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .types import _TensorData
+from torchpose.core.types import _TensorData
 
 __all__ = [
     "Edges",

@@ -1,6 +1,6 @@
 """Colour-based part potentials of the detection stage (thesis 5.1, eqs. 5.1.2-5.1.7).
 
-Each part type ``i`` has a probability map ``I_i = P(part i | colour)`` (:func:`torchpose.appearance.part_probability_maps`,
+Each part type ``i`` has a probability map ``I_i = P(part i | colour)`` (:func:`torchpose.model.appearance.part_probability_maps`,
 eq. 5.1.1). A candidate ``x_i = (x, y, theta)`` is scored by an **interior** filter ``H_i1`` acting on ``1 - I_i``
 (part pixels missing inside the part) and an **exterior** filter ``H_i2`` acting on ``I_i`` (part pixels in the
 two flanking rectangles), both rotated to ``theta``:
@@ -18,7 +18,7 @@ two flanking rectangles), both rotated to ``theta``:
   with ``g = exp(-[along^2 / (2 s_l) + across^2 / (2 s_w)])`` centred on the part, ``A = length * width``,
   ``s_l = 0.2 length^2``, ``s_w = 0.2 width^2``;
 * exterior ``H2``: zero on the part, "white" on the two flanking rectangles of the part's size (one on either side
-  across its width, touching its long sides, as :func:`torchpose.raster.flank_rects`).
+  across its width, touching its long sides, as :func:`torchpose.ops.raster.flank_rects`).
 
 **Head filters** (5.1.4-5.1.6), one orientation (thesis: "a square ... parameterised with a single orientation
 theta = 0"; the filter is rotation invariant anyway), on a ``(4 w + 1)^2`` canvas (``x_0 = y_0 = (4 w + 1) / 2``,
@@ -60,7 +60,7 @@ Readings of the thesis's text (documented choices, each switchable):
 with ``n_i = length_i * width_i`` for limbs and ``n_head = 1``; filters are stored already divided by ``n_i``
 (limb interior peak 1, flank weight 1 under "thesis"). One correlation of the six maps with the 72 kernels
 ``K`` (6 types x 12 orientations, kernel ``f`` reading map ``f // 12``) by FFT with cached spectra
-(:class:`torchpose.conv.FilterBank`), minus the constants, gives every potential.
+(:class:`torchpose.ops.conv.FilterBank`), minus the constants, gives every potential.
 
 **Sign convention and thresholds.** :func:`part_potentials` returns **log-potentials** ``log Phi_i`` (higher is
 better, ``<= 0`` for ``I`` in ``[0, 1]``, 0 for a perfect match). The thesis keeps candidates with
@@ -93,11 +93,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .body import PART_TYPES, PARTS, Body
-from .build import sparse_candidates
-from .conv import FilterBank, _fold
-from .templates import canvas_size, orientations, rect_filled, rotate_bank
-from .types import Candidates, Rects
+from torchpose.core.body import PART_TYPES, PARTS, Body
+from torchpose.ops.candidates import sparse_candidates
+from torchpose.ops.conv import FilterBank, fold_spectrum
+from torchpose.ops.templates import canvas_size, orientations, rect_filled, rotate_bank
+from torchpose.core.types import Candidates, Rects
 
 __all__ = [
     "LIMB_VARIANCE",
@@ -131,10 +131,10 @@ _SPREADS = ("variance", "std")
 
 
 def type_sizes(body: Body) -> tuple[Tensor, Tensor]:
-    """``(lengths (6,), widths (6,))`` of the part types in :data:`~torchpose.body.PART_TYPES` order
+    """``(lengths (6,), widths (6,))`` of the part types in :data:`~torchpose.core.body.PART_TYPES` order
     (``body.length[i]``, ``body.width[i]`` of torso, head, upper_arm_1, lower_arm_1, upper_leg_1, lower_leg_1)."""
     if not isinstance(body, Body):
-        raise TypeError(f"body must be a torchpose.body.Body, got {type(body).__name__}")
+        raise TypeError(f"body must be a torchpose.core.body.Body, got {type(body).__name__}")
     idx = torch.tensor([_TYPE_PART[t] for t in PART_TYPES])
     return body.length[idx].float(), body.width[idx].float()
 
@@ -168,7 +168,7 @@ def limb_filters(
 
     Args:
         length, width: the part's size in pixels.
-        size: odd canvas side; default :func:`~torchpose.templates.canvas_size` of the ``length x 3 width``
+        size: odd canvas side; default :func:`~torchpose.ops.templates.canvas_size` of the ``length x 3 width``
             part-plus-flanks rectangle (room for every rotation).
         spread: ``"variance"`` (``s = 0.2 size^2`` is the variance, default) or ``"std"`` (``0.2 size`` the std).
         samples: sub-points per pixel per axis.
@@ -316,13 +316,13 @@ def part_filter_bank(
     Args:
         body: part sizes (``body.length[i]``, ``body.width[i]`` per type, see :func:`type_sizes`).
         num_orient: orientations over a half turn (thesis: 12, ``theta = a 15 deg``, ``a = 1 .. 12``; the same set
-            as ``0, 15, .., 165`` modulo the half turn, which is what :func:`~torchpose.templates.orientations` gives).
+            as ``0, 15, .., 165`` modulo the half turn, which is what :func:`~torchpose.ops.templates.orientations` gives).
         flank_weight: ``"thesis"`` (flank pixels weigh as the interior's peak; see the module docstring),
             ``"balanced"`` (each exterior filter's total = its interior's total, per orientation), or a number /
             6 numbers (per type in PART_TYPES order) multiplying the thesis's exterior (``1.0`` = thesis).
         k: annealing constant (> 0; the thesis gives no value).
         spread: ``"variance"`` (default) or ``"std"``, see :func:`limb_filters`.
-        supersample: rotation supersampling of :func:`~torchpose.templates.rotate_bank`.
+        supersample: rotation supersampling of :func:`~torchpose.ops.templates.rotate_bank`.
 
     Returns:
         :class:`PartFilterBank`; the five limb types' filters rotated in one kornia call.
@@ -364,18 +364,18 @@ class PartFilters:
         num_orient, flank_weight, k, spread, supersample: see :func:`part_filter_bank`.
         binarize: ``None`` (use the probabilities, default) or a threshold: ``I = (p > binarize)``
             (the thesis's binary indicator, eq. 5.1.1: 0.5).
-        method: :class:`~torchpose.conv.FilterBank` method (``"auto"`` picks the FFT for these kernel sizes).
+        method: :class:`~torchpose.ops.conv.FilterBank` method (``"auto"`` picks the FFT for these kernel sizes).
         stride: compute the potentials at every ``stride``-th pixel only (exact there; ``detect.stride``).
-        max_elements: FFT chunking budget of :class:`~torchpose.conv.FilterBank` (``2^19``: on this 2-core CPU,
+        max_elements: FFT chunking budget of :class:`~torchpose.ops.conv.FilterBank` (``2^19``: on this 2-core CPU,
             faster than ``2^18`` and ``2^20`` for 72 kernels at 240x320, 267x474 and 480x640).
         device, dtype: where the filters and spectra live.
 
     Attributes:
-        bank: :class:`PartFilterBank`; angles: ``(O,)``; image_size; conv: the :class:`~torchpose.conv.FilterBank`
+        bank: :class:`PartFilterBank`; angles: ``(O,)``; image_size; conv: the :class:`~torchpose.ops.conv.FilterBank`
         of the 72 combined kernels.
 
     Example:
-        >>> from torchpose.body import Body
+        >>> from torchpose.core.body import Body
         >>> pf = PartFilters(Body.from_height(60.0), (48, 64))
         >>> pf(torch.rand(2, 6, 48, 64)).shape
         torch.Size([2, 6, 12, 48, 64])
@@ -421,7 +421,7 @@ class PartFilters:
 
 
 def _fft_autograd(images: Tensor, conv: FilterBank) -> Tensor:
-    """The FFT correlation of :class:`~torchpose.conv.FilterBank` (same cached spectra) without ``out=`` buffers,
+    """The FFT correlation of :class:`~torchpose.ops.conv.FilterBank` (same cached spectra) without ``out=`` buffers,
     so autograd can differentiate it: ``(T, C, H, W)`` -> ``(T, F, H, W)`` (``F / C`` kernels per channel)."""
     T, C, H, W = images.shape
     P, Q = conv.fft_shape
@@ -432,7 +432,7 @@ def _fft_autograd(images: Tensor, conv: FilterBank) -> Tensor:
     S = conv.spectra.to(device=images.device, dtype=ctype).reshape(C, -1, st * st, Ps, Qs // 2 + 1)
     X = torch.fft.rfft2(images, s=(P, Q))  # (T, C, P, Q/2+1)
     if st > 1:  # the aliases of the folded spectrum (FilterBank's strided path)
-        X = _fold(X, conv.fold)
+        X = fold_spectrum(X, conv.fold)
     X = X.reshape(T, C, 1, st * st, Ps, Qs // 2 + 1)
     r = torch.fft.irfft2((X * S[None]).sum(3), s=(Ps, Qs))[..., :Ho, :Wo]
     return r.reshape(T, -1, Ho, Wo)
@@ -499,7 +499,7 @@ def candidates_from_potentials(
 ) -> dict[str, Candidates]:
     """Candidates of every part type from :func:`part_potentials` (thesis 5.1: ``Phi_i >= thresh_i``).
 
-    Uses :func:`torchpose.build.sparse_candidates`: local maxima in position within each orientation's map, at or
+    Uses :func:`torchpose.ops.candidates.sparse_candidates`: local maxima in position within each orientation's map, at or
     above the type's threshold, at most ``max_candidates`` per frame and type, drawn with replacement from
     ``exp(log Phi)`` (duplicates removed) when more survive; ``logscore = log Phi``.
 
@@ -507,7 +507,7 @@ def candidates_from_potentials(
     masked, by a copy of ``pot`` if they are not already ``-inf``), each head candidate appears once (no reversed
     duplicate) and gets ``angle = head_angle`` (upright by default: the thesis's square head has no axis; use the
     kinematic potentials with ``head_oriented=False``). Limb candidates come in both directions (``K`` twice the
-    count; see :func:`torchpose.candidates.expand_directions`).
+    count; see :func:`torchpose.ops.candidates.expand_directions`).
 
     Args:
         pot: ``(T, 6, O, H, W)`` log-potentials.

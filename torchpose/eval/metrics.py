@@ -5,8 +5,8 @@ Everything here is batched tensor code over frames (the only Python loops run ov
 limb groups or chunks of frames). Inputs are shape-checked on entry and results live on the input's device.
 
 **Sticks.** A pose is compared as *sticks*: ``ends`` ``(T, 10, 2, 2)`` (part, end, xy) in the order of
-:data:`torchpose.body.PARTS` and a flag ``(T, 10)`` bool (``present`` for a prediction, ``visible`` for a
-reference). A rectangle's stick is its long axis (:meth:`torchpose.types.Rects.ends`). In references
+:data:`torchpose.core.body.PARTS` and a flag ``(T, 10)`` bool (``present`` for a prediction, ``visible`` for a
+reference). A rectangle's stick is its long axis (:meth:`torchpose.core.types.Rects.ends`). In references
 ``_1`` is the person's left and ``_2`` the right; a tracker does not know left from right, so its limbs are
 matched to sides per frame (side-agnostic PCP, below).
 
@@ -40,9 +40,9 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
-from .body import PART_TYPES, PARTNER, PARTS, part_type
-from .errors import InputError
-from .types import Rects, Track
+from torchpose.core.body import PART_TYPES, PARTNER, PARTS, check_sticks, part_type
+from torchpose.core.errors import InputError
+from torchpose.core.types import Rects, Track
 
 #: PARTS indices of the two arm chains (upper_arm_1, lower_arm_1, upper_arm_2, lower_arm_2) and the legs.
 ARMS: tuple[int, ...] = (2, 3, 4, 5)
@@ -51,34 +51,9 @@ LEGS: tuple[int, ...] = (6, 7, 8, 9)
 TYPE_PARTS: dict[str, tuple[int, ...]] = {
     t: tuple(i for i, p in enumerate(PARTS) if part_type(p) == t) for t in PART_TYPES
 }
-#: Joints derived from sticks by :func:`joints_from_sticks`.
-JOINT_NAMES: tuple[str, ...] = (
-    "neck", "pelvis", "head_top",
-    "shoulder_1", "elbow_1", "wrist_1", "shoulder_2", "elbow_2", "wrist_2",
-    "hip_1", "knee_1", "ankle_1", "hip_2", "knee_2", "ankle_2",
-)
-#: For each joint, the (part, end) stick ends that give it (averaged over those present).
-JOINT_SOURCES: dict[str, tuple[tuple[str, int], ...]] = {
-    "neck": (("torso", 0), ("head", 0)), "pelvis": (("torso", 1),), "head_top": (("head", 1),),
-    **{f"shoulder_{s}": ((f"upper_arm_{s}", 0),) for s in (1, 2)},
-    **{f"elbow_{s}": ((f"upper_arm_{s}", 1), (f"lower_arm_{s}", 0)) for s in (1, 2)},
-    **{f"wrist_{s}": ((f"lower_arm_{s}", 1),) for s in (1, 2)},
-    **{f"hip_{s}": ((f"upper_leg_{s}", 0),) for s in (1, 2)},
-    **{f"knee_{s}": ((f"upper_leg_{s}", 1), (f"lower_leg_{s}", 0)) for s in (1, 2)},
-    **{f"ankle_{s}": ((f"lower_leg_{s}", 1),) for s in (1, 2)},
-}
 
 
 # -- helpers -------------------------------------------------------------------------------------------------
-
-
-def _check_sticks(name: str, ends: Tensor, flags: Tensor, flag_name: str) -> None:
-    if not isinstance(ends, Tensor) or ends.ndim != 4 or tuple(ends.shape[1:]) != (len(PARTS), 2, 2):
-        shape = tuple(ends.shape) if isinstance(ends, Tensor) else type(ends).__name__
-        raise ValueError(f"{name} must have shape (T, {len(PARTS)}, 2, 2), got {shape}")
-    if not isinstance(flags, Tensor) or tuple(flags.shape) != tuple(ends.shape[:2]):
-        shape = tuple(flags.shape) if isinstance(flags, Tensor) else type(flags).__name__
-        raise ValueError(f"{flag_name} must have shape {tuple(ends.shape[:2])}, got {shape}")
 
 
 def _ratio(num: int, den: int) -> float:
@@ -90,7 +65,7 @@ def _json_num(x: float) -> float | None:
 
 
 def sticks_from_track(track: Track) -> tuple[Tensor, Tensor]:
-    """The sticks of a :class:`~torchpose.types.Track`: the long axes of its rectangles.
+    """The sticks of a :class:`~torchpose.core.types.Track`: the long axes of its rectangles.
 
     Returns:
         ``ends`` ``(T, P, 2, 2)`` (proximal end first) and ``present`` ``(T, P)`` bool.
@@ -133,7 +108,7 @@ class PCPResult:
         counted: ``(T, 10)`` bool, the reference part is visible (in the denominator).
         swapped_arms: ``(T,)`` bool, frames where prediction arm 1 was matched to the reference's arm 2.
         swapped_legs: ``(T,)`` bool, the same for legs.
-        rates: ``{part type: rate}`` over :data:`~torchpose.body.PART_TYPES`, both sides pooled (NaN if
+        rates: ``{part type: rate}`` over :data:`~torchpose.core.body.PART_TYPES`, both sides pooled (NaN if
             nothing counted).
         overall: rate over all counted parts.
         num_correct, num_counted: ``{part type or "overall": count}``.
@@ -215,8 +190,8 @@ def pcp(
         >>> pcp(ends, ok, ends, ok).overall
         1.0
     """
-    _check_sticks("pred_ends", pred_ends, pred_present, "pred_present")
-    _check_sticks("ref_ends", ref_ends, ref_visible, "ref_visible")
+    check_sticks("pred_ends", pred_ends, pred_present, "pred_present")
+    check_sticks("ref_ends", ref_ends, ref_visible, "ref_visible")
     if pred_ends.shape != ref_ends.shape:
         raise ValueError(f"pred_ends {tuple(pred_ends.shape)} and ref_ends {tuple(ref_ends.shape)} differ in frames")
     if not thresh > 0:
@@ -303,39 +278,9 @@ class PCKResult(NamedTuple):
     counted: Tensor
 
 
-def joints_from_sticks(ends: Tensor, visible: Tensor) -> tuple[Tensor, Tensor]:
-    """Named joints (:data:`JOINT_NAMES`) from sticks, so that PCK can score puppets of rectangles.
-
-    Each joint is the mean of the stick ends that give it (:data:`JOINT_SOURCES`, e.g. the elbow is the
-    distal end of the upper arm and the proximal end of the lower arm) among the sticks that are visible;
-    it is not visible when none is. Sticks must have their proximal end first (as tracks and the loaders
-    of :mod:`torchpose.datasets` give them).
-
-    Args:
-        ends: ``(T, 10, 2, 2)`` sticks.
-        visible: ``(T, 10)`` bool.
-
-    Returns:
-        ``joints`` ``(T, 15, 2)`` (zeros where not visible) and ``joint_visible`` ``(T, 15)`` bool.
-    """
-    _check_sticks("ends", ends, visible, "visible")
-    if not ends.is_floating_point():
-        ends = ends.float()
-    weight = torch.zeros(len(JOINT_NAMES), len(PARTS), 2, dtype=ends.dtype, device=ends.device)
-    for j, name in enumerate(JOINT_NAMES):
-        for part, end in JOINT_SOURCES[name]:
-            weight[j, PARTS.index(part), end] = 1.0
-    vis = visible.bool()
-    safe = torch.where(vis[..., None, None], ends, torch.zeros((), dtype=ends.dtype, device=ends.device))
-    w = weight[None] * vis[:, None, :, None].to(ends.dtype)  # (T, J, P, 2)
-    total = w.sum((2, 3))
-    joints = torch.einsum("tjpe,tpec->tjc", w, safe) / total.clamp_min(1.0)[..., None]
-    return joints, total > 0
-
-
 def torso_scale(ends: Tensor, visible: Tensor) -> Tensor:
     """``(T,)`` torso stick length per frame (NaN where the torso is not visible): a PCK scale."""
-    _check_sticks("ends", ends, visible, "visible")
+    check_sticks("ends", ends, visible, "visible")
     length = torch.linalg.vector_norm(ends[:, 0, 1] - ends[:, 0, 0], dim=-1)
     return torch.where(visible[:, 0].bool(), length, torch.full_like(length, float("nan")))
 
@@ -507,7 +452,7 @@ def rasterize_rects(rects: Rects, present: Tensor, height: int, width: int) -> T
     """Union of rectangles on the pixel grid (pixel centres at integer coordinates).
 
     A pixel is inside when its centre passes the point-in-rectangle test of
-    :meth:`torchpose.types.Rects.contains` (edges included).
+    :meth:`torchpose.core.types.Rects.contains` (edges included).
 
     Args:
         rects: :class:`Rects` ``(T, P)``.
@@ -664,10 +609,10 @@ def evaluate(pred: Any, truth: Any, thresh: float = 0.5, side_agnostic: bool = T
     incorrect; prediction frames without truth are ignored.
 
     Args:
-        pred: a :class:`~torchpose.io.poses.PosesFile` (or a :class:`~torchpose.types.Track`).
+        pred: a :class:`~torchpose.io.poses.PosesFile` (or a :class:`~torchpose.core.types.Track`).
         truth: a PosesFile with ``_left``/``_right`` limbs, a Track, or reference sticks (an object with
             ``ends`` ``(T, 10, 2, 2)``, ``visible`` ``(T, 10)`` and ``index`` ``(T,)``, e.g.
-            :class:`torchpose.datasets.Reference`).
+            :class:`torchpose.eval.datasets.Reference`).
         thresh: PCP threshold (fraction of the reference stick length).
         side_agnostic: see :func:`pcp`.
 

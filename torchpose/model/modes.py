@@ -1,6 +1,6 @@
 """Modes of the sampled part placements: flat-kernel mean shift, first and second modes (thesis 5.3, 5.3.1).
 
-The samples of a part drawn from the tree posterior (:func:`torchpose.inference.sample_tree`) form an empirical
+The samples of a part drawn from the tree posterior (:func:`torchpose.model.inference.sample_tree`) form an empirical
 density; each detected part is a mode of it (Ramanan et al. 2007, following Comaniciu & Meer 2002).
 
 **Feature space.** A sampled rectangle is the 4-vector of its two axis ends ``(x0, y0, x1, y1)``: the proximal
@@ -62,8 +62,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from .body import PART_CLASS, PARTNER, PARTS, Tree, part_type
-from .types import Rects, Track
+from torchpose.core.body import PART_CLASS, PARTNER, PARTS, Tree, part_type
+from torchpose.core.types import Rects, Track
 
 __all__ = [
     "ModeResult",
@@ -668,10 +668,10 @@ def modes_from_samples(
 
     Args:
         tree: the tree the samples were drawn on; ``samples[..., i]`` is the part ``tree.nodes[i]``.
-        samples: int64 ``(B, S, N)`` candidate indices from :func:`torchpose.inference.sample_tree`, -1 for
+        samples: int64 ``(B, S, N)`` candidate indices from :func:`torchpose.model.inference.sample_tree`, -1 for
             an absent part.
         cand_rects: ``{part: Rects (B, K_part)}`` the candidate rectangles of every tree node, keyed by
-            :data:`~torchpose.body.PARTS` index or name.
+            :data:`~torchpose.core.body.PARTS` index or name.
         bandwidth: ``h``, a float or ``(B,)`` per frame (the torso length in the thesis), or a mapping
             ``{part: float | (B,)}`` (PARTS index or name) with one bandwidth per tree node.
         second_mode_fractions: second-mode thresholds keyed by part type (``"upper_arm"``, ...) or class
@@ -684,7 +684,7 @@ def modes_from_samples(
         snap, max_iter, tol: see :func:`find_modes`.
 
     Returns:
-        :class:`~torchpose.types.Track` ``(B, 10)`` in the order of :data:`~torchpose.body.PARTS`; ``score`` is
+        :class:`~torchpose.core.types.Track` ``(B, 10)`` in the order of :data:`~torchpose.core.body.PARTS`; ``score`` is
         the support fraction of each mode, parts without a mode are absent.
     """
     if samples.dim() != 3 or samples.shape[-1] != len(tree.nodes) or samples.is_floating_point():

@@ -32,14 +32,14 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .appearance import AppearanceModel, part_probability_maps
-from .body import PART_TYPES, PARTS, Body, part_type
-from .errors import ConfigError
-from .filters import PartFilters, candidates_from_potentials
-from .inference import RootPosterior, sample_posterior
-from .modes import modes_from_samples
-from .potentials import GeneralParams, general_pairwise
-from .types import Candidates, Rects, Track
+from torchpose.model.appearance import AppearanceModel, part_probability_maps
+from torchpose.core.body import PART_TYPES, PARTS, Body, part_type
+from torchpose.core.errors import ConfigError
+from torchpose.stage2.filters import PartFilters, candidates_from_potentials
+from torchpose.model.inference import RootPosterior, sample_posterior
+from torchpose.model.modes import modes_from_samples
+from torchpose.model.potentials import GeneralParams, general_pairwise
+from torchpose.core.types import Candidates, Rects, Track
 
 __all__ = ["Detection", "Detector", "general_params", "check_detect_config", "detect_unary"]
 
@@ -58,7 +58,7 @@ class Detection:
             ``tree.nodes`` order, ``-1`` for an absent part (the arm of the arm-less mixture component).
         candidates: ``{part_type: Candidates (T, K)}``; ``logscore`` in the units of ``detect.units``.
         unary: ``{part: (T, K)}`` the tree's log image likelihoods (normalised over candidates).
-        root: the :class:`~torchpose.inference.RootPosterior` of the torso.
+        root: the :class:`~torchpose.model.inference.RootPosterior` of the torso.
         scale: ``(T,)`` the person-height factor each frame was detected at (1 without a scale search).
         potentials: ``(T, 6, O, H, W)`` log-potentials when asked for (``keep_potentials``), else ``None`` (with
             ``detect.stride`` s, ``(T, 6, O, ceil(H / s), ceil(W / s))``: image pixel ``(s x, s y)``).
@@ -115,14 +115,14 @@ def _state_of(det: Detection, tree) -> TemporalState:
 
 def _cat_detections(dets: list[Detection]) -> Detection:
     """Concatenate per-frame detections (candidate sets padded to the largest)."""
-    from .build import _cat_candidates
+    from torchpose.ops.candidates import cat_candidates
     import torch.nn.functional as F
 
     if len(dets) == 1:
         return dets[0]
     track = Track.cat([d.track for d in dets])
     track = Track(track.rects, track.score, track.present, torch.arange(len(dets), device=track.index.device))
-    cands = {t: _cat_candidates([d.candidates[t] for d in dets]) for t in PART_TYPES}
+    cands = {t: cat_candidates([d.candidates[t] for d in dets]) for t in PART_TYPES}
     S = max(d.samples.shape[1] for d in dets)
     samples = torch.cat([F.pad(d.samples, (0, 0, 0, S - d.samples.shape[1]), value=-1) for d in dets])
     unary = {}
@@ -211,11 +211,11 @@ class Detector:
 
     Args:
         body: part sizes at the learned person height (processing pixels).
-        appearance: the learned :class:`~torchpose.appearance.AppearanceModel`.
+        appearance: the learned :class:`~torchpose.model.appearance.AppearanceModel`.
         image_size: ``(H, W)`` of the frames.
         cfg: the ``detect`` config.
         device: where filters and spectra live.
-        motion: the ``motion`` config (:func:`torchpose.motion.motion_params`; ``None`` = no motion model).
+        motion: the ``motion`` config (:func:`torchpose.model.motion.motion_params`; ``None`` = no motion model).
         variant: ``single_frame`` (frames independent, batched), ``mode_parent`` (thesis Algorithm 1) or
             ``sample_marginal`` (Algorithm 2); the temporal variants run the tree frame by frame in order, the
             potentials and candidates stay batched over the chunk.
@@ -245,8 +245,8 @@ class Detector:
             k=(self.k if self.units == "thesis" else 1.0), spread=str(cfg.get("spread", "variance")),
             binarize=cfg.binarize, device=self.device, stride=int(cfg.get("stride", 1))), self.bodies)
         self.filters[self.base]  # noqa: B018 - the learned size's bank now (every frame uses it)
-        from .motion import motion_params
-        from .temporal import check_variant
+        from torchpose.model.motion import motion_params
+        from torchpose.temporal.priors import check_variant
 
         self.variant = check_variant(str(variant))
         self.motion = motion_params(motion)
@@ -329,9 +329,9 @@ class Detector:
                                                           stride=self.filters[i].stride))
             if keep_potentials:
                 pots.append(pot)
-        from .build import _cat_candidates
+        from torchpose.ops.candidates import cat_candidates
 
-        cands = {t: _cat_candidates([c[t] for c in cands_parts]) for t in PART_TYPES}
+        cands = {t: cat_candidates([c[t] for c in cands_parts]) for t in PART_TYPES}
         tree = body.trees["single"]
         rects = {p: cands[part_type(PARTS[p])].rects for p in tree.nodes}
         unary = {p: detect_unary(cands[part_type(PARTS[p])], self.k, self.units) for p in tree.nodes}
@@ -374,7 +374,7 @@ class Detector:
         (Algorithm 1) or samples (Algorithm 2) as a motion prior (``extra_unary``). A ``None`` entry of
         ``preps`` (gated scale search) is prepared from ``prob`` for a frame only when the base factor's
         evidence there is below ``detect.scale_search_below``."""
-        from .temporal import mode_parent_prior, sample_marginal_prior
+        from torchpose.temporal.priors import mode_parent_prior, sample_marginal_prior
 
         tree = self.bodies[0].trees["single"]
         gated = self.search_below is not None

@@ -2,7 +2,7 @@
 fitted by gradient descent on the log-likelihood of reference poses.
 
 **The learned kinematic potential** (:func:`learned_pairwise`, a smooth replacement of
-:func:`torchpose.potentials.general_pairwise`, which is left unchanged). For an edge child ``c`` -> parent ``p``,
+:func:`torchpose.model.potentials.general_pairwise`, which is left unchanged). For an edge child ``c`` -> parent ``p``,
 with ``d`` the offset of the child's proximal end from its hinge point on the parent (``Body.hinge``), written in
 the parent's frame and divided by the child's length -- ``a`` along the parent's axis, ``q`` across it -- and
 ``dtheta = angle_c - angle_p``::
@@ -17,12 +17,12 @@ person facing left is the mirror image of one facing right, which flips the sign
 angle, and the tracker must not prefer one facing direction. (``mu = 0`` is a saddle of the symmetric
 mixture: start it away from 0.) The von Mises term replaces the hand-set model's angle preferences (head
 alignment, "away from the torso", wrist-shoulder: at a fixed joint the wrist-shoulder distance is a function
-of the elbow angle). Head candidates all have the same angle (:data:`torchpose.filters.HEAD_ANGLE`), so the
+of the elbow angle). Head candidates all have the same angle (:data:`torchpose.stage2.filters.HEAD_ANGLE`), so the
 head edge's angle term acts on the torso's orientation.
 
 **The likelihood** (:func:`tree_log_likelihood`): per frame, ``log p(x) = sum_i u_i(x_i) + sum_edges
 log psi(x_c, x_p) - log Z`` with ``log Z`` from the upward (leaf to root) log-space messages without the
-per-message normalisation of :func:`torchpose.inference.upward_messages` (:func:`log_partition`; autograd goes
+per-message normalisation of :func:`torchpose.model.inference.upward_messages` (:func:`log_partition`; autograd goes
 through ``logsumexp``). The reference pose is appended to the candidates (:func:`reference_rects`) and scored
 side-agnostically: the tree's one arm may be the reference's left or right arm, its leg the left or right leg,
 so ``log p(x_ref) = logsumexp`` over the (up to 4) side combinations of the reference's visible limbs.
@@ -35,12 +35,12 @@ reference is the one configuration whose joints meet as the data say -- which no
 use.)
 
 **The learned motion model** (:class:`LearnedMotion`): ``sigma_x``, ``sigma_y``, ``kappa`` of the
-``gaussian_von_mises`` model of :mod:`torchpose.motion` per part type, fitted on consecutive reference frames
+``gaussian_von_mises`` model of :mod:`torchpose.model.motion` per part type, fitted on consecutive reference frames
 by :func:`motion_log_likelihood`: ``log p(x_ref,t | x_ref,t-1)`` normalised over the frame-``t`` candidates of the
-part type (plus the reference), i.e. ``log_softmax`` of :func:`torchpose.motion.motion_log_potential`.
+part type (plus the reference), i.e. ``log_softmax`` of :func:`torchpose.model.motion.motion_log_potential`.
 
 Shapes: ``B`` frames, ``K`` candidates of a node (padded ones have unary ``-inf``), edges keyed by the child
-part index as in :mod:`torchpose.inference`.
+part index as in :mod:`torchpose.model.inference`.
 """
 
 from __future__ import annotations
@@ -52,10 +52,10 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from .body import PART_TYPES, PARTS, Body, Tree, part_type
-from .inference import logsumexp_safe
-from .motion import MotionParams, motion_log_potential
-from .types import Rects
+from torchpose.core.body import PART_TYPES, PARTS, Body, Tree, part_type
+from torchpose.model.inference import logsumexp_safe
+from torchpose.model.motion import MotionParams, motion_log_potential
+from torchpose.core.types import Rects
 
 __all__ = [
     "LearnedKinematics",
@@ -154,7 +154,7 @@ class LearnedKinematics(nn.Module):
 def learned_pairwise(body: Body, cand: Mapping[int, Rects], params: LearnedKinematics,
                      tree: Tree | None = None) -> dict[int, Tensor]:
     """``{child: (B, K_child, K_parent)}`` learned log-potentials of every edge of ``tree`` (default
-    ``params.tree``), the layout of :func:`torchpose.potentials.general_pairwise`."""
+    ``params.tree``), the layout of :func:`torchpose.model.potentials.general_pairwise`."""
     tree = tree or params.tree
     out = {}
     for c, p in zip(tree.nodes[1:], tree.parent[1:]):
@@ -253,7 +253,7 @@ class LearnedMotion(nn.Module):
         self.log_kappa = nn.Parameter(torch.full((P,), math.log(kappa), dtype=dtype))
 
     def params(self, ptype: str) -> MotionParams:
-        """The (differentiable) :class:`~torchpose.motion.MotionParams` of one part type."""
+        """The (differentiable) :class:`~torchpose.model.motion.MotionParams` of one part type."""
         i = PART_TYPES.index(part_type(ptype))
         s = self.log_sigma[i].exp()
         return MotionParams("gaussian_von_mises", sigma_x=s[0], sigma_y=s[1], kappa=self.log_kappa[i].exp())
@@ -294,7 +294,7 @@ def reference_rects(ends: Tensor, body: Body, length: str = "body", head_angle: 
     detector's filters have one size per part type), so its joint offsets are those a candidate at the right
     place and angle has; with the stick's the joints of a reference pose meet exactly, which no candidate can,
     and learned joint tolerances come out too tight for detection. ``head_angle``: the head's angle (the
-    detector's head candidates all have :data:`torchpose.filters.HEAD_ANGLE`; ``None`` keeps the stick's)."""
+    detector's head candidates all have :data:`torchpose.stage2.filters.HEAD_ANGLE`; ``None`` keeps the stick's)."""
     d = ends[..., 1, :] - ends[..., 0, :]
     centre = ends.mean(-2)
     angle = torch.atan2(d[..., 1], d[..., 0])

@@ -1,18 +1,18 @@
 """Kinematic log-potentials between candidate sets of connected parts, batched and differentiable.
 
-Every function maps child candidates :class:`~torchpose.types.Rects` ``(B, K_c)`` and parent candidates
+Every function maps child candidates :class:`~torchpose.core.types.Rects` ``(B, K_c)`` and parent candidates
 ``(B, K_p)`` to a **log-potential** ``(B, K_c, K_p)`` indexed ``[frame, child, parent]`` -- the layout that
-:func:`torchpose.inference.upward_messages` takes.
+:func:`torchpose.model.inference.upward_messages` takes.
 
 Sign convention: these are *scores* (log-potentials, higher is better), ``log Psi`` in the notation of
 thesis eq. 3.2.3, not the costs ``Psi`` of eq. 4.2.1 (``P ∝ exp(-Psi / k)``). A hard constraint gives ``0``
 where satisfied and ``-inf`` (``float("-inf")``, used consistently; never a large finite number) where
 violated; soft preferences add finite terms (<= 0 for penalties, >= 0 for preferences, all bounded). To
 anneal or normalise them as the thesis does, call
-``torchpose.inference.normalise_potentials(psi, k, kind="score", event_dims=2)``; the inference code
+``torchpose.model.inference.normalise_potentials(psi, k, kind="score", event_dims=2)``; the inference code
 handles all ``-inf`` rows without NaN.
 
-Angles follow :mod:`torchpose.types`: ``angle`` points from a part's proximal end (at the parent joint) to
+Angles follow :mod:`torchpose.core.types`: ``angle`` points from a part's proximal end (at the parent joint) to
 its distal end, image coordinates with ``y`` down, so "straight down" is ``+pi/2``: an upright torso (neck
 above pelvis) has ``+pi/2``, an upright head (neck -> head top) ``-pi/2``, hanging legs ``+pi/2``.
 
@@ -37,8 +37,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .body import PARTS, Body, Tree, part_type
-from .types import Rects
+from torchpose.core.body import PARTS, Body, Tree, part_type
+from torchpose.core.types import Rects
 
 __all__ = [
     "StylisedParams",
@@ -314,7 +314,7 @@ def wrist_shoulder_penalty(
 
 def distal_separation(a: Rects, b: Rects, min_frac: float) -> Tensor:
     """Sibling log-potential ``(B, Kb, Ka)`` for sampling part ``b`` given part ``a`` (the layout of
-    ``sibling_pairwise`` in :func:`torchpose.inference.sample_tree`): 0 where the distal ends are at least
+    ``sibling_pairwise`` in :func:`torchpose.model.inference.sample_tree`): 0 where the distal ends are at least
     ``min_frac * b.length`` apart, ``-inf`` elsewhere (thesis 4.2, constraint 4)."""
     _check_pair(b, a)
     d2 = _pair_d2(b.ends()[..., 1, :], a.ends()[..., 1, :])
@@ -415,7 +415,7 @@ def stylised_pairwise(
         tree: the tree (default ``body.trees["stylised"]``).
 
     Returns:
-        ``{child: (B, K_child, K_parent)}`` for :func:`torchpose.inference.upward_messages`.
+        ``{child: (B, K_child, K_parent)}`` for :func:`torchpose.model.inference.upward_messages`.
     """
     tree = tree or body.trees["stylised"]
     _check_cand(cand, tree.nodes)
@@ -439,7 +439,7 @@ def stylised_sibling(
         pairs: ``(a, b)`` part pairs (default both leg pairs).
 
     Returns:
-        ``{(a, b): (B, K_b, K_a)}`` for ``sibling_pairwise`` of :func:`torchpose.inference.sample_tree`.
+        ``{(a, b): (B, K_b, K_a)}`` for ``sibling_pairwise`` of :func:`torchpose.model.inference.sample_tree`.
     """
     p = params or StylisedParams()
     if pairs is None:

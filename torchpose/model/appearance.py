@@ -39,11 +39,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .body import PART_TYPES, PARTS, part_type
-from .errors import InputError
-from .io.atomic import atomic_path
-from .raster import flank_rects, rect_masks
-from .types import Rects
+from torchpose.core.body import PART_TYPES, PARTS, part_type
+from torchpose.core.errors import InputError
+from torchpose.io.atomic import atomic_path
+from torchpose.ops.raster import flank_rects, rect_masks
+from torchpose.core.types import Rects
 
 __all__ = [
     "COLOUR_SPACES",
@@ -332,7 +332,7 @@ class AppearanceModel:
     """Logistic colour models of the six part types.
 
     Attributes:
-        weights: ``(6, F)`` coefficients of the part types in :data:`torchpose.body.PART_TYPES` order
+        weights: ``(6, F)`` coefficients of the part types in :data:`torchpose.core.body.PART_TYPES` order
             (torso, head, upper_arm, lower_arm, upper_leg, lower_leg), for :func:`colour_features` in ``space``.
         space: colour space of the features (``"rgb"``, ``"lab"``, ``"chroma"``).
         fitted: ``(6,)`` bool, False for a type that had no pixels to learn from (its weights are 0, so its map
@@ -372,7 +372,7 @@ class AppearanceModel:
 
     @staticmethod
     def load(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> "AppearanceModel":
-        """Read a file written by :meth:`save`; raises :class:`~torchpose.errors.InputError` when it is missing,
+        """Read a file written by :meth:`save`; raises :class:`~torchpose.core.errors.InputError` when it is missing,
         not a torch file, or not an appearance model."""
         path = os.fspath(path)
         if not os.path.isfile(path):
@@ -466,7 +466,7 @@ def fit_appearance(
 
     Args:
         frame: ``(3, H, W)`` float RGB in ``[0, 1]``.
-        pose: :class:`Rects` ``(10,)`` in :data:`torchpose.body.PARTS` order, pixel coordinates of ``frame``.
+        pose: :class:`Rects` ``(10,)`` in :data:`torchpose.core.body.PARTS` order, pixel coordinates of ``frame``.
         present: ``(10,)`` bool; absent parts give no positives and are not excluded from the background.
         space: colour space of :func:`colour_features`.
         negatives: ``"background"`` or ``"background+parts"``.
@@ -539,7 +539,7 @@ def part_probability_maps(frames: Tensor, model: AppearanceModel, chunk_pixels: 
         chunk_pixels: pixels per matmul (bounds the ``(frames, F, H, W)`` feature temporary; whole frames).
 
     Returns:
-        ``(T, 6, H, W)`` in ``[0, 1]``, part types in :data:`~torchpose.body.PART_TYPES` order.
+        ``(T, 6, H, W)`` in ``[0, 1]``, part types in :data:`~torchpose.core.body.PART_TYPES` order.
     """
     if not isinstance(frames, Tensor) or frames.dim() != 4 or frames.shape[1] != 3 or not frames.is_floating_point():
         raise ValueError(f"frames must be a float tensor (T, 3, H, W), got {getattr(frames, 'shape', type(frames))}")
@@ -573,7 +573,7 @@ def frame_score(
     """How well a pose's parts stand out from their surroundings (thesis 4.3.3); lower is better.
 
     For each present part, a logistic regression (:func:`colour_features` in ``space``) is fitted with the part's
-    pixels as positives and the pixels of its two flanking rectangles (:func:`~torchpose.raster.flank_rects`,
+    pixels as positives and the pixels of its two flanking rectangles (:func:`~torchpose.ops.raster.flank_rects`,
     minus the part's own pixels) as negatives, then tested on the same pixels: a pixel is misclassified when
     ``sigmoid(x . w) > 0.5`` disagrees with its label. The thesis scores a detection by the count of misclassified
     pixels, not normalised; ``normalised=True`` divides by the number of pixels tested (part plus flanks within

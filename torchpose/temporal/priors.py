@@ -1,5 +1,5 @@
 """Priors of the two-frame pictorial structures (thesis 5.2.2, Algorithms 1 and 2; 5.4 "Motion model
-implementation"): per-candidate log terms ``{part: (B, K)}`` that enter :mod:`torchpose.inference` as
+implementation"): per-candidate log terms ``{part: (B, K)}`` that enter :mod:`torchpose.model.inference` as
 ``extra_unary``.
 
 Row ``b`` of every input is one frame of the batch; its previous-frame inputs (modes, samples) are those of
@@ -47,11 +47,11 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor
 
-from .body import PARTNER, PARTS, Tree, part_type
-from .errors import ConfigError
-from .inference import logsumexp_safe
-from .motion import MotionParams, motion_log_potential
-from .types import Rects, Track
+from torchpose.core.body import PARTNER, PARTS, Tree, part_type
+from torchpose.core.errors import ConfigError
+from torchpose.model.inference import logsumexp_safe
+from torchpose.model.motion import MotionParams, motion_log_potential
+from torchpose.core.types import Rects, Track
 
 __all__ = ["VARIANTS", "CHUNK_ELEMENTS", "check_variant", "mode_parent_prior", "sample_marginal_prior"]
 

@@ -207,7 +207,7 @@ class Candidates(_TensorData):
 
 @dataclass(frozen=True)
 class Track(_TensorData):
-    """Poses of ``P`` parts over ``T`` frames (the order of :data:`torchpose.body.PARTS`).
+    """Poses of ``P`` parts over ``T`` frames (the order of :data:`torchpose.core.body.PARTS`).
 
     Attributes:
         rects: :class:`Rects` of shape ``(T, P)``.

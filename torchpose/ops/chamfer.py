@@ -10,12 +10,12 @@ For each template orientation ``theta`` (the direction of the rectangle's long a
    pixel), truncated at ``max_distance``;
 3. correlate it with the rotated outline template and divide by the template's mass: the chamfer cost, the
    (weighted) mean distance of the template's points to the nearest edge of matching orientation
-   (:func:`torchpose.conv.correlate`; template points outside the image count as ``max_distance``).
+   (:func:`torchpose.ops.conv.correlate`; template points outside the image count as ``max_distance``).
 
 Rectangles are symmetric under a half turn, so ``num_orient`` orientations over 180 degrees (default 12, the
 15-degree steps of the 24 edge bins) cover every distinct cost. A cost at orientation ``theta`` holds for the
 rectangle at ``theta + pi`` too: :func:`rects_from_index` returns angle ``theta``, and
-:func:`torchpose.candidates.expand_directions` adds the reversed rectangles when the proximal/distal direction
+:func:`torchpose.ops.candidates.expand_directions` adds the reversed rectangles when the proximal/distal direction
 matters (the tree inference tries both).
 
 References:
@@ -36,10 +36,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .conv import FilterBank, out_size
-from .edges import Edges
-from .templates import canvas_size, orientations, rect_outline, rotate_bank
-from .types import Rects, _TensorData
+from torchpose.ops.conv import FilterBank, out_size
+from torchpose.ops.edges import Edges
+from torchpose.ops.templates import canvas_size, orientations, rect_outline, rotate_bank
+from torchpose.core.types import Rects, _TensorData
 
 __all__ = [
     "select_bins",
@@ -101,7 +101,7 @@ def orientation_masks(edges: Edges, template_angles: Tensor, tolerance_bins: int
 
 def _check_edges(edges: Edges) -> None:
     if not isinstance(edges, Edges):
-        raise TypeError(f"chamfer: expected torchpose.edges.Edges, got {type(edges).__name__}")
+        raise TypeError(f"chamfer: expected torchpose.ops.edges.Edges, got {type(edges).__name__}")
     if edges.bins.dim() != 3:
         raise ValueError(f"chamfer: edges must be (T, H, W), got {tuple(edges.bins.shape)}")
 
@@ -208,7 +208,7 @@ def orientation_distance_maps(
     """Distance transforms of the orientation-selected edges of every frame, one per template orientation.
 
     Args:
-        edges: :class:`~torchpose.edges.Edges` ``(T, H, W)``.
+        edges: :class:`~torchpose.ops.edges.Edges` ``(T, H, W)``.
         template_angles: ``(O,)`` long-axis directions of the templates, radians.
         tolerance_bins: neighbouring bins kept on each side (see :func:`select_bins`).
         max_distance: truncation in pixels (``None``: exact everywhere; see :func:`distance_transform`).
@@ -255,7 +255,7 @@ class ChamferMatcher:
         tolerance_bins: edge bins kept on each side of the normal's bin.
         max_distance: distance truncation (pixels); template points off the image count as this distance.
             ``None`` = untruncated (off-image points then count ``hypot(H, W)``).
-        thickness: outline band width (pixels), see :func:`torchpose.templates.rect_outline`.
+        thickness: outline band width (pixels), see :func:`torchpose.ops.templates.rect_outline`.
         short_sides: also match the short sides, against the edges of the perpendicular orientation.
         active: optional ``(N, O)`` bool, the (template, orientation) pairs to compute; the others cost ``+inf``
             and their correlations are never run (e.g. model building's torso, which must be near vertical).
@@ -264,7 +264,7 @@ class ChamferMatcher:
         backend: distance transform backend (``"auto"`` | ``"cv2"`` | ``"torch"``).
         device, dtype: of the templates and spectra (use the edges' device).
         stride: the costs at every ``stride``-th pixel only, ``(..., ceil(H / s), ceil(W / s))`` (exact there: the
-            distance maps stay full size, the correlation's spectrum is folded; :class:`~torchpose.conv.FilterBank`).
+            distance maps stay full size, the correlation's spectrum is folded; :class:`~torchpose.ops.conv.FilterBank`).
 
     Attributes:
         templates: ``(N, O, k, k)`` the long-side outlines (plus the short sides' in ``short_templates``).
@@ -272,7 +272,7 @@ class ChamferMatcher:
         angles: ``(O,)``.
 
     Example:
-        >>> from torchpose.edges import oriented_edges
+        >>> from torchpose.ops.edges import oriented_edges
         >>> img = torch.zeros(1, 1, 48, 64); img[..., 20:28, 12:52] = 1.0
         >>> m = ChamferMatcher([40.0], [8.0], (48, 64), num_orient=12)
         >>> r = m(oriented_edges(img))
@@ -403,7 +403,7 @@ class ChamferMatcher:
         """Chamfer costs of every part template at every pixel.
 
         Args:
-            edges: :class:`~torchpose.edges.Edges` ``(T, H, W)`` of the matcher's image size.
+            edges: :class:`~torchpose.ops.edges.Edges` ``(T, H, W)`` of the matcher's image size.
             reduce: return the best cost over orientations and its index instead of all ``O``.
             frame_chunk: frames per correlation call (bounds the ``(t, O N, H, W)`` temporaries).
 
@@ -454,7 +454,7 @@ def chamfer_cost(
     """Chamfer costs of ``N`` rectangle outlines at ``num_orient`` orientations (one-shot :class:`ChamferMatcher`).
 
     Args:
-        edges: :class:`~torchpose.edges.Edges` ``(T, H, W)``.
+        edges: :class:`~torchpose.ops.edges.Edges` ``(T, H, W)``.
         lengths, widths: ``(N,)`` part sizes in pixels.
         num_orient: orientations over a half turn.
         tolerance_bins, max_distance: see :class:`ChamferMatcher`; other keywords are passed to it.
@@ -478,7 +478,7 @@ def rects_from_index(
     """Rectangles centred at pixels ``(x, y)`` with angle ``angles[orient_index]`` (``(...)`` each).
 
     The angle is the template's, in ``[0, pi)``; ``angle + pi`` is the same rectangle with its ends swapped
-    (see :func:`torchpose.candidates.expand_directions`).
+    (see :func:`torchpose.ops.candidates.expand_directions`).
     """
     angles = torch.as_tensor(angles)
     dtype = angles.dtype if angles.is_floating_point() else torch.float32
