@@ -164,7 +164,7 @@ def test_very_large_frame_is_downscaled_with_a_notice(tmp_path, caplog):
     cfg = OmegaConf.create({"processing": {"person_height": 120.0, "max_side": 960, "input_person_height": 200.0,
                                            "person_fraction": 0.45}})
     with caplog.at_level(logging.INFO, logger="torchpose.tracker"):
-        s = processing_scale(src, cfg)
+        s = processing_scale(src, cfg.processing)
     assert max(src.width, src.height) * s <= 960 + 1e-6
     assert any("downscaled" in r.getMessage() for r in caplog.records)
     frames = src.read([0], s).frames

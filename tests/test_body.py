@@ -3,7 +3,7 @@ import torch
 from omegaconf import OmegaConf
 
 from torchpose.core.body import PARTNER, PARTS, TRUTH_PARTS, Body, Tree, part_type
-from torchpose.cli import conf_dir
+from torchpose.core.config import BodyConfig
 from torchpose.core.errors import ConfigError
 from torchpose.core.types import Rects
 
@@ -33,8 +33,7 @@ def test_bad_sizes():
 
 
 def test_trees_from_config():
-    cfg = OmegaConf.load(f"{conf_dir()}/body/default.yaml")
-    b = Body.from_config(cfg)
+    b = Body.from_config(BodyConfig())
     sty, single = b.trees["stylised"], b.trees["single"]
     assert sty.root == PARTS.index("torso") and single.root == PARTS.index("torso")
     assert len(sty.nodes) == 8 and len(single.nodes) == 6

@@ -9,10 +9,10 @@ from omegaconf import OmegaConf
 
 from torchpose.core.body import Body
 from torchpose.stage1.stylised import StylisedDetector
-from torchpose.stage1.build import build_model, check_build_config
+from torchpose.stage1.build import build_model
 from torchpose.stage1.frames import search_indices
 from torchpose.io.video import to_float
-from torchpose.cli import conf_dir
+from torchpose.core.config import BuildConfig, PipelineConfig, typed
 from torchpose.core.errors import ConfigError, NotFoundError
 from torchpose.io.video import VideoSource
 from torchpose.eval.metrics import pcp_one_arm, sticks_from_track
@@ -21,11 +21,7 @@ from torchpose.core.types import Track
 
 
 def _cfg(**build):
-    cfg = OmegaConf.create({
-        "body": OmegaConf.load(f"{conf_dir()}/body/default.yaml"),
-        "build": OmegaConf.load(f"{conf_dir()}/build/default.yaml"),
-        "chunk_size": 8,
-    })
+    cfg = OmegaConf.create(OmegaConf.to_container(OmegaConf.structured(PipelineConfig(chunk_size=8))))
     for k, v in build.items():
         OmegaConf.update(cfg, f"build.{k}", v)
     return cfg
@@ -113,7 +109,7 @@ def test_no_pose_is_a_clear_error(tmp_path):
                                        ("chamfer.refine_frames", 1.5)])
 def test_bad_config(key, value):
     with pytest.raises(ConfigError, match=key.split(".")[0]):
-        check_build_config(_cfg(**{key: value}).build)
+        typed(_cfg(**{key: value}).build, BuildConfig, "build.")
 
 
 def test_search_indices():

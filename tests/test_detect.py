@@ -10,8 +10,9 @@ from omegaconf import OmegaConf
 from torchpose.model.appearance import fit_appearance
 from torchpose.core.body import PARTS, Body
 from torchpose.io.video import to_float
-from torchpose.cli import conf_dir
-from torchpose.stage2.detect import Detector, check_detect_config, detect_unary
+from torchpose.core.config import DetectConfig, load, typed
+from torchpose.stage2.detect import Detector, detect_unary
+from torchpose.temporal.sequential import SequentialDetector, TemporalState, make_detector, predicted
 from torchpose.core.errors import ConfigError
 from torchpose.stage2.filters import PartFilters
 from torchpose.eval.metrics import pcp, sticks_from_track
@@ -19,11 +20,25 @@ from torchpose.eval.synth import SynthConfig, render_clip
 from torchpose.core.types import Candidates, Rects
 
 
+#: The hand-set values these tests were written against (preset=hand_set): its detect section and motion models.
+HAND = load("track", ["video=x", "preset=hand_set"])
+
+
 def _detect_cfg(**over):
-    cfg = OmegaConf.load(f"{conf_dir()}/detect/default.yaml")
+    cfg = OmegaConf.create(OmegaConf.to_container(OmegaConf.structured(HAND.detect)))
     for k, v in over.items():
         OmegaConf.update(cfg, k, v)
     return cfg
+
+
+def _motion(name: str):
+    """The ``motion`` config of ``motion=name`` with preset=hand_set."""
+    return load("track", ["video=x", "preset=hand_set", f"motion={name}"]).motion
+
+
+def check_detect_config(cfg):
+    """The stage-2 config as Detector takes it (typed and checked)."""
+    return typed(cfg, DetectConfig, "detect.")
 
 
 @pytest.fixture(scope="module")
@@ -178,7 +193,7 @@ def test_scale_prior_favours_the_learned_scale(clip, oracle):
 
 
 def test_gated_scale_search_needs_factor_one():
-    with pytest.raises(ConfigError, match="1.0 among scale_factors"):
+    with pytest.raises(ConfigError, match="to contain 1.0 when detect.scale_search_below is set"):
         check_detect_config(_detect_cfg(scale_factors=[0.8, 1.25], scale_search_below=-1.0))
     check_detect_config(_detect_cfg(scale_factors=[0.8, 1.0, 1.25], scale_search_below=-1.0))
 
@@ -192,12 +207,14 @@ class _CountingDetector(Detector):
 
 
 def _gated(body, model, size, below, variant="single_frame", **over):
-    motion = OmegaConf.load(f"{conf_dir()}/motion/bounded_velocity.yaml") if variant != "single_frame" else None
     det = _CountingDetector(body, model, size, _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], scale_search_below=below,
-                                                           max_candidates=100000, **over), motion=motion,
-                            variant=variant)
+                                                           max_candidates=100000, **over))
     det.calls = []
-    return det
+    if variant == "single_frame":
+        return det
+    seq = SequentialDetector(det, _motion("bounded_velocity"), variant)
+    seq.calls, seq.filters = det.calls, det.filters
+    return seq
 
 
 @pytest.mark.parametrize("variant", ["single_frame", "mode_parent"])
@@ -209,13 +226,11 @@ def test_gated_scale_search_tries_other_factors_only_where_evidence_is_low(clip,
     small = Body.from_height(60.0)  # too small: factor 4/3 is the true size
     size, T = frames.shape[-2:], frames.shape[0]
     run = lambda det: det(frames, None, torch.Generator().manual_seed(0))
-    full = run(Detector(small, model, size, _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], max_candidates=100000,
-                                                        scale_search_below=None),
-                        motion=OmegaConf.load(f"{conf_dir()}/motion/bounded_velocity.yaml") if variant != "single_frame"
-                        else None, variant=variant))
-    motion = OmegaConf.load(f"{conf_dir()}/motion/bounded_velocity.yaml") if variant != "single_frame" else None
-    one = run(Detector(small, model, size, _detect_cfg(scale_factors=[1.0], max_candidates=100000), motion=motion,
-                       variant=variant))  # factor 1.0 alone: the gate's reference
+    motion = _motion("bounded_velocity")
+    full = run(make_detector(small, model, size, _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], max_candidates=100000,
+                                                             scale_search_below=None), "cpu", motion, variant))
+    one = run(make_detector(small, model, size, _detect_cfg(scale_factors=[1.0], max_candidates=100000), "cpu", motion,
+                            variant))  # factor 1.0 alone: the gate's reference
     never = _gated(small, model, size, -1e9, variant)  # below every finite evidence
     out = run(never)
     nothing = torch.isneginf(one.evidence)  # frames where factor 1.0 finds no pose are always searched
@@ -251,12 +266,12 @@ def test_gated_search_without_motion_model_is_the_same_in_every_variant(clip, or
     variant (one-frame potentials for the searched factors) gives the batched single-frame track and sizes."""
     frames, _, model = oracle
     small = Body.from_height(60.0)
-    none = OmegaConf.load(f"{conf_dir()}/motion/none.yaml")
+    none = _motion("none")
     out = {}
     for v in ("single_frame", "mode_parent"):
-        det = Detector(small, model, frames.shape[-2:], _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], scale_search_below=1e9,
-                                                                    max_candidates=100000, num_samples=200),
-                       motion=none, variant=v)
+        det = make_detector(small, model, frames.shape[-2:], _detect_cfg(scale_factors=[1.0, 4.0 / 3.0],
+                                                                         scale_search_below=1e9, max_candidates=100000,
+                                                                         num_samples=200), "cpu", none, v)
         out[v] = det(frames, None, torch.Generator().manual_seed(3))
     a, b = out["single_frame"], out["mode_parent"]
     assert (a.scale != 1.0).any()  # the search changed the size somewhere
@@ -270,8 +285,7 @@ def test_gated_search_without_motion_model_is_the_same_in_every_variant(clip, or
                                             ("sample_marginal", "gaussian_von_mises")])
 def test_temporal_variants_run_in_order_and_carry_state(clip, oracle, variant, motion):
     frames, body, model = oracle
-    mcfg = OmegaConf.load(f"{conf_dir()}/motion/{motion}.yaml")
-    det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=300), motion=mcfg, variant=variant)
+    det = make_detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=300), "cpu", _motion(motion), variant)
     gen = torch.Generator().manual_seed(0)
     a = det(frames[:3], None, gen)
     assert a.state is not None and a.state.modes.rects.shape == (1, 10)
@@ -288,10 +302,10 @@ def test_temporal_variant_without_motion_model_equals_single_frame_exactly(oracl
     same numbers as the batched single-frame structure: without a motion model (potential 1, thesis 6.2.1 rule
     1) the samples and the track are identical, and a difference in a comparison is the motion prior's."""
     frames, body, model = oracle
-    none = OmegaConf.load(f"{conf_dir()}/motion/none.yaml")
+    none = _motion("none")
     out = {}
     for v in ("single_frame", variant):
-        det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200), motion=none, variant=v)
+        det = make_detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200), "cpu", none, v)
         out[v] = det(frames[:4], None, torch.Generator().manual_seed(3))
     a, b = out["single_frame"], out[variant]
     assert torch.equal(a.samples, b.samples)
@@ -299,7 +313,7 @@ def test_temporal_variant_without_motion_model_equals_single_frame_exactly(oracl
     torch.testing.assert_close(a.track.rects.center, b.track.rects.center, rtol=0, atol=0)
     # and a motion model does change them (the comparison is not vacuous)
     bv = OmegaConf.create({"model": "bounded_velocity", "v_max": 0.5, "epsilon": 1e-6, "per_part": {}})
-    det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200), motion=bv, variant=variant)
+    det = make_detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200), "cpu", bv, variant)
     c = det(frames[:4], None, torch.Generator().manual_seed(3))
     assert torch.equal(a.samples[0], c.samples[0])  # the first frame has no previous frame
     assert not torch.equal(a.samples[1:], c.samples[1:])
@@ -309,16 +323,15 @@ def test_mode_parent_prior_changes_the_posterior(oracle):
     """With a tight motion model and a previous torso far from the true one, the root posterior must move
     towards the candidates near the previous torso (the prior is really applied)."""
     frames, body, model = oracle
-    from torchpose.stage2.detect import TemporalState
     from torchpose.core.types import Track
 
     mcfg = OmegaConf.create({"model": "bounded_velocity", "v_max": 0.5, "epsilon": 1e-6, "per_part": {}})
     # every pixel (stride 1): this clip's torso map then has distinct placements farther apart than v_max
-    det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200, stride=1), motion=mcfg,
-                   variant="mode_parent")
+    det = make_detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200, stride=1), "cpu", mcfg,
+                        "mode_parent")
     gen = torch.Generator().manual_seed(0)
     free = det(frames[:1], None, gen)
-    prep = det.prepare(det.probability_maps(frames[:1]), det.base)
+    prep = det.detector.prepare(det.detector.probability_maps(frames[:1]), det.detector.base)
     torso = prep.rects[0]
     valid = prep.candidates["torso"].valid[0]
     best = int(free.root.logp[0].argmax())
@@ -340,17 +353,14 @@ def test_mode_parent_prior_changes_the_posterior(oracle):
 def test_tracker_end_to_end_on_synthetic_walk(tmp_path):
     """Model building + detection with the default config on a 16-frame synthetic walk: the person is tracked
     (the demo's clip, shortened), the samples are returned, and poses.json is written in input pixels."""
-    from hydra import compose, initialize_config_dir
-
+    from torchpose.core.config import compose
     from torchpose.io.poses import read_poses
     from torchpose.eval.synth import write_clip
     from torchpose.tracker import Tracker
 
     clip = render_clip(SynthConfig(num_frames=16, min_visible=0.5))
     path = write_clip(clip, tmp_path / "walk.mp4")
-    with initialize_config_dir(conf_dir(), version_base="1.3"):
-        cfg = compose("track", overrides=[f"video={path}", f"output_dir={tmp_path}", "chunk_size=8",
-                                          "processing.input_person_height=120"])
+    cfg = compose("track", [f"video={path}", f"output_dir={tmp_path}", "chunk_size=8", "processing.input_person_height=120"])
     res = Tracker(cfg).track(path, keep_samples=True)
     assert len(res.track) == 16
     dets = res.stages["detect"]
@@ -369,25 +379,24 @@ def test_tracker_end_to_end_on_synthetic_walk(tmp_path):
 def test_torso_velocity_prediction_shifts_the_previous_frame(clip, oracle):
     """motion.predict=torso_velocity: the state carries the torso's displacement between the last two frames,
     and the prior compares candidates with the previous modes and samples moved by it."""
-    from torchpose.stage2.detect import TemporalState, _predicted
     from torchpose.core.types import Track
 
     frames, body, model = oracle
-    mcfg = OmegaConf.load(f"{conf_dir()}/motion/bounded_velocity.yaml")
+    mcfg = _motion("bounded_velocity")
     mcfg.predict = "torso_velocity"
-    det = Detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200), motion=mcfg, variant="mode_parent")
+    det = make_detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200), "cpu", mcfg, "mode_parent")
     out = det(frames[:3], None, torch.Generator().manual_seed(0))
     c = out.track.rects.center[:, 0]
     assert out.state.velocity is not None
     torch.testing.assert_close(out.state.velocity[0], c[2] - c[1])
-    moved = _predicted(out.state)
+    moved = predicted(out.state)
     torch.testing.assert_close(moved.modes.rects.center, out.state.modes.rects.center + out.state.velocity[:, None])
     for n, r in moved.sample_rects.items():
         torch.testing.assert_close(r.center, out.state.sample_rects[n].center + out.state.velocity[:, None])
         torch.testing.assert_close(r.angle, out.state.sample_rects[n].angle)
     # unknown velocity (the frame before had no torso): unchanged
     still = TemporalState(Track.empty(1), {}, {}, {})
-    assert _predicted(still) is still
+    assert predicted(still) is still
 
 
 def _inference_tensors(obj, path="res", seen=None) -> list[str]:

@@ -117,7 +117,7 @@ def test_bank_shapes_symmetry_and_sums(body, banks):
     torch.testing.assert_close(bank.interior[HEAD, 0, p:k - p, p:k - p], f1)
     torch.testing.assert_close(bank.exterior[HEAD], bank.exterior[HEAD, :1].expand(O, k, k))
     # constant = interior total / k; combined = (interior - exterior) / k
-    bank2 = part_filter_bank(body, k=2.5)
+    bank2 = part_filter_bank(body, flank_weight="thesis", k=2.5)
     torch.testing.assert_close(bank2.constant, bank.interior.sum((-2, -1)) / 2.5)
     torch.testing.assert_close(bank2.combined, (bank.interior - bank.exterior) / 2.5)
 

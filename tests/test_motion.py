@@ -142,7 +142,7 @@ def test_gradient_wrt_tensor_parameters():
 def test_per_part_override_takes_effect():
     prev, cur = rand_rects(2, 4, seed=9), rand_rects(2, 5, seed=10)
     p = MotionParams(
-        "bounded_velocity", v_max=5.0, epsilon=0.01,
+        "bounded_velocity", v_max=5.0, epsilon=0.01, limb_scale=1.0,
         per_part={"arm": {"v_max": 1000.0}, "lower_arm": {"model": "gaussian_von_mises", "sigma_x": 3.0}},
     )
     base = motion_log_potential(prev, cur, p, "torso")
@@ -153,7 +153,7 @@ def test_per_part_override_takes_effect():
     assert (ua == 0).all()
     # the type entry comes after the class entry: lower arm = Gaussian with sigma_x 3 (v_max 1000 irrelevant)
     la = motion_log_potential(prev, cur, p, "lower_arm")
-    want = loop_potential(prev, cur, MotionParams("gaussian_von_mises", sigma_x=3.0))
+    want = loop_potential(prev, cur, MotionParams("gaussian_von_mises", sigma_x=3.0, limb_scale=1.0))
     torch.testing.assert_close(la, want)
     # legs untouched
     torch.testing.assert_close(motion_log_potential(prev, cur, p, "upper_leg"), base)
@@ -180,17 +180,22 @@ def test_limb_scale_widens_the_limbs_only_and_per_part_stays_absolute():
 
 # ---------------------------------------------------------------------------------------------- config
 def test_motion_params_from_config_files():
+    """Each option of the motion group names its model; its parameters are the config's defaults, and with
+    preset=hand_set bounded velocity has the thesis's v_max of 8 pixels per frame."""
+    from torchpose.core.config import MotionConfig, load
+
     got = {}
     for path in sorted(CONF.glob("*.yaml")):
-        cfg = OmegaConf.load(path)
-        assert "model" in cfg and "per_part" in cfg, path
-        got[path.stem] = motion_params(cfg)
+        assert set(OmegaConf.load(path)) == {"model"}, path  # only what differs from MotionConfig
+        got[path.stem] = motion_params(load("track", ["video=x", f"motion={path.stem}"]).motion)
         assert got[path.stem].model == path.stem
+        assert got[path.stem] == motion_params(MotionConfig(model=path.stem))
     assert set(got) == set(MOTION_MODELS)
-    assert got["bounded_velocity"].v_max == 8.0 and 0 < got["bounded_velocity"].epsilon < 0.01
     assert got["bounded_velocity"].limb_scale == got["gaussian_von_mises"].limb_scale == 2.0
     g = got["gaussian_von_mises"]
     assert 7 <= g.sigma_x <= 14 and 7 <= g.sigma_y <= 14 and 1 <= g.kappa <= 4  # the thesis's ranges (6.2.2)
+    hand = motion_params(load("track", ["video=x", "preset=hand_set", "motion=bounded_velocity"]).motion)
+    assert hand.v_max == 8.0 and 0 < hand.epsilon < 0.01
 
 
 def test_motion_params_from_dictconfig_with_overrides():

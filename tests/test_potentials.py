@@ -259,11 +259,12 @@ def test_stylised_rejects_each_broken_constraint():
         "lower_leg_1": puppet(ll1=-0.6),
         "head": puppet(head=0.0),
     }
+    absolute = StylisedParams(side_margin=0.0)  # the thesis's step 5: each upper leg strictly on its side
     for name, bp in cases.items():
         n = IDX[name]
         cand = {m: stack([pup[m]]) for m in tree.nodes}
         cand[n] = stack([pup[n], bp[n]])
-        v = stylised_pairwise(BODY, cand)[n][0]
+        v = stylised_pairwise(BODY, cand, absolute)[n][0]
         assert v[0, 0] == 0.0 and v[1, 0] == NEG, name
     up = puppet(ul1=math.pi)  # upper leg 1 pointing straight up (but connected)
     cand = {m: stack([pup[m]]) for m in tree.nodes}

@@ -19,8 +19,9 @@ from torchpose.temporal.priors import VARIANTS, check_variant, mode_parent_prior
 from torchpose.core.types import Rects, Track
 
 P = {n: i for i, n in enumerate(PARTS)}
-GVM = MotionParams("gaussian_von_mises", sigma_x=8.0, sigma_y=12.0, kappa=2.0)
-BV = MotionParams("bounded_velocity", v_max=15.0, epsilon=0.05)
+# one parameter set for every part (limb_scale 1), as the loops below compute
+GVM = MotionParams("gaussian_von_mises", sigma_x=8.0, sigma_y=12.0, kappa=2.0, limb_scale=1.0)
+BV = MotionParams("bounded_velocity", v_max=15.0, epsilon=0.05, limb_scale=1.0)
 
 
 def rects(center, angle=None):

@@ -19,6 +19,7 @@ error) is reported and written to its ``error.txt``; the others go on.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import json
 import logging
@@ -31,6 +32,7 @@ from typing import Any
 
 import cv2
 
+from torchpose.core.config import BatchConfig
 from torchpose.core.errors import TorchposeError
 from torchpose.io.atomic import write_text
 from torchpose.io.video import VIDEO_EXTENSIONS, natural_key, list_frames
@@ -100,15 +102,15 @@ def output_names(inputs: Sequence[Path]) -> dict[Path, str]:
 
 def config_dict(cfg: Any) -> dict:
     """The resolved config as plain data, without :data:`HASH_EXCLUDE` (interpolations resolved)."""
-    from omegaconf import DictConfig, OmegaConf, open_dict
+    from omegaconf import DictConfig, OmegaConf
 
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):  # a typed config (torchpose.core.config)
+        cfg = OmegaConf.structured(cfg)
     if isinstance(cfg, DictConfig):
-        c = copy.deepcopy(cfg)
-        with open_dict(c):
-            for k in HASH_EXCLUDE:  # output_dir may interpolate ${hydra:...}: never resolve what is dropped
-                if k in c:
-                    c[k] = None
-        d = OmegaConf.to_container(c, resolve=True, throw_on_missing=False)
+        raw = OmegaConf.to_container(cfg, resolve=False, throw_on_missing=False)
+        for k in HASH_EXCLUDE:  # output_dir may interpolate ${hydra:...}: never resolve what is dropped
+            raw.pop(k, None)
+        d = OmegaConf.to_container(OmegaConf.create(raw), resolve=True, throw_on_missing=False)
     else:
         d = copy.deepcopy(dict(cfg))
     for k in HASH_EXCLUDE:
@@ -159,6 +161,8 @@ def job_config(cfg: Any, video: Path, out: Path) -> Any:
     """A copy of ``cfg`` with ``video`` and ``output_dir`` set to one input's."""
     from omegaconf import DictConfig, open_dict
 
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        return dataclasses.replace(cfg, video=str(video), output_dir=str(out))
     c = copy.deepcopy(cfg)
     if isinstance(c, DictConfig):
         with open_dict(c):
@@ -186,7 +190,7 @@ TrackOne = Callable[[Any, Path], Mapping[str, Path]]
 
 
 def run_batch(cfg: Any, inputs: Sequence[str | os.PathLike], output_dir: str | os.PathLike, track_one: TrackOne,
-              resume: bool = True, report: Callable[[str], None] | None = None) -> BatchResult:
+              resume: bool = BatchConfig.resume, report: Callable[[str], None] | None = None) -> BatchResult:
     """Track every input into ``output_dir/<name>-<config hash>/``, skipping finished ones (``resume``).
 
     ``track_one`` gets a copy of ``cfg`` whose ``video`` and ``output_dir`` are the input's. A

@@ -18,21 +18,12 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from torchpose.core.errors import ConfigError, TorchposeError
+from torchpose.core.config import conf_dir, load, validate
+from torchpose.core.errors import TorchposeError
 
 log = logging.getLogger("torchpose")
 
 USAGE = __doc__
-
-
-def conf_dir() -> str:
-    """The folder of the Hydra configs: the repository's ``conf/`` (editable install) or the packaged copy."""
-    repo = Path(__file__).resolve().parent.parent / "conf"
-    if (repo / "common.yaml").is_file():
-        return str(repo)
-    from importlib.resources import files
-
-    return str(files("torchpose.conf"))
 
 
 def _is_multirun() -> bool:
@@ -46,7 +37,8 @@ def _is_multirun() -> bool:
 
 
 def _guard(fn: Callable) -> Callable:
-    """Turn user errors into one line on stderr and an exit status; in a multirun, log and go on."""
+    """Run a command on its typed config (:func:`torchpose.core.config.validate`); turn user errors into one
+    line on stderr and an exit status; in a multirun, log them, write ``error.txt`` and go on."""
 
     def wrapped(cfg):
         if _is_multirun():
@@ -54,55 +46,27 @@ def _guard(fn: Callable) -> Callable:
 
             torch.set_num_threads(1)  # joblib jobs are separate processes: one torch thread each
         try:
-            _check_config(fn.__name__.removeprefix("cmd_"), cfg)
-            if cfg.get("retain_freed_memory", True):
+            typed_cfg = validate(cfg, fn.__name__.removeprefix("cmd_"))
+            if getattr(typed_cfg, "retain_freed_memory", False):
                 from torchpose.runtime import retain_freed_memory
 
                 retain_freed_memory()
-            return fn(cfg)
+            return fn(typed_cfg)
         except TorchposeError as e:
             log.error("%s", e)
             if _is_multirun():
-                Path(cfg.output_dir).mkdir(parents=True, exist_ok=True)
-                (Path(cfg.output_dir) / "error.txt").write_text(f"{e}\n")
+                out = Path(str(cfg.output_dir))
+                out.mkdir(parents=True, exist_ok=True)
+                (out / "error.txt").write_text(f"{e}\n")
                 return None
             print(f"torchpose: error: {e}", file=sys.stderr)
             sys.exit(e.exit_code)
-        except Exception as e:  # config values missing or of the wrong type are user errors too
-            from omegaconf.errors import OmegaConfBaseException
-
-            if not isinstance(e, OmegaConfBaseException):
-                raise
-            msg = f"config: {e.__class__.__name__}: {str(e).splitlines()[0]}"
-            key = getattr(e, "full_key", None)
-            if key:
-                msg = f"config value {key!r}: {str(e).splitlines()[0]}"
-            print(f"torchpose: error: {msg}", file=sys.stderr)
-            sys.exit(2)
         except KeyboardInterrupt:
             print("torchpose: interrupted", file=sys.stderr)
             sys.exit(130)
 
     wrapped.__name__ = fn.__name__
     return wrapped
-
-
-def _check_config(command: str, cfg) -> None:
-    """Check the composed config before any work: the structured config of the command (torchpose/schema.py:
-    every key, type and range, one line per problem) where it composes the pipeline sections (track, build,
-    demo, bench), then the top-level values of every command. The stages check their own sections again."""
-    from torchpose.core.config import SCHEMAS, validate
-
-    if command in SCHEMAS:
-        validate(cfg, command)
-    _check_common(cfg)
-
-
-def _check_common(cfg) -> None:
-    """Reject out-of-range top-level values before any work (the stages read them late)."""
-    n = cfg.get("chunk_size", 16)
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ConfigError(f"chunk_size must be an integer >= 1, got {n!r}")
 
 
 # -- commands ------------------------------------------------------------------------------------------------
@@ -114,7 +78,6 @@ def cmd_track(cfg) -> float | None:
     (torchpose/batch.py)."""
     from torchpose.batch import list_batch, run_batch
 
-    _check_track_config(cfg)
     cfg.video = str(cfg.video)  # video=3 (a file named 3) parses as an int
     inputs = list_batch(cfg.video, exclude=[cfg.output_dir])
     if not inputs and _shared_multirun_output(cfg):
@@ -122,8 +85,7 @@ def cmd_track(cfg) -> float | None:
     if not inputs:
         found, frames = _track_one(cfg, Path(cfg.output_dir), stats=True)
         return float(found) / max(frames, 1)
-    resume = bool((cfg.get("batch") or {}).get("resume", True))
-    res = run_batch(cfg, inputs, cfg.output_dir, _track_one, resume=resume)
+    res = run_batch(cfg, inputs, cfg.output_dir, _track_one, resume=cfg.batch.resume)
     log.info("%s", res.summary())
     if res.failed and not _is_multirun():
         sys.exit(2)
@@ -138,28 +100,11 @@ def _track_one(cfg, output_dir: Path, stats: bool = False):
     _check_frame_size(cfg)
     tracker = Tracker(cfg)
     result = tracker.track(cfg.video)
-    files = tracker.write(result, output_dir, overlay=bool(cfg.get("overlay", True)))
+    files = tracker.write(result, output_dir, overlay=cfg.overlay)
     found = int(result.track.present.any(dim=1).sum())
     log.info("tracked %d frames (%d with a person); wrote %s", len(result.track), found,
              ", ".join(str(p) for p in files.values()))
     return (found, len(result.track)) if stats else files
-
-
-def _check_track_config(cfg) -> None:
-    """A second line behind torchpose/schema.py (which checks the same first), for values the stages do not
-    reject cleanly (found by tests/test_fuzz.py): a NaN or infinite
-    person height (ValueError / OverflowError in templates.canvas_size, NaN processing scale), a seed outside
-    torch's 64-bit range (ValueError in torch.Generator.manual_seed)."""
-    import math
-
-    for group, key in (("body", "person_height"), ("processing", "person_height"),
-                       ("processing", "input_person_height")):
-        v = (cfg.get(group) or {}).get(key)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
-            raise ConfigError(f"{group}.{key} must be a finite number > 0 (or null), got {v!r}")
-    seed = cfg.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or not -(2**63) <= seed < 2**63 - 1:
-        raise ConfigError(f"seed must be an integer in [-2**63, 2**63 - 1), got {seed!r}")
 
 
 def _check_frame_size(cfg) -> None:
@@ -171,10 +116,9 @@ def _check_frame_size(cfg) -> None:
     from torchpose.tracker import processing_scale
 
     source = VideoSource(cfg.video)
-    s = processing_scale(source, cfg)
+    s = processing_scale(source, cfg.processing)
     h, w = max(1, round(source.height * s)), max(1, round(source.width * s))
-    factors = max(float(f) for f in cfg.build.get("scale_factors") or [1.0])
-    factors *= max(float(f) for f in cfg.detect.get("scale_factors") or [1.0])
+    factors = max(float(f) for f in cfg.build.scale_factors) * max(float(f) for f in cfg.detect.scale_factors)
     person = float(cfg.body.person_height) * factors
     if min(h, w) < max(8.0, 0.5 * person):
         raise InputError(f"frames of {source.width}x{source.height} px ({w}x{h} at the processing scale) are too "
@@ -207,12 +151,12 @@ def cmd_demo(cfg) -> float:
     from torchpose.eval.metrics import evaluate
     from torchpose.io.poses import read_poses
     from torchpose.io.atomic import write_text
-    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
+    from torchpose.eval.synth import render_clip, write_clip
     from torchpose.tracker import Tracker
 
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
-    clip = render_clip(SynthConfig(**{k: v for k, v in cfg.synth.items()}))
+    clip = render_clip(cfg.synth)
     video = write_clip(clip, out / "clip.mp4", truth_path=out / "truth.json")
     log.info("rendered a synthetic %s clip: %d frames of %dx%d -> %s", cfg.synth.motion, len(clip.frames),
              clip.frames.shape[2], clip.frames.shape[1], video)
@@ -247,8 +191,8 @@ def cmd_evaluate(cfg) -> float:
 def cmd_export(cfg) -> None:
     from torchpose.io.export import write_export
 
-    out = write_export(cfg.prediction, str(cfg.format), cfg.get("output"), image_id_offset=int(cfg.image_id_offset),
-                       category_id=int(cfg.category_id), scorer=str(cfg.scorer))
+    out = write_export(cfg.prediction, str(cfg.format), cfg.output, image_id_offset=cfg.image_id_offset,
+                       category_id=cfg.category_id, scorer=cfg.scorer)
     log.info("wrote %s", out)
     print(out)
 
@@ -264,9 +208,16 @@ def _print_metrics(m: dict) -> None:
     print("\n".join(lines))
 
 
-COMMANDS: dict[str, Callable] = {"demo": cmd_demo, "track": cmd_track, "build": cmd_build, "evaluate": cmd_evaluate}
-COMMANDS["export"] = cmd_export
-COMMANDS["bench"] = __import__("torchpose.bench.run", fromlist=["cmd_bench"]).cmd_bench
+def cmd_bench(cfg) -> float:
+    """``torchpose bench``: the tracker's speed against the loop baseline (:mod:`torchpose.bench.run`)."""
+    from torchpose.bench.run import run_bench
+
+    res = run_bench(cfg)
+    return float(res["line"].split()[1])
+
+
+COMMANDS: dict[str, Callable] = {"demo": cmd_demo, "track": cmd_track, "build": cmd_build, "evaluate": cmd_evaluate,
+                                 "export": cmd_export, "bench": cmd_bench}
 
 
 def _unknown_group_option(overrides: list[str]) -> str | None:
@@ -288,15 +239,12 @@ def _unknown_group_option(overrides: list[str]) -> str | None:
     return None
 
 
-def _override_error(cmd: str, overrides: list[str]) -> str | None:
-    """The one-line message for an override of a key the config does not have (``motion.v_max=4`` with
-    ``motion=none``), else None; Hydra's own message for it is a multi-line block and exit status 1.
-
-    Composes the command's config with the overrides (a ``--multirun`` sweep's first value); only the
-    "not in the config" failures are reported here, anything else is left to Hydra."""
-    from hydra import compose, initialize_config_dir
-    from hydra.errors import HydraException
-    from omegaconf.errors import OmegaConfBaseException
+def _config_error(cmd: str, overrides: list[str]) -> str | None:
+    """The one-line message for a config the command would reject (an unknown key, a value of the wrong type or
+    out of range, a missing mandatory value), else None: composes the command's config with the overrides (a
+    ``--multirun`` sweep's first value) and checks it (:func:`torchpose.core.config.load`), before Hydra starts
+    (whose own messages span several lines and exit with status 1)."""
+    from torchpose.core.errors import ConfigError
 
     ov = []
     for arg in overrides:
@@ -307,19 +255,9 @@ def _override_error(cmd: str, overrides: list[str]) -> str | None:
             value = value.split(",", 1)[0]  # a sweep a,b,c: its first value
         ov.append(f"{key}={value}")
     try:
-        with initialize_config_dir(conf_dir(), version_base="1.3"):
-            compose(cmd, overrides=ov)
-    except (HydraException, OmegaConfBaseException) as e:
-        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
-        text = " ".join(lines)
-        if not lines or not any(w in text for w in ("Could not override", "not in struct", "Could not append",
-                                                     "Could not delete")):
-            return None
-        why = next((ln for ln in lines[1:] if "not in struct" in ln), "")
-        hint = next((ln for ln in lines[1:] if ln.startswith("To append")), "")
-        return " ".join(x for x in (lines[0], why, hint) if x)
-    except Exception:  # anything else: Hydra reports it
-        return None
+        load(cmd, ov)
+    except ConfigError as e:
+        return str(e)
     return None
 
 
@@ -333,7 +271,8 @@ def main(argv: list[str] | None = None) -> None:
     if cmd not in COMMANDS:
         print(f"torchpose: error: unknown command {cmd!r}; choose one of {', '.join(COMMANDS)}", file=sys.stderr)
         sys.exit(2)
-    bad = _unknown_group_option(argv[1:]) or _override_error(cmd, argv[1:])
+    help_flags = {"-h", "--help", "--hydra-help", "-c", "--cfg", "-i", "--info", "--shell-completion", "-sc"}
+    bad = _unknown_group_option(argv[1:]) or (None if help_flags & set(argv[1:]) else _config_error(cmd, argv[1:]))
     if bad:
         print(f"torchpose: error: {bad}", file=sys.stderr)
         sys.exit(2)

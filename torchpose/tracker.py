@@ -15,7 +15,7 @@ import os
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterable, Iterator, Sequence
 
 import torch
 from torch import Tensor
@@ -26,6 +26,8 @@ from torchpose.stage1.build import BuildResult, build_model
 from torchpose.stage1.background import local_weight
 from torchpose.io.video import to_float
 from torchpose.stage2.detect import Detection, Detector
+from torchpose.temporal.sequential import SequentialDetector, make_detector
+from torchpose.core.config import PipelineConfig, ProcessingConfig, TrackConfig, compose, typed
 from torchpose.core.errors import ConfigError
 from torchpose.model.foreground import foreground_weight
 from torchpose.io.poses import PosesFile, write_poses
@@ -48,18 +50,16 @@ def resolve_device(name: str | None) -> torch.device:
     return torch.device(name)
 
 
-def processing_scale(source: VideoSource, cfg: Any) -> float:
-    """Factor from input pixels to processing pixels, so the person is ~``processing.person_height`` tall."""
-    p = cfg.processing
-    target = p.get("person_height")
+def processing_scale(source: VideoSource, p: ProcessingConfig) -> float:
+    """Factor from input pixels to processing pixels, so the person is ~``processing.person_height`` tall
+    (``p``: the ``processing`` config)."""
+    target = p.person_height
     if target is None:
         scale = 1.0
     else:
-        person = p.get("input_person_height") or source.height * float(p.get("person_fraction", 0.45))
-        if person <= 0 or target <= 0:
-            raise ConfigError("processing.person_height and processing.input_person_height must be > 0")
+        person = p.input_person_height or source.height * float(p.person_fraction)
         scale = float(target) / float(person)
-    max_side = p.get("max_side")
+    max_side = p.max_side
     if max_side and max(source.width, source.height) * scale > max_side:
         new = float(max_side) / max(source.width, source.height)
         log.info("frames of %dx%d downscaled to a %d px side (scale %.3f instead of %.3f)",
@@ -90,20 +90,32 @@ class TrackResult:
 
 
 class Tracker:
-    """Tracks one person in a video: ``Tracker(cfg).track("clip.mp4")``.
+    """Tracks one person in a video: ``Tracker().track("clip.mp4")``.
 
-    ``cfg`` is the composed Hydra config (see ``conf/track.yaml``) or any mapping with the same keys.
+    Args:
+        cfg: the tracker's config: a :class:`~torchpose.core.config.PipelineConfig` (or a command's config, such
+            as a composed Hydra ``track`` config, or a mapping of some of its keys); missing keys take the
+            defaults of :mod:`torchpose.core.config`, the same as the command line's. ``None`` = every default.
+        overrides: Hydra overrides applied on top (``["variant=single_frame", "detect.k=0.3"]``), composed from
+            the package's ``conf/`` exactly as the command line does; only with ``cfg=None``.
+
+    Raises:
+        ConfigError: one line for an unknown key or a value out of range.
     """
 
-    def __init__(self, cfg: Any):
-        self.cfg = cfg
-        self.device = resolve_device(cfg.get("device", "auto"))
-        if cfg.get("retain_freed_memory", True):  # process-wide (torchpose/runtime.py)
+    def __init__(self, cfg: Any = None, overrides: Sequence[str] = ()):
+        if overrides:
+            if cfg is not None:
+                raise ValueError("Tracker: give cfg or overrides, not both")
+            cfg = compose("track", ["video=none", *overrides])
+        self.cfg: PipelineConfig = typed(cfg, PipelineConfig)
+        self.device = resolve_device(self.cfg.device)
+        if self.cfg.retain_freed_memory:  # process-wide (torchpose/runtime.py)
             retain_freed_memory()
 
     def open(self, video: str | os.PathLike) -> tuple[VideoSource, float]:
         source = VideoSource(video)
-        scale = processing_scale(source, self.cfg)
+        scale = processing_scale(source, self.cfg.processing)
         log.info("input %s: %dx%d, %d frames, %.2f fps; processing scale %.3f on %s",
                  source.path, source.width, source.height, source.num_frames, source.fps, scale, self.device)
         return source, scale
@@ -112,14 +124,15 @@ class Tracker:
         """Stage 1 alone: the best stylised pose and the appearance model."""
         source, scale = self.open(video)
         with torch.inference_mode():  # see plain_tensors
-            res = build_model(source, self.cfg, scale, self.device, int(self.cfg.get("seed", 0)))
+            res = build_model(source, self.cfg, scale, self.device)
         return source, plain_tensors(res)
 
-    def detector(self, build: BuildResult, image_size: tuple[int, int]) -> Detector:
-        """The stage-2 :class:`~torchpose.stage2.detect.Detector` for a model-building result and a frame size."""
+    def detector(self, build: BuildResult, image_size: tuple[int, int]) -> Detector | SequentialDetector:
+        """Stage 2 for a model-building result and a frame size: the single-frame
+        :class:`~torchpose.stage2.detect.Detector`, or a :class:`~torchpose.temporal.sequential.SequentialDetector`
+        for the temporal variants (``variant``, ``motion``)."""
         c = self.cfg
-        return Detector(build.body, build.appearance, image_size, c.detect, self.device, motion=c.get("motion"),
-                        variant=str((c.get("variant") or {}).get("name", "single_frame")))
+        return make_detector(build.body, build.appearance, image_size, c.detect, self.device, c.motion, c.variant)
 
     def track(self, video: str | os.PathLike, keep_samples: bool = False, keep_potentials: bool = False,
               build: BuildResult | None = None) -> TrackResult:
@@ -142,14 +155,14 @@ class Tracker:
 
     def _track(self, source: VideoSource, build: BuildResult, keep_samples: bool, keep_potentials: bool) -> TrackResult:
         scale = build.scale
-        gen = torch.Generator(device=self.device).manual_seed(int(self.cfg.get("seed", 0)) + 1)
+        gen = torch.Generator(device=self.device).manual_seed(self.cfg.seed + 1)
         parts, kept = [], []
         detector, state = None, None
         bg = build.background
-        chunks = source.chunks(int(self.cfg.get("chunk_size", 16)), scale)
+        chunks = source.chunks(self.cfg.chunk_size, scale)
         g = getattr(build, "local_foreground", None)  # a moving camera: the foreground of local_weight
         d = self.cfg.detect
-        if str(d.get("fuse_foreground", "multiply")) == "off" or not bool(d.get("fuse_moving_foreground", False)):
+        if d.fuse_foreground == "off" or not d.fuse_moving_foreground:
             g = None
         offsets = [int(o) for o in g.local_offsets] if g is not None else [0]
         windows = windowed(chunks, max(0, -min(offsets)), max(0, max(offsets)))
@@ -166,7 +179,10 @@ class Tracker:
                     fg = local_weight(chunk.frames, chunk.index.tolist(),
                                       lambda ids: {i: window[i] for i in ids if i in window}, source.num_frames, g,
                                       self.device, cache)
-                det = detector(frames, fg, gen, keep_potentials=keep_potentials, state=state)
+                if isinstance(detector, SequentialDetector):
+                    det = detector(frames, fg, gen, keep_potentials=keep_potentials, state=state)
+                else:
+                    det = detector(frames, fg, gen, keep_potentials=keep_potentials)
                 state = det.state
                 t = det.track
                 parts.append(Track(t.rects, t.score, t.present, chunk.index.to(t.index.device)))
@@ -179,7 +195,7 @@ class Tracker:
             stages["detect"] = kept
         return TrackResult(track.scale(1.0 / scale), source, scale, stages)
 
-    def write(self, result: TrackResult, output_dir: str | os.PathLike, overlay: bool = True) -> dict[str, Path]:
+    def write(self, result: TrackResult, output_dir: str | os.PathLike, overlay: bool = TrackConfig.overlay) -> dict[str, Path]:
         """Write ``poses.json`` (and ``overlay.mp4``) into ``output_dir`` atomically."""
         out = Path(output_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,2 @@
 # No motion model: log P(x_t | x_{t-1}) = 0 (the temporal variants reduce to the single-frame algorithm).
 model: none
-# Per-part overrides {part_type or arm/leg: {key: value}} (see bounded_velocity.yaml).
-per_part: {}

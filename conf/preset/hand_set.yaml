@@ -1,4 +1,22 @@
 # @package _global_
-# preset=hand_set: the hand-set values of the group files (conf/build/default.yaml, conf/detect/default.yaml,
-# motion=none, variant=single_frame), nothing overridden: the project's defaults before experiments/tune.py
-# chose preset=default by leave-one-clip-out cross-validation.
+# preset=hand_set: the hand-set values that experiments/tune.py started from: single frame, no motion model,
+# and these thresholds, second-mode fractions and motion parameters (with motion=bounded_velocity: the thesis's
+# v_max of 8 pixels per frame).
+defaults:
+  - override /variant: single_frame
+  - override /motion: none
+detect:
+  thresholds:
+    torso: 0.65
+    head: 0.7
+    upper_arm: 0.75
+    lower_arm: 0.75
+    upper_leg: 0.75
+    lower_leg: 0.75
+  second_mode:
+    arm: 0.1
+    leg: 0.1
+  motion_floor: 0.3
+motion:
+  v_max: 8.0
+  epsilon: 1.0e-3

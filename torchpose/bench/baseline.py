@@ -39,6 +39,8 @@ from collections.abc import Mapping
 import cv2
 import numpy as np
 
+from torchpose.core.config import ChamferConfig, EdgesConfig
+
 __all__ = [
     "select_bins",
     "orientation_distance_maps",
@@ -62,7 +64,8 @@ def _np(x) -> np.ndarray:
 
 
 # -- 1. chamfer ----------------------------------------------------------------------------------------------
-def select_bins(angles, num_bins: int = 24, tolerance_bins: int = 1) -> list[np.ndarray]:
+def select_bins(angles, num_bins: int = EdgesConfig.num_bins,
+                tolerance_bins: int = ChamferConfig.tolerance_bins) -> list[np.ndarray]:
     """Per template angle (radians, long axis) the edge orientation bins it keeps: the bin nearest
     ``angle + pi/2``, ``tolerance_bins`` on each side, and the same bins turned by a half turn.
 
@@ -80,8 +83,9 @@ def select_bins(angles, num_bins: int = 24, tolerance_bins: int = 1) -> list[np.
     return out
 
 
-def orientation_distance_maps(bins: np.ndarray, angles, num_bins: int = 24, tolerance_bins: int = 1,
-                              max_distance: float | None = 16.0) -> np.ndarray:
+def orientation_distance_maps(bins: np.ndarray, angles, num_bins: int = EdgesConfig.num_bins,
+                              tolerance_bins: int = ChamferConfig.tolerance_bins,
+                              max_distance: float | None = ChamferConfig.max_distance) -> np.ndarray:
     """``(T, O, H, W)`` float32: per frame and template orientation, the exact Euclidean distance of every pixel
     to the nearest edge pixel of a kept bin (``bins`` ``(T, H, W)``, ``-1`` = no edge), truncated at
     ``max_distance`` (``None``: at ``hypot(H, W)``)."""
@@ -100,8 +104,9 @@ def orientation_distance_maps(bins: np.ndarray, angles, num_bins: int = 24, tole
     return out
 
 
-def chamfer_costs(bins: np.ndarray, templates: np.ndarray, angles, num_bins: int = 24, tolerance_bins: int = 1,
-                  max_distance: float | None = 16.0, short_templates: np.ndarray | None = None,
+def chamfer_costs(bins: np.ndarray, templates: np.ndarray, angles, num_bins: int = EdgesConfig.num_bins,
+                  tolerance_bins: int = ChamferConfig.tolerance_bins,
+                  max_distance: float | None = ChamferConfig.max_distance, short_templates: np.ndarray | None = None,
                   active: np.ndarray | None = None) -> np.ndarray:
     """Chamfer costs ``(T, N, O, H, W)`` of ``N`` rotated outline templates ``(N, O, k, k)`` (odd ``k``).
 

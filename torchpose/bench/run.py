@@ -71,19 +71,16 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from torchpose.core.config import BenchConfig, ChamferConfig, load, typed
+
 log = logging.getLogger("torchpose.bench")
 
 HOT = ("chamfer", "potentials", "messages")
 
 
-def compose(overrides: Sequence[str] = ()) -> Any:
-    """The ``bench`` config with Hydra ``overrides`` (outside a Hydra app)."""
-    from hydra import compose as hcompose, initialize_config_dir
-
-    from torchpose.cli import conf_dir
-
-    with initialize_config_dir(conf_dir(), version_base="1.3"):
-        return hcompose("bench", overrides=list(overrides))
+def compose(overrides: Sequence[str] = ()) -> BenchConfig:
+    """The ``bench`` config with Hydra ``overrides`` (outside a Hydra app), typed."""
+    return load("bench", overrides)
 
 
 # -- instrumentation -----------------------------------------------------------------------------------------
@@ -129,7 +126,7 @@ class HotStages:
         torch, base: ``{stage: seconds}``; calls: ``{stage: count}``; err: ``{stage: largest relative error}``.
     """
 
-    def __init__(self, device, baseline: bool = True, check: bool = True):
+    def __init__(self, device, baseline: bool = BenchConfig.baseline, check: bool = True):
         self.clock = _Clock(device)
         self.baseline, self.check = bool(baseline), bool(check)
         self.torch = dict.fromkeys(HOT, 0.0)
@@ -142,7 +139,7 @@ class HotStages:
     def _chamfer(self, orig):
         from torchpose.bench import baseline as bl
 
-        def wrapped(matcher, edges, reduce=True, frame_chunk=4):
+        def wrapped(matcher, edges, reduce=True, frame_chunk=ChamferConfig.frame_chunk):
             t0 = self.clock()
             res = orig(matcher, edges, reduce=reduce, frame_chunk=frame_chunk)
             self.torch["chamfer"] += self.clock() - t0
@@ -289,7 +286,8 @@ def size_config(cfg: Any, person_height: float) -> Any:
     return c
 
 
-def render(folder: Path, height: int, width: int, frames: int, person_height: float, seed: int = 0) -> Path:
+def render(folder: Path, height: int, width: int, frames: int, person_height: float,
+           seed: int = BenchConfig.seed) -> Path:
     """A synthetic lateral-walk clip ``folder/clip_HxW.mp4`` (and its truth beside it)."""
     from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
@@ -317,7 +315,8 @@ def _peak_mib(device) -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
-def bench_size(cfg: Any, height: int, width: int, video: Path, repeats: int, baseline: bool = True) -> dict:
+def bench_size(cfg: Any, height: int, width: int, video: Path, repeats: int,
+               baseline: bool = BenchConfig.baseline) -> dict:
     """Times of one size (see the module docstring): a row of the table, seconds per frame and frames/s."""
     from torchpose.stage1.frames import search_indices
     from torchpose.io.video import VideoSource
@@ -438,16 +437,12 @@ def run_bench(cfg: Any, echo: bool = True) -> dict:
     import cv2
     import torch
 
-    from torchpose.core.errors import ConfigError
 
+    cfg = typed(cfg, BenchConfig)
     sizes = [tuple(int(v) for v in s) for s in cfg.sizes]
-    if not sizes or any(len(s) != 2 or min(s) < 16 for s in sizes):
-        raise ConfigError(f"bench: sizes must be a list of [height, width] pairs >= 16, got {cfg.sizes}")
     frames, repeats = int(cfg.frames), int(cfg.repeats)
-    if frames < 3 or repeats < 1:
-        raise ConfigError(f"bench: need frames >= 3 and repeats >= 1, got frames={frames}, repeats={repeats}")
-    frac = float(cfg.get("person_fraction", 0.5))
-    threads, prev = cfg.get("threads"), (torch.get_num_threads(), cv2.getNumThreads())
+    frac = float(cfg.person_fraction)
+    threads, prev = cfg.threads, (torch.get_num_threads(), cv2.getNumThreads())
     if threads is not None:  # torch's intra-op threads and OpenCV's (the baseline's) alike
         torch.set_num_threads(int(threads))
         cv2.setNumThreads(int(threads))
@@ -460,7 +455,7 @@ def run_bench(cfg: Any, echo: bool = True) -> dict:
     if echo:
         print(table)
         print(line, flush=True)
-    out = cfg.get("output")
+    out = cfg.output
     if out:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(json.dumps({"rows": rows, "line": line}, indent=1))
@@ -473,24 +468,18 @@ def _run_sizes(cfg: Any, sizes: list[tuple[int, int]], frames: int, repeats: int
     rows: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="torchpose-bench-") as tmp:
         for H, W in sizes:
-            ph = max(frac * H, float(cfg.get("min_person_height", 48.0)))
-            video = render(Path(tmp), H, W, frames, ph, int(cfg.get("seed", 0)))
+            ph = max(frac * H, float(cfg.min_person_height))
+            video = render(Path(tmp), H, W, frames, ph, cfg.seed)
             c = size_config(cfg, ph)
-            if bool(cfg.get("warmup", True)) and not rows:  # one untimed short run: imports, kernels, caches
+            if cfg.warmup and not rows:  # one untimed short run: imports, kernels, caches
                 from torchpose.tracker import Tracker
 
-                short = render(Path(tmp) / "warmup", H, W, min(frames, 4), ph, int(cfg.get("seed", 0)))
+                short = render(Path(tmp) / "warmup", H, W, min(frames, 4), ph, cfg.seed)
                 try:
                     Tracker(c).track(short)
                 except Exception as e:  # noqa: BLE001 - only a warm-up; the timed runs report real errors
                     log.warning("bench warm-up failed: %s", e)
             log.info("bench %dx%d: %d frames, person %.0f px, %d repeats, torch threads %d", H, W, frames, ph,
                      repeats, torch.get_num_threads())
-            rows.append(bench_size(c, H, W, video, repeats, baseline=bool(cfg.get("baseline", True))))
+            rows.append(bench_size(c, H, W, video, repeats, baseline=cfg.baseline))
     return rows
-
-
-def cmd_bench(cfg) -> float:
-    """The ``torchpose bench`` command: returns the whole-track speedup over the baseline."""
-    res = run_bench(cfg)
-    return float(res["line"].split()[1])

@@ -1,7 +1,7 @@
 """The body model: 10 rectangular parts, their sizes, hinge points and the thesis's two trees.
 
-Part sizes default from one ``person_height`` through proportions (``conf/body/default.yaml``); any part
-type's length and width can be overridden in pixels. Parts are always indexed in the order of
+Part sizes follow from one ``person_height`` through proportions (:data:`DEFAULT_PROPORTIONS`, the defaults of
+the ``body`` config); any part type's length and width can be overridden in pixels. Parts are always indexed in the order of
 :data:`PARTS`, the order of poses.json.
 
 References:
@@ -48,7 +48,16 @@ DEFAULT_PROPORTIONS: dict[str, tuple[float, float]] = {
     "torso": (0.30, 0.50), "head": (0.18, 0.65), "upper_arm": (0.165, 0.32),
     "lower_arm": (0.145, 0.30), "upper_leg": (0.22, 0.38), "lower_leg": (0.22, 0.32),
 }
+#: Where each part type's proximal end attaches along its parent's long axis (0 = the parent's proximal end).
 DEFAULT_HINGES: dict[str, float] = {"head": 0.0, "upper_arm": 0.05, "lower_arm": 1.0, "upper_leg": 1.0, "lower_leg": 1.0}
+#: The thesis's two trees as ``(child, parent)`` edges: ``stylised`` = the lateral walking pose of 4.2 (one arm,
+#: both legs, head); ``single`` = the single-arm single-leg structure of 5.2.
+DEFAULT_TREES: dict[str, tuple[tuple[str, str], ...]] = {
+    "stylised": (("head", "torso"), ("upper_arm_1", "torso"), ("lower_arm_1", "upper_arm_1"), ("upper_leg_1", "torso"),
+                 ("lower_leg_1", "upper_leg_1"), ("upper_leg_2", "torso"), ("lower_leg_2", "upper_leg_2")),
+    "single": (("head", "torso"), ("upper_arm_1", "torso"), ("lower_arm_1", "upper_arm_1"), ("upper_leg_1", "torso"),
+               ("lower_leg_1", "upper_leg_1")),
+}
 
 
 def part_type(name: str) -> str:
@@ -158,10 +167,7 @@ class Body:
             L.append(length)
             W.append(width)
             Hg.append(float(hinge_map.get(t, 0.0)) if t != "torso" else 0.0)
-        tree_cfg = trees or {
-            "stylised": [(p, "torso") if p in ("head", "upper_arm_1", "upper_leg_1", "upper_leg_2") else (p, p.replace("lower", "upper")) for p in ("head", "upper_arm_1", "lower_arm_1", "upper_leg_1", "lower_leg_1", "upper_leg_2", "lower_leg_2")],
-            "single": [("head", "torso"), ("upper_arm_1", "torso"), ("lower_arm_1", "upper_arm_1"), ("upper_leg_1", "torso"), ("lower_leg_1", "upper_leg_1")],
-        }
+        tree_cfg = trees or DEFAULT_TREES
         return Body(
             person_height=float(person_height),
             length=torch.tensor(L),
@@ -171,12 +177,14 @@ class Body:
         )
 
     @staticmethod
-    def from_config(cfg: Mapping, person_height: float | None = None) -> "Body":
-        """From the ``body`` config group; ``person_height`` overrides the config's (automatic scale)."""
-        return Body.from_height(
-            person_height if person_height is not None else float(cfg.get("person_height", 120.0)),
-            cfg.get("proportions"), cfg.get("sizes"), cfg.get("hinges"), cfg.get("trees"),
-        )
+    def from_config(cfg, person_height: float | None = None) -> "Body":
+        """From the ``body`` config (:class:`torchpose.core.config.BodyConfig`); ``person_height`` overrides the
+        config's (the automatic scale search)."""
+        props = {t: {"length": float(getattr(cfg.proportions, t).length), "width": float(getattr(cfg.proportions, t).width)}
+                 for t in PART_TYPES}
+        hinges = {t: float(getattr(cfg.hinges, t)) for t in DEFAULT_HINGES}
+        return Body.from_height(person_height if person_height is not None else float(cfg.person_height), props,
+                                dict(cfg.sizes or {}), hinges, dict(cfg.trees or {}))
 
     def size(self, part: str | int) -> tuple[float, float]:
         """(length, width) of one part in pixels."""

@@ -1,23 +1,22 @@
-"""Structured configs: dataclasses mirroring the config tree of ``conf/`` (``track``, ``build``, ``demo`` and
-``bench``, which compose ``common.yaml``: body, build, detect, motion, variant, processing, ...).
+"""The structured configs: every key of every command, its default, its allowed values, in one place.
 
-:func:`validate` is the command line's first check of a composed config, before any work: it merges the
-config into ``OmegaConf.structured(schema)`` (an unknown key or a value of the wrong type is one line,
-not an omegaconf traceback) and builds the dataclasses (``OmegaConf.to_object``), whose ``__post_init__``
-checks every range. Each problem is one :class:`~torchpose.core.errors.ConfigError` line naming the key, what is
-allowed and the bad value, e.g. ``detect.thresholds.torso must be > 0 (a fraction of an empty part's cost),
-got -0.5``. The stages keep their own checks (``check_build_config``, ``check_detect_config``,
-``motion_params``, ``check_variant``, ``Body.from_height``) as a second line for callers from Python.
+Each dataclass below is one section of the config tree; its field defaults are **the** defaults of the
+package. The command line composes them through Hydra (:func:`register` stores the command configs in
+Hydra's ``ConfigStore``; the YAML files of ``conf/`` hold only what differs from these values: the options of
+the ``motion``, ``variant`` and ``preset`` groups), :class:`~torchpose.tracker.Tracker` reads them from
+Python, and the experiments compose the same tree, so every entry point builds the same tracker from the same
+values. The stages take these dataclasses (typed, checked objects) rather than mappings.
 
-Only the top-level group dataclasses (:class:`BodySchema`, :class:`BuildSchema`, ...) and the command
-schemas have a ``__post_init__``: they check their whole subtree, so every message carries the full key.
-Values that can be null or of varying shape are ``Optional`` / ``Any`` (``video``, ``body.sizes``,
-``body.trees``, ``motion.per_part``, ``build.score_normalised``, ``bench.sizes``) and checked by hand.
-tests/test_schema.py keeps the schema and ``conf/`` in sync (every key of every composed config is here).
+Every range is checked when a dataclass is built (``__post_init__``): one :class:`ConfigError` line that
+names the full key, what is allowed and the bad value, e.g. ``detect.thresholds.torso must be > 0 (a fraction
+of an empty part's cost), got -0.5``. :func:`load` and :func:`typed` turn a composed config or a partial
+mapping into these objects with the same one-line errors (unknown keys and wrong types included).
 
 Example:
-    >>> from omegaconf import OmegaConf
-    >>> validate(OmegaConf.create({"video": "clip.mp4", "output_dir": "out", "detect": {"k": 0}}), "track")
+    >>> cfg = load("track", ["video=clip.mp4", "output_dir=out", "detect.k=0.3"])
+    >>> cfg.detect.k, cfg.motion.model, cfg.variant.name
+    (0.3, 'bounded_velocity', 'mode_parent')
+    >>> typed({"detect": {"k": 0}}, PipelineConfig)
     Traceback (most recent call last):
     ...
     torchpose.core.errors.ConfigError: detect.k must be > 0, got 0.0
@@ -29,17 +28,46 @@ import dataclasses
 import math
 import re
 import typing
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Dict, List, Optional
 
+import torch
 from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import MissingMandatoryValue, OmegaConfBaseException
 
+from torchpose.core.body import DEFAULT_HINGES, DEFAULT_PROPORTIONS, DEFAULT_TREES, PART_CLASS, PART_TYPES, Tree
 from torchpose.core.errors import ConfigError
 
-__all__ = ["SCHEMAS", "TrackSchema", "BuildCommandSchema", "DemoSchema", "BenchSchema", "BodySchema",
-           "BuildSchema", "DetectSchema", "MotionSchema", "VariantSchema", "ProcessingSchema", "SECTIONS",
-           "validate", "validate_section", "command_of"]
+__all__ = [
+    "MOTION_MODELS", "MOTION_PREDICTIONS", "MOTION_OVERRIDABLE", "VARIANTS", "SCALE_BY", "COLOUR_SPACES",
+    "SYNTH_MOTIONS", "SYNTH_DISTRACTORS",
+    "BodyConfig", "BuildConfig", "DetectConfig", "MotionConfig", "VariantConfig", "ProcessingConfig",
+    "PipelineConfig", "TrackConfig", "BuildCommandConfig", "DemoConfig", "BenchConfig", "EvaluateConfig",
+    "ExportConfig", "SynthConfig", "SynthConfigError", "COMMANDS", "SECTIONS",
+    "conf_dir", "register", "load", "compose", "typed", "validate", "check_motion", "check_per_part", "bad_number",
+]
+
+# -- allowed values of the choice options --------------------------------------------------------------------
+
+#: ``motion.model``: the motion models of :mod:`torchpose.model.motion`.
+MOTION_MODELS: tuple[str, ...] = ("none", "bounded_velocity", "gaussian_von_mises")
+#: ``motion.predict``: where the previous frame's placements are compared.
+MOTION_PREDICTIONS: tuple[str, ...] = ("none", "torso_velocity")
+#: The keys a ``motion.per_part`` entry may override.
+MOTION_OVERRIDABLE: tuple[str, ...] = ("model", "v_max", "epsilon", "sigma_x", "sigma_y", "kappa")
+#: ``variant.name``: the single-frame algorithm (thesis 5.2.1) and Algorithms 1 and 2 (5.2.2).
+VARIANTS: tuple[str, ...] = ("single_frame", "mode_parent", "sample_marginal")
+#: ``build.scale_by``: how the (frame, person height) is chosen among the found stylised poses.
+SCALE_BY: tuple[str, ...] = ("frame_score", "chamfer", "consensus", "rank_sum")
+#: ``build.appearance.space``: the colour features of the appearance models.
+COLOUR_SPACES: tuple[str, ...] = ("rgb", "lab", "chroma")
+#: ``synth.motion``: what the synthetic person does.
+SYNTH_MOTIONS: tuple[str, ...] = ("walk", "arm_swing", "jump", "turn", "fast", "mixed")
+#: ``synth.distractor``: what else the synthetic clip shows.
+SYNTH_DISTRACTORS: tuple[str, ...] = ("none", "puppet", "torso_arms", "lookalike")
+_PART_CLASSES: tuple[str, ...] = tuple(sorted(set(PART_CLASS.values()) - set(PART_TYPES)))
 
 
 # -- checks: each raises one ConfigError line "KEY must be ALLOWED, got VALUE" -------------------------------
@@ -89,7 +117,7 @@ def _int_ge(key: str, v: Any, m: int) -> None:
     _need(isinstance(v, int) and not isinstance(v, bool) and v >= m, key, f">= {m}", v)
 
 
-def _choice(key: str, v: Any, options: typing.Sequence[str]) -> None:
+def _choice(key: str, v: Any, options: Sequence[str]) -> None:
     _need(isinstance(v, str) and v in options, key, f"one of {', '.join(options)}", v)
 
 
@@ -108,53 +136,117 @@ def _finite_fields(prefix: str, obj: Any, nonneg: typing.Collection[str] = ()) -
             _need(_finite(v), f"{prefix}.{f.name}", "a finite number", v)
 
 
+def bad_number(value: Any, ok) -> bool:
+    """True when ``value`` (a number or a tensor) fails ``ok`` anywhere, or is not a number at all."""
+    if isinstance(value, torch.Tensor):
+        if not value.is_floating_point():
+            return True
+        return not bool(ok(value.detach()).all())
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return True
+    return not ok(torch.tensor(float(value), dtype=torch.float64)).item()
+
+
+def check_motion(model: Any, v_max: Any, epsilon: Any, sigma_x: Any, sigma_y: Any, kappa: Any,
+                 where: str = "motion.") -> None:
+    """Raise :class:`ConfigError` for an out-of-range motion parameter (numbers or tensors, e.g. learnable)."""
+    if model not in MOTION_MODELS:
+        raise ConfigError(f"{where}model must be one of {', '.join(MOTION_MODELS)}, got {model!r}")
+    if bad_number(v_max, lambda t: t > 0):
+        raise ConfigError(f"{where}v_max must be > 0 pixels per frame, got {v_max!r}")
+    if bad_number(epsilon, lambda t: (t > 0) & (t <= 1)):
+        raise ConfigError(f"{where}epsilon must be in (0, 1], got {epsilon!r}")
+    for name, v in (("sigma_x", sigma_x), ("sigma_y", sigma_y)):
+        if bad_number(v, lambda t: (t > 0) & torch.isfinite(t)):
+            raise ConfigError(f"{where}{name} must be a finite number > 0 pixels, got {v!r}")
+    if bad_number(kappa, lambda t: (t >= 0) & torch.isfinite(t)):
+        raise ConfigError(f"{where}kappa must be a finite number >= 0, got {kappa!r}")
+
+
+def check_per_part(per_part: Any, base: Any) -> dict[str, dict[str, Any]]:
+    """``motion.per_part`` checked against the shared parameters of ``base`` (an object with the attributes of
+    :data:`MOTION_OVERRIDABLE`): ``{part type or class: {key: value}}`` with plain-``str`` keys."""
+    if not isinstance(per_part, Mapping):
+        raise ConfigError(f"motion.per_part must be a mapping {{part_type: {{key: value}}}}, got {per_part!r}")
+    clean: dict[str, dict[str, Any]] = {}
+    for key, over in per_part.items():
+        if key not in PART_TYPES and key not in _PART_CLASSES:
+            raise ConfigError(
+                f"motion.per_part names unknown part type {key!r}; use one of {', '.join(PART_TYPES + _PART_CLASSES)}")
+        if not isinstance(over, Mapping):
+            raise ConfigError(f"motion.per_part.{key} must be a mapping of overrides, got {over!r}")
+        unknown = sorted(set(over) - set(MOTION_OVERRIDABLE))
+        if unknown:
+            raise ConfigError(f"motion.per_part.{key} has unknown key(s) {', '.join(map(str, unknown))}; "
+                              f"allowed: {', '.join(MOTION_OVERRIDABLE)}")
+        merged = {k: over.get(k, getattr(base, k)) for k in MOTION_OVERRIDABLE}
+        check_motion(**merged, where=f"motion.per_part.{key}.")
+        clean[str(key)] = {str(k): v for k, v in over.items()}
+    return clean
+
+
 # -- body ----------------------------------------------------------------------------------------------------
 
 
 @dataclass
 class PartProportion:
+    #: long axis, a fraction of ``body.person_height``
     length: float = MISSING
+    #: width, a fraction of the part's length
     width: float = MISSING
 
 
-def _prop(length: float, width: float):
-    return field(default_factory=lambda: PartProportion(length, width))
+def _prop(t: str):
+    return field(default_factory=lambda: PartProportion(*DEFAULT_PROPORTIONS[t]))
 
 
 @dataclass
-class ProportionsSchema:
-    torso: PartProportion = _prop(0.30, 0.50)
-    head: PartProportion = _prop(0.18, 0.65)
-    upper_arm: PartProportion = _prop(0.165, 0.32)
-    lower_arm: PartProportion = _prop(0.145, 0.30)
-    upper_leg: PartProportion = _prop(0.22, 0.38)
-    lower_leg: PartProportion = _prop(0.22, 0.32)
+class ProportionsConfig:
+    """``body.proportions``: each part type's length (fraction of the person height) and width (fraction of the
+    length). Defaults: :data:`torchpose.core.body.DEFAULT_PROPORTIONS` (the median MediaPipe stick lengths of the
+    shared clips relative to the torso; widths from the appearance study)."""
+
+    torso: PartProportion = _prop("torso")
+    head: PartProportion = _prop("head")
+    upper_arm: PartProportion = _prop("upper_arm")
+    lower_arm: PartProportion = _prop("lower_arm")
+    upper_leg: PartProportion = _prop("upper_leg")
+    lower_leg: PartProportion = _prop("lower_leg")
+
+
+def _hinge(t: str):
+    return field(default=DEFAULT_HINGES[t])
 
 
 @dataclass
-class HingesSchema:
-    head: float = 0.0
-    upper_arm: float = 0.05
-    lower_arm: float = 1.0
-    upper_leg: float = 1.0
-    lower_leg: float = 1.0
+class HingesConfig:
+    """``body.hinges``: where a child's proximal end attaches along its parent's long axis (0 = the parent's
+    proximal end, 1 = its distal end; torso: 0 = neck, 1 = pelvis)."""
+
+    head: float = _hinge("head")
+    upper_arm: float = _hinge("upper_arm")
+    lower_arm: float = _hinge("lower_arm")
+    upper_leg: float = _hinge("upper_leg")
+    lower_leg: float = _hinge("lower_leg")
 
 
 @dataclass
-class BodySchema:
-    """``body``: conf/body/default.yaml."""
+class BodyConfig:
+    """``body``: 10 rectangular parts whose sizes follow from one person height (pixels at the processing
+    scale), the hinge points and the thesis's two trees (:class:`torchpose.core.body.Body`)."""
 
+    #: person height in pixels at the processing scale
     person_height: float = 120.0
-    proportions: ProportionsSchema = field(default_factory=ProportionsSchema)
-    #: ``{part_type: {length?, width?}}`` in pixels
+    proportions: ProportionsConfig = field(default_factory=ProportionsConfig)
+    #: explicit sizes in pixels that override the proportions: ``{part_type: {length?, width?}}``,
+    #: e.g. ``body.sizes.torso.length=40``
     sizes: Dict[str, Any] = field(default_factory=dict)
-    hinges: HingesSchema = field(default_factory=HingesSchema)
-    #: ``{stylised: [[child, parent], ...], single: [...]}``
-    trees: Dict[str, Any] = field(default_factory=dict)
+    hinges: HingesConfig = field(default_factory=HingesConfig)
+    #: ``{stylised: [[child, parent], ...], single: [...]}``, root first: stylised = the lateral walking pose
+    #: of thesis 4.2 (one arm, both legs, head); single = the single-arm single-leg structure of thesis 5.2
+    trees: Dict[str, Any] = field(default_factory=lambda: {k: [list(e) for e in v] for k, v in DEFAULT_TREES.items()})
 
     def __post_init__(self):
-        from torchpose.core.body import PART_TYPES, Tree
-
         _gt0("body.person_height", self.person_height)
         for t in PART_TYPES:
             p = getattr(self.proportions, t)
@@ -163,13 +255,13 @@ class BodySchema:
         for t, over in self.sizes.items():
             if t not in PART_TYPES:
                 raise ConfigError(f"body.sizes names unknown part type {t!r}; types are {', '.join(PART_TYPES)}")
-            _need(isinstance(over, dict) and set(over) <= {"length", "width"}, f"body.sizes.{t}",
+            _need(isinstance(over, Mapping) and set(over) <= {"length", "width"}, f"body.sizes.{t}",
                   "a mapping {length, width} (pixels)", over)
             for k, v in over.items():
                 _gt0(f"body.sizes.{t}.{k}", v, " (pixels)")
         for f in dataclasses.fields(self.hinges):
             _in01(f"body.hinges.{f.name}", getattr(self.hinges, f.name))
-        for name in ("stylised", "single") if self.trees else ():  # none given: Body's built-in trees
+        for name in ("stylised", "single"):
             _need(name in self.trees, f"body.trees.{name}", "a list of [child, parent] pairs", None)
         for name, edges in self.trees.items():
             ok = isinstance(edges, list) and all(isinstance(e, list) and len(e) == 2 for e in edges)
@@ -184,15 +276,23 @@ class BodySchema:
 
 
 @dataclass
-class EdgesSchema:
+class EdgesConfig:
+    """``build.edges``: oriented edges (:func:`torchpose.ops.edges.oriented_edges`)."""
+
+    #: Gaussian derivative scale (pixels)
     sigma: float = 1.0
+    #: along-edge / across-edge sigma ratio of the elongated derivative filters
     elongation: float = 3.0
+    #: gradient magnitude threshold after non-maximum suppression, in contrast units (a step of contrast c reads c)
     threshold: float = 0.08
+    #: orientation bins over 360 degrees
     num_bins: int = 24
 
 
 @dataclass
-class ChamferThresholdsSchema:
+class ChamferThresholds:
+    """``build.chamfer.thresholds``: the largest mean chamfer distance (pixels) of a candidate, per part class."""
+
     torso: float = 4.0
     head: float = 4.0
     arm: float = 4.0
@@ -200,85 +300,149 @@ class ChamferThresholdsSchema:
 
 
 @dataclass
-class ChamferSchema:
+class ChamferConfig:
+    """``build.chamfer``: rectangle templates matched against the oriented edges
+    (:class:`torchpose.ops.chamfer.ChamferMatcher`)."""
+
+    #: template orientations over a half turn (12 = 15 degrees apart)
     num_orient: int = 12
+    #: neighbouring orientation bins kept on each side
     tolerance_bins: int = 1
+    #: distance transform truncation (pixels)
     max_distance: float = 16.0
+    #: also match the rectangles' short sides (helps on clean synthetic edges, hurts on real joints)
     short_sides: bool = False
-    thresholds: ChamferThresholdsSchema = field(default_factory=ChamferThresholdsSchema)
+    thresholds: ChamferThresholds = field(default_factory=ChamferThresholds)
+    #: candidates per part and frame, sampled with replacement from the score distribution
     max_candidates: int = 200
+    #: candidates from every orientation's cost map (non-maximum suppression in position per orientation), rather
+    #: than only the best orientation per pixel (the thesis's step 3)
     per_orientation: bool = True
+    #: skip the (part, orientation) pairs that the strict constraints rule out for every pose (the torso within
+    #: ``constraints.torso_tol`` of vertical, the head within ``torso_tol + head_tol``, the legs within
+    #: ``upper/lower_leg_max`` of straight down): the same poses are possible
     prune_orientations: bool = True
+    #: frames per correlation call when keeping every orientation (memory)
     frame_chunk: int = 4
+    #: chamfer costs at every ``stride``-th pixel in x and y (1 = every pixel, the thesis); candidates are the
+    #: local maxima on that grid, exact there (the distance maps stay full size); 2 is about 2x faster and changes
+    #: which frame wins on some clips (docs/studies.md)
     stride: int = 1
+    #: with ``stride > 1``: the frames whose strided search scored best are searched again at stride 1, and the
+    #: frame is chosen among those (0 = choose from the strided search)
     refine_frames: int = 4
 
 
 @dataclass
-class StylisedConstraintsSchema:
+class StylisedConstraints:
+    """``build.constraints``: the strict kinematic constraints of the walking pose (thesis 4.2; degrees, and
+    fractions of part lengths; :class:`torchpose.model.potentials.StylisedParams`)."""
+
+    #: largest gap between a child's proximal end and its hinge on the parent, a fraction of the child's length
     joint_tol: float = 0.35
+    #: the torso within this of vertical
     torso_tol: float = 20.0
+    #: the head axis within this of the torso axis reversed
     head_tol: float = 30.0
+    #: upper and lower arm directions differ by at most this
     elbow_tol: float = 45.0
+    #: left/right split of the upper legs, absolute: each on its side of the vertical within this (thesis step 5)
     side_margin: float = 60.0
+    #: ... and relative: ``upper_leg_1`` at least this much further to the image left
     leg_order: float = 10.0
+    #: upper legs within this of straight down
     upper_leg_max: float = 60.0
+    #: lower legs within this of straight down
     lower_leg_max: float = 75.0
+    #: a lower leg may cross the vertical to the other side by at most this
     same_side_tol: float = 30.0
+    #: the knees at least this fraction of the upper leg length apart
     knee_sep: float = 0.25
+    #: the ankles at least this fraction of the lower leg length apart
     ankle_sep: float = 0.5
 
 
 @dataclass
-class AppearanceSchema:
+class AppearanceConfig:
+    """``build.appearance``: the per-part colour models (thesis 4.3.1-4.3.2,
+    :func:`torchpose.model.appearance.fit_appearance`)."""
+
+    #: colour features: rgb (the thesis), lab or chroma
     space: str = "rgb"
+    #: negatives of each part's classifier: background (the thesis) or background+parts (the other parts too)
     negatives: str = "background+parts"
+    #: background pixels sampled as negatives
     max_negatives: int = 50000
 
 
 @dataclass
-class ForegroundSchema:
+class ForegroundConfig:
+    """``build.foreground``: edges weighted by the foreground probability (beyond the thesis;
+    :mod:`torchpose.model.foreground`)."""
+
+    #: weight the edges by the foreground probability
     enabled: bool = True
+    #: frames of the clip-wide median background
     num_frames: int = 15
+    #: median fraction of changed pixels above which the camera counts as moving
     moving_threshold: float = 0.15
+    #: register frames by a translation first (hand-held drift)
     align: bool = False
+    #: largest translation the alignment absorbs, a fraction of the frame side
     max_shift: float = 0.1
+    #: where the camera moves (the clip-wide model switches itself off): local = each searched frame against the
+    #: median of its neighbours (``local_offsets``) registered onto it by homographies; off = no foreground
+    #: weighting on a moving camera (the thesis)
     moving_camera: str = "local"
+    #: the neighbours' frame offsets
     local_offsets: List[int] = field(default_factory=lambda: [-24, -16, -8, 8, 16, 24])
+    #: misregistration (parallax) tolerance, processing pixels
     local_radius: int = 2
+    #: colour distance ([0, 1] units, L2 over RGB) that reads as changed
     local_sigma: float = 0.15
+    #: RANSAC inliers a neighbour's homography needs to be used
     local_min_inliers: int = 40
 
 
 @dataclass
-class BuildSchema:
-    """``build``: conf/build/default.yaml (ranges as :func:`torchpose.stage1.build.check_build_config`)."""
+class BuildConfig:
+    """``build``: stage 1, model building (thesis chapter 4): find the stylised (lateral walking) pose, pick the
+    best frame, learn the appearance (:func:`torchpose.stage1.build.build_model`)."""
 
-    enabled: bool = True
+    #: frames searched: every ``frame_stride``-th frame; null = automatic, so that at most ``max_frames`` are searched
     frame_stride: Optional[int] = None
     max_frames: int = 48
+    #: person heights tried, as factors of ``body.person_height``; the best-scoring one is kept ([1.0] = as given)
     scale_factors: List[float] = field(default_factory=lambda: [0.75, 0.87, 1.0, 1.15, 1.3])
+    #: how the (frame, height) is chosen among the found poses: frame_score (the best frame score over all
+    #: heights, thesis 4.3.3), rank_sum (the smallest sum of the ranks by frame score and by the pose's image
+    #: likelihood), consensus (the median height of the 5 best-scoring frame-heights, then the best frame at it)
+    #: or chamfer (the height whose poses have the lowest median chamfer distance); docs/studies.md compares them
     scale_by: str = "frame_score"
-    edges: EdgesSchema = field(default_factory=EdgesSchema)
-    chamfer: ChamferSchema = field(default_factory=ChamferSchema)
+    edges: EdgesConfig = field(default_factory=EdgesConfig)
+    chamfer: ChamferConfig = field(default_factory=ChamferConfig)
+    #: annealing constant of eq. 4.2.1 (pixels of chamfer distance): P(I|x) ~ exp(-cost / k)
     k: float = 1.0
+    #: posterior samples per frame
     num_samples: int = 2000
-    constraints: StylisedConstraintsSchema = field(default_factory=StylisedConstraintsSchema)
+    constraints: StylisedConstraints = field(default_factory=StylisedConstraints)
+    #: Ramanan et al.'s colour-similarity constraint between the two legs
     leg_colour_similarity: bool = False
+    #: largest RGB distance (0..sqrt 3) between the mean colours of the two legs
     leg_colour_max_distance: float = 0.25
-    #: true, false or part_mean
+    #: frame score (4.3.3): the misclassified pixels of each part against its flanks: true = as a fraction of
+    #: all tested pixels; false = the raw count (the thesis; biased across person heights); part_mean = the mean
+    #: of the parts' fractions
     score_normalised: Any = True
-    appearance: AppearanceSchema = field(default_factory=AppearanceSchema)
-    foreground: ForegroundSchema = field(default_factory=ForegroundSchema)
+    appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
+    foreground: ForegroundConfig = field(default_factory=ForegroundConfig)
 
     def __post_init__(self):
-        from torchpose.model.appearance import COLOUR_SPACES
-        from torchpose.stage1.frames import SCALE_BY
-
         _need(_is_num(self.k) and self.k > 0, "build.k", "> 0", self.k)
         _int_ge("build.num_samples", self.num_samples, 1)
         _int_ge("build.max_frames", self.max_frames, 1)
-        _need(self.frame_stride is None or self.frame_stride >= 1, "build.frame_stride", ">= 1 or null", self.frame_stride)
+        _need(self.frame_stride is None or (isinstance(self.frame_stride, int) and self.frame_stride >= 1),
+              "build.frame_stride", ">= 1 or null", self.frame_stride)
         _factors("build.scale_factors", self.scale_factors)
         _choice("build.scale_by", self.scale_by, SCALE_BY)
         _need(self.score_normalised in (True, False, "part_mean"), "build.score_normalised",
@@ -295,8 +459,7 @@ class BuildSchema:
               f"in [0, {top}] (with build.edges.num_bins={e.num_bins})", c.tolerance_bins)
         _gt0("build.chamfer.max_distance", c.max_distance, " (pixels)")
         for f in dataclasses.fields(c.thresholds):
-            v = getattr(c.thresholds, f.name)
-            _gt0(f"build.chamfer.thresholds.{f.name}", v, " (pixels)", finite=False)
+            _gt0(f"build.chamfer.thresholds.{f.name}", getattr(c.thresholds, f.name), " (pixels)", finite=False)
         _int_ge("build.chamfer.max_candidates", c.max_candidates, 1)
         _int_ge("build.chamfer.frame_chunk", c.frame_chunk, 1)
         _int_ge("build.chamfer.stride", c.stride, 1)
@@ -325,61 +488,110 @@ class BuildSchema:
 
 
 @dataclass
-class DetectThresholdsSchema:
-    torso: float = 0.65
-    head: float = 0.7
-    upper_arm: float = 0.75
-    lower_arm: float = 0.75
-    upper_leg: float = 0.75
-    lower_leg: float = 0.75
+class DetectThresholds:
+    """``detect.thresholds``: a candidate of a part type needs ``score >= -threshold`` (``detect.units=relative``:
+    a fraction of an empty part's cost) or ``log Phi >= threshold`` (``thesis``: ``log(thresh_i)`` of Table 6.1).
+    Defaults: the cross-validated setting of ``experiments/tune.py`` (docs/results.md)."""
+
+    torso: float = 0.9424
+    head: float = 0.8140
+    upper_arm: float = 0.8198
+    lower_arm: float = 0.5966
+    upper_leg: float = 0.8541
+    lower_leg: float = 0.7816
 
 
 @dataclass
-class SecondModeSchema:
-    arm: float = 0.1
-    leg: float = 0.1
+class SecondMode:
+    """``detect.second_mode``: the fraction of the samples a second mode (the second arm / leg) needs."""
+
+    arm: float = 0.1112
+    leg: float = 0.0810
 
 
 @dataclass
-class GeneralConstraintsSchema:
-    joint_tol: float = 0.25
-    joint_weight: float = 1.0
+class GeneralConstraints:
+    """``detect.constraints``: the kinematic constraints of the general pose (thesis 5.2): hard joints plus soft
+    preferences; degrees (:class:`torchpose.model.potentials.GeneralParams`)."""
+
+    #: the largest joint gap, a fraction of the child's length
+    joint_tol: float = 0.4
+    #: the soft joint term ``-w (d / (tol L))^2``: ``-joint_weight`` at the largest gap; candidates are sparse
+    #: (local maxima per orientation), so a wide hard limit with a steep soft term keeps frames where no pair of
+    #: maxima meets exactly (docs/studies.md, "Joint tolerance of the general pose")
+    joint_weight: float = 2.56
+    #: the head axis within this of the torso axis reversed
     head_tol: float = 60.0
+    #: soft head alignment ``w (cos(delta) - 1)``
     head_weight: float = 1.0
+    #: "the upper arm/leg should preferably be far away from the torso": ``w (1 - cos(delta)) / 2``
     away_weight: float = 1.0
+    #: the same for the lower leg and its upper leg
     lower_leg_away_weight: float = 1.0
+    #: "shoulder and wrist should not overlap": radius, a fraction of the upper arm length
     wrist_radius: float = 0.5
+    #: ... and the penalty ``-w max(0, 1 - d^2 / r^2)`` for a wrist-shoulder distance ``d``
     wrist_weight: float = 2.0
 
 
 @dataclass
-class DetectSchema:
-    """``detect``: conf/detect/default.yaml (ranges as :func:`torchpose.stage2.detect.check_detect_config`)."""
+class DetectConfig:
+    """``detect``: stage 2, detection (thesis 5.1-5.3): colour part filters, the single-arm single-leg pictorial
+    structure, posterior samples and their modes (:class:`torchpose.stage2.detect.Detector`)."""
 
+    #: relative: scores are log Phi divided by the interior filter's weight (-1 = an empty part), scale-free;
+    #: thesis: log Phi of eq. 5.1.3 as written (thresholds = log(thresh_i), Table 6.1)
     units: str = "relative"
+    #: annealing: the tree's image likelihood is softmax(score / k) over each frame's candidates
     k: float = 0.5
+    #: orientations of the limb filters (12 = 15 degrees apart, thesis 5.1)
     num_orient: int = 12
+    #: flank weights of the exterior filter: thesis (as written, flanks ~2.9x the interior) or balanced (flanks
+    #: scaled to the interior's total)
     flank_weight: str = "balanced"
+    #: the filters' normaliser: variance or std of the kernel
     spread: str = "variance"
+    #: null = use the probabilities; 0.5 = the thesis's binary indicator Y_i (eq. 5.1.1)
     binarize: Optional[float] = None
-    thresholds: DetectThresholdsSchema = field(default_factory=DetectThresholdsSchema)
+    thresholds: DetectThresholds = field(default_factory=DetectThresholds)
+    #: at most this many candidates per frame and part type (both directions of each are kept)
     max_candidates: int = 300
+    #: posterior samples per frame (thesis 5.2.1: 1000)
     num_samples: int = 1000
+    #: the root posterior as the mixture with and without the arm (thesis 5.2.1 step 6)
     mixture: bool = True
+    #: mean-shift bandwidth: ``bandwidth`` x the torso length (``bandwidth_unit=torso``, thesis 5.3) or x each
+    #: part's own length (``part``: two limbs that share a joint are often closer than a torso length)
     bandwidth: float = 0.3
     bandwidth_unit: str = "part"
+    #: a first mode needs this fraction of the samples
     first_mode: float = 0.0
-    second_mode: SecondModeSchema = field(default_factory=SecondModeSchema)
-    motion_floor: float = 0.3
+    second_mode: SecondMode = field(default_factory=SecondMode)
+    #: temporal variants: each candidate's motion prior is clamped at ``log(motion_floor)`` below the best
+    #: candidate's, so a limb the previous frame missed can still be found on image evidence (0 = the thesis's
+    #: prior as is: a limb lost once stays suppressed)
+    motion_floor: float = 0.5319
+    #: pool the previous, current and next frames' samples into mode finding (single_frame only)
     temporal_smoothing: bool = False
+    #: fuse model building's foreground probability into the part maps (still camera only): off | multiply
     fuse_foreground: str = "multiply"
+    #: on a moving camera, also fuse model building's neighbour-registered foreground (with fuse_foreground=multiply)
     fuse_moving_foreground: bool = False
+    #: with several ``scale_factors``: a frame keeps the factor whose evidence less ``scale_prior * |ln factor|``
+    #: is highest (0 = the evidence alone)
     scale_prior: float = 0.0
+    #: gated scale search: every frame is detected at factor 1.0, and the other ``scale_factors`` are tried only
+    #: in frames whose evidence there (the best sample's mean part score, in ``units``) is below this; null =
+    #: every factor in every frame
     scale_search_below: Optional[float] = -1.0
+    #: per-frame scale search: person-height factors around the learned one (each frame keeps its best)
     scale_factors: List[float] = field(default_factory=lambda: [0.7, 0.85, 1.0, 1.2, 1.4])
+    #: the potentials at every ``stride``-th pixel in x and y (1 = every pixel, the thesis); candidates are the
+    #: local maxima on that grid, exact there (the FFT spectrum folded onto itself)
     stride: int = 2
+    #: frames per batch of the (t, 6, O, H, W) potentials (memory)
     frame_chunk: int = 4
-    constraints: GeneralConstraintsSchema = field(default_factory=GeneralConstraintsSchema)
+    constraints: GeneralConstraints = field(default_factory=GeneralConstraints)
 
     def __post_init__(self):
         _choice("detect.units", self.units, ("relative", "thesis"))
@@ -423,48 +635,67 @@ class DetectSchema:
 
 
 @dataclass
-class MotionSchema:
-    """``motion``: one of conf/motion/*.yaml; the keys a model does not use keep
-    :class:`torchpose.model.motion.MotionParams`'s defaults. Ranges and messages: :func:`torchpose.model.motion.motion_params`."""
+class MotionConfig:
+    """``motion``: the motion model of the temporal variants (thesis 3.2.4-3.2.9; the ``motion`` group picks
+    ``model``; :class:`torchpose.model.motion.MotionParams`). Distances are pixels per frame at the processing
+    scale (``processing.person_height``, 120 px)."""
 
-    model: str = "none"
-    v_max: float = 8.0
-    epsilon: float = 1.0e-3
+    #: none | bounded_velocity (Ramanan et al. 2007, eq. 3.2.5) | gaussian_von_mises (Brubaker et al. 2010,
+    #: eqs. 3.2.6-3.2.9)
+    model: str = "bounded_velocity"
+    #: bounded velocity: largest centre displacement with potential 1 (the thesis used 8 and found it activity
+    #: specific); the default is the cross-validated one of ``experiments/tune.py``
+    v_max: float = 26.334
+    #: bounded velocity: the potential outside ``v_max``, in (0, 1] (a small number instead of 0, so that a too
+    #: small ``v_max`` never discards every candidate)
+    epsilon: float = 0.01
+    #: Gaussian: standard deviations of the centre displacement (the thesis tried 7 to 14)
     sigma_x: float = 10.0
     sigma_y: float = 10.0
+    #: von Mises concentration of the angle change (0 = any rotation; the thesis chose values between 1 and 4)
     kappa: float = 2.0
-    #: ``{part type or arm/leg: {key: value}}``
-    per_part: Dict[str, Any] = field(default_factory=dict)
-    #: none | torso_velocity (where the previous placements are compared)
+    #: overrides by part type or class (arm, leg), type before class, e.g. ``{lower_arm: {v_max: 14.0}}``
+    per_part: Optional[Dict[str, Any]] = field(default_factory=dict)
+    #: where the previous frame's placements are compared: none (at the previous placement, the thesis) or
+    #: torso_velocity (moved by the torso's last displacement)
     predict: str = "none"
-    #: arms' and legs' v_max / sigma_x / sigma_y = limb_scale x the shared ones (before per_part)
-    limb_scale: float = 1.0
+    #: arms' and legs' ``v_max``, ``sigma_x`` and ``sigma_y`` = ``limb_scale`` x the shared ones (before
+    #: ``per_part``, whose values are absolute): a swinging foot or hand moves at up to twice the body's speed;
+    #: 1 = the thesis's one set for all parts
+    limb_scale: float = 2.0
 
     def __post_init__(self):
-        from torchpose.model.motion import MotionParams
-
-        known = {f.name for f in dataclasses.fields(MotionParams)}
-        MotionParams(**{f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name in known})
+        if self.per_part is None:  # an empty YAML value
+            self.per_part = {}
+        check_motion(self.model, self.v_max, self.epsilon, self.sigma_x, self.sigma_y, self.kappa)
+        _need(_finite(self.limb_scale) and self.limb_scale > 0, "motion.limb_scale", "a finite number > 0",
+              self.limb_scale)
+        _choice("motion.predict", self.predict, MOTION_PREDICTIONS)
+        check_per_part(self.per_part, self)
 
 
 @dataclass
-class VariantSchema:
-    """``variant``: one of conf/variant/*.yaml."""
+class VariantConfig:
+    """``variant``: single_frame (thesis 5.2.1: every frame on its own), mode_parent (Algorithm 1: the previous
+    frame's modes are observed parents) or sample_marginal (Algorithm 2: the motion prior averaged over the
+    previous frame's samples, weighted by their image likelihood)."""
 
-    name: str = "single_frame"
+    name: str = "mode_parent"
 
     def __post_init__(self):
-        from torchpose.temporal.priors import check_variant
-
-        check_variant(self.name)
+        _choice("variant.name", self.name, VARIANTS)
 
 
 @dataclass
-class ProcessingSchema:
-    """``processing``: the processing scale (conf/common.yaml)."""
+class ProcessingConfig:
+    """``processing``: frames are resized so that the person is about ``person_height`` pixels tall (the unit of
+    ``body.person_height`` and every distance of the config)."""
 
+    #: the person's height at the processing scale; null = process at the input resolution
     person_height: Optional[float] = 120.0
+    #: largest processing frame side; larger inputs are downscaled further (with a notice); 0 or null = no limit
     max_side: Optional[int] = 960
+    #: the input person height in pixels if known (null = ``input_height * person_fraction``)
     input_person_height: Optional[float] = None
     person_fraction: float = 0.45
 
@@ -478,7 +709,10 @@ class ProcessingSchema:
 
 
 @dataclass
-class BatchSchema:
+class BatchConfig:
+    """``batch``: runs over a folder (``video=FOLDER``, :mod:`torchpose.batch`)."""
+
+    #: skip an input whose done.json matches the config hash and the input's size and mtime
     resume: bool = True
 
 
@@ -486,48 +720,89 @@ class BatchSchema:
 
 
 @dataclass
-class CommonSchema:
-    """The keys of conf/common.yaml, in every pipeline command."""
+class PipelineConfig:
+    """The tracker's config: the sections every pipeline command (track, build, demo, bench) composes."""
 
-    body: BodySchema = field(default_factory=BodySchema)
-    build: BuildSchema = field(default_factory=BuildSchema)
-    detect: DetectSchema = field(default_factory=DetectSchema)
-    motion: MotionSchema = field(default_factory=MotionSchema)
-    variant: VariantSchema = field(default_factory=VariantSchema)
+    body: BodyConfig = field(default_factory=BodyConfig)
+    build: BuildConfig = field(default_factory=BuildConfig)
+    detect: DetectConfig = field(default_factory=DetectConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    variant: VariantConfig = field(default_factory=VariantConfig)
+    #: auto (cuda when available, else cpu), cpu, cuda or cuda:N
     device: str = "auto"
+    #: frames are processed in chunks of this many (memory does not grow with the video's length)
     chunk_size: int = 16
+    #: the seed of every random choice (candidate sampling, tree sampling)
     seed: int = 0
+    #: glibc only: large freed blocks stay in the process for the next chunk instead of going back to the kernel
+    #: (no page faults on every new array; faster on the CPU, higher peak RSS); process-wide (torchpose/runtime.py)
     retain_freed_memory: bool = True
-    processing: ProcessingSchema = field(default_factory=ProcessingSchema)
+    processing: ProcessingConfig = field(default_factory=ProcessingConfig)
 
     def __post_init__(self):
-        _need(re.fullmatch(r"auto|cpu|cuda(:\d+)?", self.device.lower()) is not None, "device",
-              "auto, cpu, cuda or cuda:N", self.device)
-        _need(self.chunk_size >= 1, "chunk_size", "an integer >= 1", self.chunk_size)
-        _need(-(2**63) <= self.seed < 2**63 - 1, "seed", "an integer in [-2**63, 2**63 - 1)", self.seed)
+        _need(isinstance(self.device, str) and re.fullmatch(r"auto|cpu|cuda(:\d+)?", self.device.lower()) is not None,
+              "device", "auto, cpu, cuda or cuda:N", self.device)
+        _need(isinstance(self.chunk_size, int) and self.chunk_size >= 1, "chunk_size", "an integer >= 1",
+              self.chunk_size)
+        _need(isinstance(self.seed, int) and -(2**63) <= self.seed < 2**63 - 1, "seed",
+              "an integer in [-2**63, 2**63 - 1)", self.seed)
 
 
 @dataclass
-class TrackSchema(CommonSchema):
-    """``torchpose track``: conf/track.yaml."""
+class TrackConfig(PipelineConfig):
+    """``torchpose track video=PATH output_dir=DIR``: model building, then detection on every frame."""
 
+    #: a video file, a folder of frames, a clip folder with a ``frames/`` subfolder, or a folder of those (a batch)
     video: Any = MISSING
-    output_dir: Any = MISSING
+    output_dir: Any = "${hydra:runtime.output_dir}"
+    #: write overlay.mp4 beside poses.json
     overlay: bool = True
-    batch: BatchSchema = field(default_factory=BatchSchema)
+    batch: BatchConfig = field(default_factory=BatchConfig)
 
 
 @dataclass
-class BuildCommandSchema(CommonSchema):
-    """``torchpose build``: conf/build.yaml."""
+class BuildCommandConfig(PipelineConfig):
+    """``torchpose build video=PATH output_dir=DIR``: stage 1 alone -> appearance.pt, model_building.json."""
 
     video: Any = MISSING
-    output_dir: Any = MISSING
+    output_dir: Any = "${hydra:runtime.output_dir}"
 
 
-@dataclass
-class SynthSchema:
-    """``synth`` of ``torchpose demo``: the fields of :class:`torchpose.eval.synth.SynthConfig` (which checks them)."""
+class SynthConfigError(ConfigError, ValueError):
+    """A :class:`SynthConfig` value is out of range (both a ConfigError and a ValueError)."""
+
+
+@dataclass(unsafe_hash=True)
+class SynthConfig:
+    """What :func:`torchpose.eval.synth.render_clip` renders.
+
+    Attributes:
+        height, width: frame size in pixels.
+        num_frames: clip length ``T``.
+        fps: frame rate; a gait cycle lasts about one second (``fps`` frames).
+        person_height: pixels from the head top to the ankles of the standing person; part sizes come from
+            ``Body.from_height(person_height)``.
+        motion: one of :data:`SYNTH_MOTIONS`: ``"walk"`` (lateral walk, mid-stride at frame 0), ``"arm_swing"``
+            (standing, arms sweeping up to 120 deg), ``"jump"`` (vertical jumps with tucked legs), ``"turn"``
+            (walk, stop, turn round, walk back), ``"fast"`` (walking with a displacement of more than one
+            torso width per frame), ``"mixed"`` (segments of walk, arm swing, jump, turn and fast).
+        speed: multiplier of the walking speed (and cadence: the feet do not slide).
+        direction: ``+1`` walks left to right, ``-1`` right to left (the initial direction).
+        seed: draws background, clutter and noise.
+        noise_std: standard deviation of the Gaussian pixel noise (0..255 scale).
+        motion_blur: blur the person along its velocity (exposure half the frame interval).
+        clutter: number of background clutter shapes (rectangles, bars, ellipses, blobs).
+        distractor: one of :data:`SYNTH_DISTRACTORS`: ``"none"``, ``"puppet"`` (a second, differently dressed
+            person walking the other way, behind the first), ``"torso_arms"`` (sleeves and forearms the colour of
+            the torso) or ``"lookalike"`` (a team-mate in the same clothes, 0.92 times the height, jumping on the
+            spot behind the first at 3/4 of the frame width, 1/4 when the person starts walking right to left:
+            the walker crosses it; it never takes a lateral walking pose, so model building still finds the
+            walker).
+        colours: overrides of :data:`torchpose.eval.synth.DEFAULT_COLOURS`, ``{part_type or "hair": (r, g, b)}``.
+        min_visible: a part counts as ``present`` in the truth only when at least this fraction of its
+            in-image area is not hidden by parts drawn in front of it (0 = every part in the image is present;
+            0.5 makes the truth, like the MediaPipe references, score only what a camera can see).
+    """
 
     height: int = 240
     width: int = 320
@@ -542,42 +817,87 @@ class SynthSchema:
     motion_blur: bool = True
     clutter: int = 12
     distractor: str = "none"
-    colours: Optional[Dict[str, Any]] = None
+    colours: Optional[Dict[str, Any]] = field(default=None, hash=False)
     min_visible: float = 0.0
 
-
-@dataclass
-class DemoSchema(CommonSchema):
-    """``torchpose demo``: conf/demo.yaml."""
-
-    output_dir: Any = MISSING
-    synth: SynthSchema = field(default_factory=SynthSchema)
-
     def __post_init__(self):
-        super().__post_init__()
-        from torchpose.eval.synth import SynthConfig
+        self.validate()
 
-        SynthConfig(**dataclasses.asdict(self.synth)).validate()
+    def validate(self) -> "SynthConfig":
+        """Raise :class:`SynthConfigError` naming the first bad value; return ``self``."""
+        if self.motion not in SYNTH_MOTIONS:
+            raise SynthConfigError(f"synth.motion must be one of {', '.join(SYNTH_MOTIONS)}, got {self.motion!r}")
+        if self.distractor not in SYNTH_DISTRACTORS:
+            raise SynthConfigError(
+                f"synth.distractor must be one of {', '.join(SYNTH_DISTRACTORS)}, got {self.distractor!r}")
+        if int(self.height) < 16 or int(self.width) < 16:
+            raise SynthConfigError(f"synth frame size must be at least 16x16, got {self.width}x{self.height}")
+        if int(self.num_frames) < 1:
+            raise SynthConfigError(f"synth.num_frames must be >= 1, got {self.num_frames}")
+        for name in ("fps", "person_height", "speed"):
+            v = float(getattr(self, name))
+            if not (math.isfinite(v) and v > 0):
+                raise SynthConfigError(f"synth.{name} must be > 0, got {getattr(self, name)}")
+        if self.direction not in (1, -1):
+            raise SynthConfigError(f"synth.direction must be +1 or -1, got {self.direction}")
+        if not (math.isfinite(float(self.noise_std)) and float(self.noise_std) >= 0):
+            raise SynthConfigError(f"synth.noise_std must be >= 0, got {self.noise_std}")
+        if not 0.0 <= float(self.min_visible) <= 1.0:
+            raise SynthConfigError(f"synth.min_visible must be in [0, 1], got {self.min_visible}")
+        if int(self.clutter) < 0:
+            raise SynthConfigError(f"synth.clutter must be >= 0, got {self.clutter}")
+        for k, v in dict(self.colours or {}).items():
+            if k not in PART_TYPES and k != "hair":
+                raise SynthConfigError(
+                    f"synth.colours names unknown part type {k!r}; types are {', '.join(PART_TYPES)}, hair")
+            try:
+                c = [float(x) for x in v]
+            except (TypeError, ValueError):
+                c = []
+            if len(c) != 3 or not all(math.isfinite(x) and 0 <= x <= 255 for x in c):
+                raise SynthConfigError(f"synth.colours[{k!r}] must be three numbers in 0..255, got {v!r}")
+        return self
 
 
 @dataclass
-class BenchSchema(CommonSchema):
-    """``torchpose bench``: conf/bench.yaml (ranges as :func:`torchpose.bench.run.cmd_bench`)."""
+class DemoConfig(PipelineConfig):
+    """``torchpose demo``: render the built-in synthetic clip, track it, evaluate against its exact truth."""
 
+    output_dir: Any = "${hydra:runtime.output_dir}"
+    #: the clip; the truth scores only what a camera sees (a part hidden more than half is not in it)
+    synth: SynthConfig = field(default_factory=lambda: SynthConfig(min_visible=0.5))
+
+
+@dataclass
+class BenchConfig(PipelineConfig):
+    """``torchpose bench``: the tracker's speed against a straightforward OpenCV/numpy baseline of its hot
+    stages, on synthetic clips (:mod:`torchpose.bench.run`)."""
+
+    #: frame sizes [height, width]; the person is ``person_fraction`` x height tall, and frames are processed at
+    #: their input size (processing scale 1.0)
     sizes: List[Any] = field(default_factory=lambda: [[240, 320], [480, 640]])
-    frames: int = 16
-    repeats: int = 3
+    #: clip length: 250 frames = 10 s at 25 fps, so that model building (``build.max_frames`` searched frames) is
+    #: amortised over the clip as on a real video; 16 is the worst case (every frame searched)
+    frames: int = 250
+    #: medians over this many repeats of every timing (each timing is already a mean over the clip's frames)
+    repeats: int = 1
     person_fraction: float = 0.5
+    #: ... but at least this tall (px): model building finds no stylised pose in a 30 px person
     min_person_height: float = 48.0
+    #: one untimed short run before the first size (imports, FFT plans, caches)
     warmup: bool = True
+    #: also time the baseline's hot stages (false: torchpose only)
     baseline: bool = True
+    #: torch and OpenCV threads (null = their defaults); 1 is steadier on a CPU shared with other jobs
     threads: Optional[int] = None
+    #: also write the rows as JSON here (null = print only)
     output: Optional[str] = None
 
     def __post_init__(self):
         super().__post_init__()
-        ok = len(self.sizes) >= 1 and all(isinstance(s, list) and len(s) == 2 and all(
-            isinstance(v, int) and not isinstance(v, bool) and v >= 16 for v in s) for s in self.sizes)
+        ok = isinstance(self.sizes, list) and len(self.sizes) >= 1 and all(
+            isinstance(s, list) and len(s) == 2 and all(isinstance(v, int) and not isinstance(v, bool) and v >= 16
+                                                        for v in s) for s in self.sizes)
         _need(ok, "sizes", "a list of [height, width] pairs of integers >= 16", self.sizes)
         _int_ge("frames", self.frames, 3)
         _int_ge("repeats", self.repeats, 1)
@@ -586,26 +906,141 @@ class BenchSchema(CommonSchema):
         _need(self.threads is None or self.threads >= 1, "threads", ">= 1 or null", self.threads)
 
 
-#: The schema of each command whose config composes the pipeline sections (conf/common.yaml).
-SCHEMAS: dict[str, type] = {"track": TrackSchema, "build": BuildCommandSchema, "demo": DemoSchema,
-                            "bench": BenchSchema}
+@dataclass
+class EvaluateConfig:
+    """``torchpose evaluate prediction=PATH truth=PATH``: per-part PCP of a poses.json against a truth file (a
+    poses.json with ``_left``/``_right`` limbs, or a MediaPipe reference file)."""
+
+    prediction: Any = MISSING
+    truth: Any = MISSING
+    output_dir: Any = "${hydra:runtime.output_dir}"
+    #: a part is correct when both its ends are within this fraction of the truth stick's length (Ferrari et al.)
+    pcp_threshold: float = 0.5
+
+    def __post_init__(self):
+        _need(_finite(self.pcp_threshold) and self.pcp_threshold > 0, "pcp_threshold", "a finite number > 0",
+              self.pcp_threshold)
 
 
-# -- validate ------------------------------------------------------------------------------------------------
+@dataclass
+class ExportConfig:
+    """``torchpose export prediction=PATH format=coco|dlc_csv [output=PATH]``: a poses.json in another tool's
+    format (coco: COKO keypoint results; dlc_csv: a DeepLabCut CSV; :mod:`torchpose.io.export`)."""
+
+    prediction: Any = MISSING
+    format: str = MISSING
+    #: the output file; null = beside the prediction (poses.json -> poses.coco.json / poses.dlc.csv)
+    output: Optional[str] = None
+    #: COCO: image_id = frame index + image_id_offset
+    image_id_offset: int = 0
+    #: COCO: the person category's id
+    category_id: int = 1
+    #: DeepLabCut: the scorer row's value
+    scorer: str = "torchpose"
 
 
-def command_of(cfg: Any) -> str:
-    """The command whose composed config ``cfg`` is, from its top-level keys."""
-    keys = set(cfg)
-    if "synth" in keys:
-        return "demo"
-    if {"sizes", "repeats"} <= keys:
-        return "bench"
-    if "overlay" in keys or "batch" in keys:
-        return "track"
-    if "video" in keys:
-        return "build"
-    raise ValueError(f"not a config of {', '.join(SCHEMAS)} (top-level keys: {', '.join(sorted(map(str, keys)))})")
+#: Each command's config.
+COMMANDS: dict[str, type] = {"track": TrackConfig, "build": BuildCommandConfig, "demo": DemoConfig,
+                             "bench": BenchConfig, "evaluate": EvaluateConfig, "export": ExportConfig}
+#: The config of each section of :class:`PipelineConfig`.
+SECTIONS: dict[str, type] = {"body": BodyConfig, "build": BuildConfig, "detect": DetectConfig,
+                             "motion": MotionConfig, "variant": VariantConfig, "processing": ProcessingConfig}
+
+
+# -- Hydra ---------------------------------------------------------------------------------------------------
+
+
+def conf_dir() -> str:
+    """The folder of the Hydra configs (the ``motion``, ``variant`` and ``preset`` groups and one primary config
+    per command): the repository's ``conf/`` (editable install) or the packaged copy (``torchpose.conf``).
+    The command configs are registered in Hydra's ConfigStore first (:func:`register`)."""
+    register()
+    repo = Path(__file__).resolve().parents[2] / "conf"
+    if (repo / "common.yaml").is_file():
+        return str(repo)
+    from importlib.resources import files
+
+    return str(files("torchpose.conf"))
+
+
+_REGISTERED = False
+
+
+def register() -> None:
+    """Store each command's config in Hydra's ConfigStore as ``<command>_schema`` (the first entry of the
+    defaults list of ``conf/<command>.yaml``). Idempotent; importing ``torchpose.conf`` calls it."""
+    global _REGISTERED
+    if _REGISTERED:
+        return
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    for name, node in COMMANDS.items():
+        cs.store(name=f"{name}_schema", node=node)
+    _REGISTERED = True
+
+
+def load(command: str, overrides: Sequence[str] = ()) -> Any:
+    """The config of ``command`` composed from ``conf/`` with Hydra ``overrides``, as its dataclass (e.g.
+    :class:`TrackConfig`); ``${hydra:...}`` values (``output_dir``) are left to the caller (``None``).
+
+    Raises:
+        ConfigError: one line for an unknown key or group option, a value of the wrong type or out of range.
+    """
+    return typed(compose(command, overrides), COMMANDS[command])
+
+
+def compose(command: str, overrides: Sequence[str] = ()) -> DictConfig:
+    """The composed (typed) DictConfig of ``command`` with ``overrides``, outside a Hydra app; one
+    :class:`ConfigError` line for an override Hydra rejects."""
+    from hydra import compose as hcompose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+
+    if command not in COMMANDS:
+        raise ConfigError(f"unknown command {command!r}; choose one of {', '.join(COMMANDS)}")
+    path = conf_dir()
+    try:
+        if GlobalHydra.instance().is_initialized():  # inside a Hydra app or another initialize: a fresh context
+            with initialize_config_dir(path, version_base="1.3", job_name=command):
+                return hcompose(command, overrides=list(overrides))
+        with initialize_config_dir(path, version_base="1.3", job_name=command):
+            return hcompose(command, overrides=list(overrides))
+    except (HydraException, OmegaConfBaseException) as e:
+        raise ConfigError(compose_error(e, COMMANDS[command])) from None
+
+
+def compose_error(e: BaseException, schema: type) -> str:
+    """One line for a Hydra / OmegaConf composition error: the key, what it allows and the value where the
+    error names them (an unknown key, a value of the wrong type), else the error's first line."""
+    cause: BaseException | None = e
+    while cause is not None and not isinstance(cause, OmegaConfBaseException):
+        cause = cause.__cause__ or cause.__context__
+    text = " ".join(ln.strip() for ln in str(e).splitlines() if ln.strip())
+    override = re.search(r"Could not (?:override|append to config)\. An item is already at '([^']+)'|"
+                         r"Could not override '([^']+)'", text)
+    wanted = next((g for g in (override.groups() if override else ()) if g), None)
+    msg = str(cause).splitlines()[0] if isinstance(cause, OmegaConfBaseException) and str(cause) else ""
+    key = (getattr(cause, "full_key", None) or "") if cause is not None else ""
+    if re.search(r"Key '[^']+' (?:is )?not in", msg) or "not in struct" in text:
+        m = re.search(r"Key '([^']+)' (?:is )?not in", msg)
+        missing = key or (m.group(1) if m else "")
+        full = wanted or missing or "?"
+        parent = missing.rsplit(".", 1)[0] if "." in missing else ""
+        node = _hint_at(schema, _path(parent)) if parent else schema
+        keys = [f.name for f in dataclasses.fields(node)] if dataclasses.is_dataclass(node) else []
+        has = f" ({parent or 'the top level'} has: {', '.join(keys)})" if keys else ""
+        return f"unknown config key {full}{has}"
+    if isinstance(cause, OmegaConfBaseException) and key:
+        hint = _hint_at(schema, _path(key))
+        value = getattr(cause, "value", None)
+        if value is None:
+            mv = re.search(r"Value '([^']*)'", msg)
+            value = mv.group(1) if mv else None
+        if hint is not None:
+            return f"{key} must be {_describe(hint)}, got {_show(value)}"
+        return f"config value {key}: {msg}"
+    return text or type(e).__name__
 
 
 def _describe(hint: Any) -> str:
@@ -624,7 +1059,9 @@ def _describe(hint: Any) -> str:
         return "a string"
     if origin in (list, List) or hint is list:
         return "a list"
-    if origin in (dict, Dict) or hint is dict or dataclasses.is_dataclass(hint):
+    if dataclasses.is_dataclass(hint):
+        return f"a mapping with keys {', '.join(f.name for f in dataclasses.fields(hint))}"
+    if origin in (dict, Dict) or hint is dict:
         return "a mapping"
     return "a value"
 
@@ -673,60 +1110,72 @@ def _check_keys(node: DictConfig, plain: dict, prefix: str) -> None:
             raise ConfigError(f"unknown config key {key} ({where} has: {', '.join(map(str, node.keys()))})")
         child = node._get_node(k)
         if isinstance(child, DictConfig) and dataclasses.is_dataclass(OmegaConf.get_type(child)):
-            _need(isinstance(v, dict), key, f"a mapping with keys {', '.join(map(str, child.keys()))}", v)
+            _need(isinstance(v, Mapping), key, f"a mapping with keys {', '.join(map(str, child.keys()))}", v)
             _check_keys(child, v, f"{key}.")
         elif isinstance(child, DictConfig):
-            _need(isinstance(v, dict) or (v is None and child._is_optional()), key, "a mapping", v)
+            _need(isinstance(v, Mapping) or (v is None and child._is_optional()), key, "a mapping", v)
         elif isinstance(child, ListConfig):
             _need(isinstance(v, list) or (v is None and child._is_optional()), key, "a list", v)
 
 
-def validate(cfg: Any, command: str | None = None) -> None:
-    """Check a composed config against its command's schema; raise one :class:`ConfigError` line.
-
-    Args:
-        cfg: the composed config (DictConfig or mapping) of ``command``; a ``hydra`` node is ignored.
-            Interpolations are resolved (``${hydra:...}`` needs a Hydra job).
-        command: ``track``, ``build``, ``demo`` or ``bench`` (:data:`SCHEMAS`); ``None`` = from the keys.
-
-    Raises:
-        ConfigError: an unknown key, a missing mandatory value (``???``), a value of the wrong type or out of
-            its range; the message names the key, what is allowed and the value.
-    """
-    _validate(cfg, SCHEMAS[command or command_of(cfg)], "")
-
-
-#: The schema of each section of conf/common.yaml, for :func:`validate_section`.
-SECTIONS: dict[str, type] = {"body": BodySchema, "build": BuildSchema, "detect": DetectSchema,
-                             "motion": MotionSchema, "variant": VariantSchema, "processing": ProcessingSchema}
-
-
-def validate_section(name: str, section: Any) -> None:
-    """:func:`validate` for one section of the config (``validate_section("detect", cfg.detect)``);
-    messages carry the full key (``detect.k must be > 0, got 0``)."""
-    _validate(section, SECTIONS[name], f"{name}.")
-
-
-def _validate(cfg: Any, schema: type, prefix: str) -> None:
-    try:
-        _validate_impl(cfg, schema, prefix)
-    except ConfigError as e:  # one line, whatever omegaconf added on the way
-        raise ConfigError(str(e).splitlines()[0] if str(e) else "invalid config") from None
-
-
-def _validate_impl(cfg: Any, schema: type, prefix: str) -> None:
+def _plain(cfg: Any, prefix: str) -> Any:
+    """A config (DictConfig, mapping or dataclass) as plain containers, interpolations resolved; a ``${hydra:...}``
+    value outside a Hydra job (``output_dir`` composed by :func:`compose`) becomes ``None``."""
+    if dataclasses.is_dataclass(cfg) and not isinstance(cfg, type):
+        cfg = OmegaConf.structured(cfg)
     try:
         node = cfg if isinstance(cfg, (DictConfig, ListConfig)) else OmegaConf.create(dict(cfg))
-        plain = OmegaConf.to_container(node, resolve=True, throw_on_missing=False)
+        return OmegaConf.to_container(node, resolve=True, throw_on_missing=False)
+    except OmegaConfBaseException:
+        pass
+    raw = OmegaConf.to_container(node, resolve=False, throw_on_missing=False)
+
+    def drop(v):
+        if isinstance(v, dict):
+            return {k: drop(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [drop(x) for x in v]
+        return None if isinstance(v, str) and v.startswith("${hydra:") else v
+
+    try:
+        return OmegaConf.to_container(OmegaConf.create(drop(raw)), resolve=True, throw_on_missing=False)
     except OmegaConfBaseException as e:
         key = getattr(e, "full_key", None) or "?"
         raise ConfigError(f"config value {prefix}{key}: {str(e).splitlines()[0]}") from None
-    if not prefix:
-        plain.pop("hydra", None)
-    base = OmegaConf.structured(schema)
-    _check_keys(base, plain, prefix)
+
+
+def typed(cfg: Any, schema: type = PipelineConfig, prefix: str = "") -> Any:
+    """``cfg`` (a composed DictConfig, a partial mapping or a dataclass) as the dataclass ``schema``: missing keys
+    take the defaults of this module, keys ``schema`` does not have are ignored when ``cfg`` has more sections
+    than it (a track config passed where a pipeline config is needed), and every value is checked.
+
+    Args:
+        cfg: the config; ``None`` = every default.
+        schema: a dataclass of this module (:data:`COMMANDS`, :data:`SECTIONS`, ``PipelineConfig``, ...).
+        prefix: the key of ``cfg`` in the whole tree (``"detect."`` for a section), for the messages.
+
+    Raises:
+        ConfigError: one line naming the key: an unknown key, a missing mandatory value (``???``), a value of the
+            wrong type or out of range.
+    """
+    if isinstance(cfg, schema):
+        return cfg
+    if cfg is None:
+        cfg = {}
+    plain = _plain(cfg, prefix)
+    if not isinstance(plain, dict):
+        raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a mapping, got {_show(plain)}")
+    plain.pop("hydra", None)
+    names = {f.name for f in dataclasses.fields(schema)}
+    if prefix == "" and schema is PipelineConfig:
+        plain = {k: v for k, v in plain.items() if k in names}  # a command's config: its pipeline sections
     try:
-        OmegaConf.to_object(OmegaConf.merge(base, plain))
+        base = OmegaConf.structured(schema)
+        _check_keys(base, plain, prefix)
+        merged = OmegaConf.merge(base, plain)
+        return OmegaConf.to_object(merged)
+    except ConfigError as e:  # one line, whatever omegaconf added on the way
+        raise ConfigError(str(e).splitlines()[0] if str(e) else "invalid config") from None
     except MissingMandatoryValue as e:
         key = f"{prefix}{getattr(e, 'full_key', None) or '?'}"
         raise ConfigError(f"{key} is missing: set {key}=...") from None
@@ -738,3 +1187,9 @@ def _validate_impl(cfg: Any, schema: type, prefix: str) -> None:
             raise ConfigError(f"config value {prefix}{key or '?'}: {str(e).splitlines()[0]}") from None
         value = _value_at(plain, path, getattr(e, "value", None))
         raise ConfigError(f"{prefix}{key} must be {_describe(hint)}, got {_show(value)}") from None
+
+
+def validate(cfg: Any, command: str) -> Any:
+    """:func:`typed` for a command's composed config (``COMMANDS[command]``): the typed config, or one
+    :class:`ConfigError` line."""
+    return typed(cfg, COMMANDS[command])

@@ -40,6 +40,7 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
+from torchpose.core.config import EvaluateConfig
 from torchpose.core.body import PART_TYPES, PARTNER, PARTS, check_sticks, part_type
 from torchpose.core.errors import InputError
 from torchpose.core.types import Rects, Track
@@ -73,7 +74,7 @@ def sticks_from_track(track: Track) -> tuple[Tensor, Tensor]:
     return track.rects.ends(), track.present.bool()
 
 
-def stick_match(pred_ends: Tensor, ref_ends: Tensor, strict: bool = True, thresh: float = 0.5) -> Tensor:
+def stick_match(pred_ends: Tensor, ref_ends: Tensor, strict: bool = True, thresh: float = EvaluateConfig.pcp_threshold) -> Tensor:
     """Whether predicted sticks match reference sticks by PCP's rule, ignoring presence and visibility.
 
     Args:
@@ -124,7 +125,7 @@ class PCPResult:
     num_correct: dict[str, int]
     num_counted: dict[str, int]
     strict: bool = True
-    thresh: float = 0.5
+    thresh: float = EvaluateConfig.pcp_threshold
     side_agnostic: bool = True
 
     @property
@@ -166,7 +167,7 @@ def pcp(
     ref_ends: Tensor,
     ref_visible: Tensor,
     strict: bool = True,
-    thresh: float = 0.5,
+    thresh: float = EvaluateConfig.pcp_threshold,
     side_agnostic: bool = True,
 ) -> PCPResult:
     """Percentage of correct parts of predicted sticks against reference sticks, frame by frame.
@@ -242,7 +243,7 @@ def pcp_one_arm(
     ref_ends: Tensor,
     ref_visible: Tensor,
     strict: bool = True,
-    thresh: float = 0.5,
+    thresh: float = EvaluateConfig.pcp_threshold,
 ) -> PCPResult:
     """PCP of a pose that models ONE arm (the stylised walking pose of model building, thesis 4.2).
 
@@ -602,7 +603,7 @@ def align_frames(pred_ends: Tensor, pred_present: Tensor, pred_index: Tensor, re
     return pred_ends[src], pred_present[src].bool() & found[:, None], found
 
 
-def evaluate(pred: Any, truth: Any, thresh: float = 0.5, side_agnostic: bool = True) -> dict[str, Any]:
+def evaluate(pred: Any, truth: Any, thresh: float = EvaluateConfig.pcp_threshold, side_agnostic: bool = True) -> dict[str, Any]:
     """Strict and loose PCP of a prediction against a truth, frames matched by their ``index``.
 
     Every truth frame is scored; a frame missing from the prediction counts all its visible parts as

@@ -40,7 +40,7 @@ import math
 import os
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -48,8 +48,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torchpose.core.body import PART_TYPES, PARTS, Body, part_type
-from torchpose.core.errors import ConfigError, InputError
+from torchpose.core.body import PARTS, Body, part_type
+from torchpose.core.config import SYNTH_DISTRACTORS, SYNTH_MOTIONS, SynthConfig, SynthConfigError
+from torchpose.core.errors import InputError
 from torchpose.io.atomic import atomic_path
 from torchpose.io.poses import PosesFile, write_poses
 from torchpose.core.types import Rects, Track
@@ -57,8 +58,8 @@ from torchpose.core.types import Rects, Track
 __all__ = ["MOTIONS", "DISTRACTORS", "DEFAULT_COLOURS", "SynthConfig", "SynthClip", "SynthConfigError",
            "render_clip", "walking_pose", "write_clip"]
 
-MOTIONS: tuple[str, ...] = ("walk", "arm_swing", "jump", "turn", "fast", "mixed")
-DISTRACTORS: tuple[str, ...] = ("none", "puppet", "torso_arms", "lookalike")
+#: ``synth.motion`` and ``synth.distractor`` values (:class:`~torchpose.core.config.SynthConfig`).
+MOTIONS, DISTRACTORS = SYNTH_MOTIONS, SYNTH_DISTRACTORS
 
 #: Clothing colours (RGB, 0..255) per part type, plus ``"hair"`` (the top and back of the head).
 DEFAULT_COLOURS: dict[str, tuple[int, int, int]] = {
@@ -82,86 +83,6 @@ _CYCLE_DIST = 0.8      # distance per gait cycle (two strides), fraction of the 
 _SHUTTER = 0.5         # exposure as a fraction of the frame interval (motion blur length)
 _EDGE = 1.4            # width of the soft edge ramp of a part, pixels
 _LIGHT = np.array([-0.6, -0.8])  # direction towards the light (upper left), image coordinates
-
-
-class SynthConfigError(ConfigError, ValueError):
-    """A :class:`SynthConfig` value is out of range (both a ConfigError and a ValueError)."""
-
-
-@dataclass(frozen=True)
-class SynthConfig:
-    """What to render.
-
-    Attributes:
-        height, width: frame size in pixels.
-        num_frames: clip length ``T``.
-        fps: frame rate; a gait cycle lasts about one second (``fps`` frames).
-        person_height: pixels from the head top to the ankles of the standing person; part sizes come from
-            ``Body.from_height(person_height)``.
-        motion: one of :data:`MOTIONS`: ``"walk"`` (lateral walk, mid-stride at frame 0), ``"arm_swing"``
-            (standing, arms sweeping up to 120 deg), ``"jump"`` (vertical jumps with tucked legs), ``"turn"``
-            (walk, stop, turn round, walk back), ``"fast"`` (walking with a displacement of more than one
-            torso width per frame), ``"mixed"`` (segments of walk, arm swing, jump, turn and fast).
-        speed: multiplier of the walking speed (and cadence: the feet do not slide).
-        direction: ``+1`` walks left to right, ``-1`` right to left (the initial direction).
-        seed: draws background, clutter and noise.
-        noise_std: standard deviation of the Gaussian pixel noise (0..255 scale).
-        motion_blur: blur the person along its velocity (exposure half the frame interval).
-        clutter: number of background clutter shapes (rectangles, bars, ellipses, blobs).
-        distractor: ``"none"``, ``"puppet"`` (a second, differently dressed person walking the other way,
-            behind the first), ``"torso_arms"`` (sleeves and forearms the colour of the torso) or
-            ``"lookalike"`` (a team-mate in the same clothes, 0.92 times the height, jumping on the spot
-            behind the first at 3/4 of the frame width, 1/4 when the person starts walking right to left:
-            the walker crosses it, and in a single frame its sharp (it hardly moves sideways) body can
-            outscore the motion-blurred walker; it moves, so a still-camera background model keeps it; it
-            never takes a lateral walking pose, so model building still finds the walker).
-        colours: overrides of :data:`DEFAULT_COLOURS`, ``{part_type or "hair": (r, g, b)}``.
-        min_visible: a part counts as ``present`` in the truth only when at least this fraction of its
-            in-image area is not hidden by parts drawn in front of it (0 = every part in the image is present;
-            0.5 makes the truth, like the MediaPipe references, score only what a camera can see: the far
-            arm behind the torso is usually not).
-    """
-
-    height: int = 240
-    width: int = 320
-    num_frames: int = 48
-    fps: float = 25.0
-    person_height: float = 120.0
-    motion: str = "walk"
-    speed: float = 1.0
-    direction: int = 1
-    seed: int = 0
-    noise_std: float = 4.0
-    motion_blur: bool = True
-    clutter: int = 12
-    distractor: str = "none"
-    colours: dict | None = field(default=None, hash=False)
-    min_visible: float = 0.0
-
-    def validate(self) -> "SynthConfig":
-        """Raise :class:`SynthConfigError` naming the first bad value; return ``self``."""
-        if self.motion not in MOTIONS:
-            raise SynthConfigError(f"synth.motion must be one of {', '.join(MOTIONS)}, got {self.motion!r}")
-        if self.distractor not in DISTRACTORS:
-            raise SynthConfigError(f"synth.distractor must be one of {', '.join(DISTRACTORS)}, got {self.distractor!r}")
-        if int(self.height) < 16 or int(self.width) < 16:
-            raise SynthConfigError(f"synth frame size must be at least 16x16, got {self.width}x{self.height}")
-        if int(self.num_frames) < 1:
-            raise SynthConfigError(f"synth.num_frames must be >= 1, got {self.num_frames}")
-        for name in ("fps", "person_height", "speed"):
-            v = float(getattr(self, name))
-            if not (math.isfinite(v) and v > 0):
-                raise SynthConfigError(f"synth.{name} must be > 0, got {getattr(self, name)}")
-        if self.direction not in (1, -1):
-            raise SynthConfigError(f"synth.direction must be +1 or -1, got {self.direction}")
-        if not (math.isfinite(float(self.noise_std)) and float(self.noise_std) >= 0):
-            raise SynthConfigError(f"synth.noise_std must be >= 0, got {self.noise_std}")
-        if not 0.0 <= float(self.min_visible) <= 1.0:
-            raise SynthConfigError(f"synth.min_visible must be in [0, 1], got {self.min_visible}")
-        if int(self.clutter) < 0:
-            raise SynthConfigError(f"synth.clutter must be >= 0, got {self.clutter}")
-        _palette(self.colours)
-        return self
 
 
 @dataclass(frozen=True)
@@ -191,16 +112,10 @@ class SynthClip:
 
 
 def _palette(overrides: Mapping | None, base: Mapping = DEFAULT_COLOURS) -> dict[str, np.ndarray]:
-    """``{type: (3,) float64 RGB}`` from ``base`` and validated ``overrides``."""
+    """``{type: (3,) float64 RGB}`` from ``base`` and ``overrides`` (checked by :class:`SynthConfig`)."""
     pal = {k: np.asarray(v, dtype=np.float64) for k, v in base.items()}
     for k, v in dict(overrides or {}).items():
-        if k not in PART_TYPES and k != "hair":
-            raise SynthConfigError(
-                f"synth.colours names unknown part type {k!r}; types are {', '.join(PART_TYPES)}, hair")
-        c = np.asarray(list(v), dtype=np.float64)
-        if c.shape != (3,) or not np.all(np.isfinite(c)) or c.min() < 0 or c.max() > 255:
-            raise SynthConfigError(f"synth.colours[{k!r}] must be three numbers in 0..255, got {v!r}")
-        pal[k] = c
+        pal[k] = np.asarray(list(v), dtype=np.float64)
     return pal
 
 
@@ -357,7 +272,7 @@ def _grounded(body: Body, hip_x: np.ndarray, ground_y: float, direction: np.ndar
     return _puppet(body, np.stack([hip_x, hip_y], 1), direction, ang)
 
 
-def walking_pose(phase: float, body: Body, hip_xy, direction: int = 1, *, amplitude: float = 1.0,
+def walking_pose(phase: float, body: Body, hip_xy, direction: int = SynthConfig.direction, *, amplitude: float = 1.0,
                  dtype: torch.dtype = torch.float32) -> Rects:
     """The puppet's lateral walking pose at gait ``phase`` in ``[0, 1)``: :class:`Rects` ``(10,)``.
 

@@ -46,6 +46,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from torchpose.core.config import ExportConfig
 from torchpose.core.body import PARTS
 from torchpose.core.errors import ConfigError
 from torchpose.io.atomic import write_text
@@ -127,7 +128,8 @@ def _r(x: float, nd: int = 3) -> float:
     return x
 
 
-def to_coco(poses: PosesFile, image_id_offset: int = 0, category_id: int = 1) -> list[dict]:
+def to_coco(poses: PosesFile, image_id_offset: int = ExportConfig.image_id_offset,
+            category_id: int = ExportConfig.category_id) -> list[dict]:
     """COCO keypoint *results* (the list ``COCO.loadRes`` and ``COCOeval`` read), one person per frame.
 
     Each entry: ``{"image_id": frame index + image_id_offset, "category_id", "keypoints": [x, y, v] x 17,
@@ -156,7 +158,7 @@ def to_coco(poses: PosesFile, image_id_offset: int = 0, category_id: int = 1) ->
     return out
 
 
-def dlc_csv_text(poses: PosesFile, scorer: str = "torchpose") -> str:
+def dlc_csv_text(poses: PosesFile, scorer: str = ExportConfig.scorer) -> str:
     """The DeepLabCut CSV text of ``poses`` (see :func:`to_dlc_csv`)."""
     xy, vis, conf = coco_keypoints(poses)
     cols = [COCO_KEYPOINTS.index(k) for k in PUPPET_KEYPOINTS]
@@ -176,7 +178,7 @@ def dlc_csv_text(poses: PosesFile, scorer: str = "torchpose") -> str:
     return buf.getvalue()
 
 
-def to_dlc_csv(poses: PosesFile, path: str | os.PathLike, scorer: str = "torchpose") -> Path:
+def to_dlc_csv(poses: PosesFile, path: str | os.PathLike, scorer: str = ExportConfig.scorer) -> Path:
     """Write ``poses`` as a DeepLabCut single-animal CSV, atomically.
 
     Layout: three header rows ``scorer`` / ``bodyparts`` / ``coords`` (``x, y, likelihood`` per body part),
@@ -205,7 +207,8 @@ def check_format(format: str) -> str:
 
 
 def write_export(prediction_path: str | os.PathLike, format: str, output: str | os.PathLike | None = None,
-                 *, image_id_offset: int = 0, category_id: int = 1, scorer: str = "torchpose") -> Path:
+                 *, image_id_offset: int = ExportConfig.image_id_offset, category_id: int = ExportConfig.category_id,
+                 scorer: str = ExportConfig.scorer) -> Path:
     """Read the poses.json at ``prediction_path`` and write it in ``format`` (``coco`` or ``dlc_csv``) to
     ``output`` (default: beside the prediction, :func:`default_output`), atomically.
 

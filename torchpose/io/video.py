@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from torchpose.core.config import PipelineConfig
 from torchpose.core.body import PARTS, part_type
 from torchpose.core.errors import InputError
 from torchpose.core.types import Track
@@ -264,7 +265,7 @@ class VideoSource:
             else:  # within what a container's estimated count (duration x fps) can be off by: no notice
                 log.info("%s", msg)
 
-    def chunks(self, chunk_size: int = 16, scale: float = 1.0, start: int = 0, stop: int | None = None,
+    def chunks(self, chunk_size: int = PipelineConfig.chunk_size, scale: float = 1.0, start: int = 0, stop: int | None = None,
                step: int = 1) -> Iterator[Chunk]:
         """Yield :class:`Chunk` s of at most ``chunk_size`` frames (frames ``start:stop:step``), resized by ``scale``."""
         if chunk_size < 1 or step < 1:

@@ -40,6 +40,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from torchpose.core.body import PART_TYPES, PARTS, part_type
+from torchpose.core.config import COLOUR_SPACES, AppearanceConfig
 from torchpose.core.errors import InputError
 from torchpose.io.atomic import atomic_path
 from torchpose.ops.raster import flank_rects, rect_masks
@@ -60,7 +61,6 @@ __all__ = [
     "classification_accuracy",
 ]
 
-COLOUR_SPACES: tuple[str, ...] = ("rgb", "lab", "chroma")
 #: Length of the quadratic feature vector (9 colour terms and the constant 1).
 NUM_FEATURES = 10
 #: Type index (into PART_TYPES) of each of the 10 PARTS.
@@ -71,7 +71,7 @@ _CHROMA_EPS = 0.03  # regularises r, g chromaticity of near-black pixels towards
 
 
 # ----------------------------------------------------------------------------------------------------- features
-def colour_features(rgb: Tensor, space: str = "rgb") -> Tensor:
+def colour_features(rgb: Tensor, space: str = AppearanceConfig.space) -> Tensor:
     """Quadratic colour features of pixels.
 
     Args:
@@ -110,7 +110,7 @@ def _quadratic_terms(c1: Tensor, c2: Tensor, c3: Tensor) -> list[Tensor]:
     return [c1, c2, c3, c1 * c1, c2 * c2, c3 * c3, c1 * c3, c2 * c3, c1 * c2]
 
 
-def colour_coordinates(rgb: Tensor, space: str = "rgb", dim: int = -1) -> Tensor:
+def colour_coordinates(rgb: Tensor, space: str = AppearanceConfig.space, dim: int = -1) -> Tensor:
     """The three colour coordinates ``(c1, c2, c3)`` of :func:`colour_features` in ``space``, along ``dim`` of
     ``rgb`` (``-1``: ``(..., 3)`` pixels; ``1``: ``(T, 3, H, W)`` frames), same shape as ``rgb``."""
     if space == "rgb":
@@ -436,9 +436,9 @@ def fit_appearance(
     frame: Tensor,
     pose: Rects,
     present: Tensor,
-    space: str = "rgb",
-    negatives: str = "background",
-    max_negatives: int = 50_000,
+    space: str = AppearanceConfig.space,
+    negatives: str = AppearanceConfig.negatives,
+    max_negatives: int = AppearanceConfig.max_negatives,
     generator: torch.Generator | None = None,
     parts_weight: float | None = 0.5,
     ridge: float = 1e-5,
@@ -564,7 +564,7 @@ def frame_score(
     pose: Rects,
     present: Tensor,
     normalised: bool = False,
-    space: str = "rgb",
+    space: str = AppearanceConfig.space,
     balanced: bool = False,
     ridge: float = 1e-5,
     max_iter: int = 25,

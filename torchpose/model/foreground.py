@@ -46,6 +46,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from torchpose.core.config import ForegroundConfig
 from torchpose.ops.edges import frames_per_block
 
 __all__ = ["Background", "background_model", "foreground_probability", "foreground_weight", "frame_shifts",
@@ -135,10 +136,10 @@ def _check_frames(frames: Tensor, name: str = "frames") -> None:
 def background_model(
     frames: Tensor,
     change_threshold: float = 0.15,
-    moving_threshold: float = 0.15,
+    moving_threshold: float = ForegroundConfig.moving_threshold,
     motion_size: int = 320,
-    align: bool = False,
-    max_shift: float = 0.1,
+    align: bool = ForegroundConfig.align,
+    max_shift: float = ForegroundConfig.max_shift,
 ) -> Background:
     """Per-pixel median background of frames sampled across a clip, with a camera-motion test.
 
@@ -260,7 +261,7 @@ def _orb_features(orb, img_u8: Tensor):
 
 
 def neighbour_homographies(frames_u8: Tensor, neighbours_u8: Tensor, num_features: int = 1500,
-                           min_inliers: int = 40, reproj_threshold: float = 3.0,
+                           min_inliers: int = ForegroundConfig.local_min_inliers, reproj_threshold: float = 3.0,
                            keys: list[list[int]] | None = None, cache: dict | None = None) -> tuple[Tensor, Tensor]:
     """Homographies that map each neighbour frame onto its frame (ORB features, RANSAC; OpenCV).
 
@@ -325,8 +326,9 @@ def neighbour_homographies(frames_u8: Tensor, neighbours_u8: Tensor, num_feature
     return out, ok
 
 
-def local_foreground(frames: Tensor, neighbours: Tensor, homographies: Tensor, ok: Tensor, radius: int = 2,
-                     sigma: float = 0.15, block: int = 4) -> Tensor:
+def local_foreground(frames: Tensor, neighbours: Tensor, homographies: Tensor, ok: Tensor,
+                     radius: int = ForegroundConfig.local_radius, sigma: float = ForegroundConfig.local_sigma,
+                     block: int = 4) -> Tensor:
     """Foreground probability of each frame against a background made from its own neighbours, registered onto it.
 
     Beyond the thesis, for a camera that moves (where :func:`background_model` switches itself off): every

@@ -53,6 +53,7 @@ import torch
 from torch import Tensor, nn
 
 from torchpose.core.body import PART_TYPES, PARTS, Body, Tree, part_type
+from torchpose.core.config import MotionConfig
 from torchpose.model.inference import logsumexp_safe
 from torchpose.model.motion import MotionParams, motion_log_potential
 from torchpose.core.types import Rects
@@ -246,7 +247,8 @@ class LearnedMotion(nn.Module):
     """``log sigma_x``, ``log sigma_y``, ``log kappa`` of the ``gaussian_von_mises`` motion model per part type
     (:data:`PART_TYPES` order), initialised at ``conf/motion/gaussian_von_mises.yaml``'s values."""
 
-    def __init__(self, sigma: float = 10.0, kappa: float = 2.0, dtype: torch.dtype = torch.float32):
+    def __init__(self, sigma: float = MotionConfig.sigma_x, kappa: float = MotionConfig.kappa,
+                 dtype: torch.dtype = torch.float32):
         super().__init__()
         P = len(PART_TYPES)
         self.log_sigma = nn.Parameter(torch.full((P, 2), math.log(sigma), dtype=dtype))

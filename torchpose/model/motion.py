@@ -50,54 +50,34 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from torchpose.core.body import PART_CLASS, PART_TYPES, part_type as _part_type
+from torchpose.core.body import PART_CLASS, PART_TYPES
+from torchpose.core.body import part_type as _part_type
+from torchpose.core.config import (
+    MOTION_MODELS,
+    MOTION_OVERRIDABLE,
+    MOTION_PREDICTIONS,
+    MotionConfig,
+    bad_number,
+    check_motion,
+    check_per_part,
+    typed,
+)
 from torchpose.core.errors import ConfigError
 from torchpose.core.types import Rects
 
 __all__ = ["MOTION_MODELS", "MotionParams", "motion_params", "motion_log_potential"]
 
-#: The motion models.
-MOTION_MODELS: tuple[str, ...] = ("none", "bounded_velocity", "gaussian_von_mises")
-#: The keys a ``per_part`` entry may override.
-_OVERRIDABLE: tuple[str, ...] = ("model", "v_max", "epsilon", "sigma_x", "sigma_y", "kappa")
-_PART_CLASSES: tuple[str, ...] = tuple(sorted(set(PART_CLASS.values()) - set(PART_TYPES)))
+#: The defaults of every parameter (the ``motion`` config).
+_D = MotionConfig()
 _LOG_2PI = math.log(2.0 * math.pi)
 
 Number = float | Tensor
 
 
-def _bad(value: Any, ok) -> bool:
-    """True when ``value`` (a number or a tensor) fails ``ok`` anywhere, or is not a number at all."""
-    if isinstance(value, Tensor):
-        if not value.is_floating_point():
-            return True
-        return not bool(ok(value.detach()).all())
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return True
-    return not ok(torch.tensor(float(value), dtype=torch.float64)).item()
-
-
-def _check(model: Any, v_max: Any, epsilon: Any, sigma_x: Any, sigma_y: Any, kappa: Any, where: str) -> None:
-    if model not in MOTION_MODELS:
-        raise ConfigError(f"{where}model must be one of {', '.join(MOTION_MODELS)}, got {model!r}")
-    if _bad(v_max, lambda t: t > 0):
-        raise ConfigError(f"{where}v_max must be > 0 pixels per frame, got {v_max!r}")
-    if _bad(epsilon, lambda t: (t > 0) & (t <= 1)):
-        raise ConfigError(f"{where}epsilon must be in (0, 1], got {epsilon!r}")
-    for name, v in (("sigma_x", sigma_x), ("sigma_y", sigma_y)):
-        if _bad(v, lambda t: (t > 0) & torch.isfinite(t)):
-            raise ConfigError(f"{where}{name} must be a finite number > 0 pixels, got {v!r}")
-    if _bad(kappa, lambda t: (t >= 0) & torch.isfinite(t)):
-        raise ConfigError(f"{where}kappa must be a finite number >= 0, got {kappa!r}")
-
-
-#: How the previous frame's placements are predicted forward before the motion potential compares them.
-PREDICTIONS: tuple[str, ...] = ("none", "torso_velocity")
-
-
 @dataclass(frozen=True)
 class MotionParams:
-    """Parameters of the motion model (see the module notes).
+    """Parameters of the motion model (see the module notes); the defaults are those of the ``motion`` config
+    (:class:`torchpose.core.config.MotionConfig`).
 
     Attributes:
         model: one of :data:`MOTION_MODELS`.
@@ -107,55 +87,38 @@ class MotionParams:
         sigma_x, sigma_y: Gaussian: standard deviation of the centre displacement in pixels.
         kappa: von Mises concentration of the angle change (0 = uniform angle).
         per_part: ``{part type or class: {key: value}}`` overrides of the keys above (incl. ``model``).
+        predict: where the previous placements are compared (temporal variants): ``none`` (at the previous
+            frame's placement, the thesis) or ``torso_velocity`` (shifted by the torso's last displacement, a
+            constant-velocity prediction of the whole body, so a fast walker is not penalised for moving).
         limb_scale: the arms' and legs' ``v_max``, ``sigma_x`` and ``sigma_y`` are these times the shared
             ones (before ``per_part`` overrides, which are absolute): a limb's centre moves faster than the
             torso (the swinging foot and hand travel at up to twice the body's speed), so one shared bound
             either lets the torso jump or rejects the swinging limbs. 1 = the thesis's one shared set.
-        predict: where the previous placements are compared (temporal variants): ``none`` (at the previous
-            frame's placement, the thesis) or ``torso_velocity`` (shifted by the torso's last displacement, a
-            constant-velocity prediction of the whole body, so a fast walker is not penalised for moving).
 
     Every float may be a tensor (learnable); the values are checked on construction (:class:`ConfigError`).
     """
 
-    model: str = "none"
-    v_max: Number = 8.0
-    epsilon: Number = 1e-3
-    sigma_x: Number = 10.0
-    sigma_y: Number = 10.0
-    kappa: Number = 2.0
+    model: str = _D.model
+    v_max: Number = _D.v_max
+    epsilon: Number = _D.epsilon
+    sigma_x: Number = _D.sigma_x
+    sigma_y: Number = _D.sigma_y
+    kappa: Number = _D.kappa
     per_part: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
-    predict: str = "none"
-    limb_scale: Number = 1.0
+    predict: str = _D.predict
+    limb_scale: Number = _D.limb_scale
 
     def __post_init__(self):
-        _check(self.model, self.v_max, self.epsilon, self.sigma_x, self.sigma_y, self.kappa, "motion.")
-        if _bad(self.limb_scale, lambda t: (t > 0) & torch.isfinite(t)):
+        check_motion(self.model, self.v_max, self.epsilon, self.sigma_x, self.sigma_y, self.kappa, "motion.")
+        if bad_number(self.limb_scale, lambda t: (t > 0) & torch.isfinite(t)):
             raise ConfigError(f"motion.limb_scale must be a finite number > 0, got {self.limb_scale!r}")
-        if self.predict not in PREDICTIONS:
-            raise ConfigError(f"motion.predict must be one of {', '.join(PREDICTIONS)}, got {self.predict!r}")
-        if not isinstance(self.per_part, Mapping):
-            raise ConfigError(f"motion.per_part must be a mapping {{part_type: {{key: value}}}}, got {self.per_part!r}")
-        clean: dict[str, dict[str, Any]] = {}
-        for key, over in self.per_part.items():
-            if key not in PART_TYPES and key not in _PART_CLASSES:
-                raise ConfigError(
-                    f"motion.per_part names unknown part type {key!r}; use one of {', '.join(PART_TYPES + _PART_CLASSES)}"
-                )
-            if not isinstance(over, Mapping):
-                raise ConfigError(f"motion.per_part.{key} must be a mapping of overrides, got {over!r}")
-            unknown = sorted(set(over) - set(_OVERRIDABLE))
-            if unknown:
-                raise ConfigError(
-                    f"motion.per_part.{key} has unknown key(s) {', '.join(map(str, unknown))}; allowed: {', '.join(_OVERRIDABLE)}"
-                )
-            merged = {k: over.get(k, getattr(self, k)) for k in _OVERRIDABLE}
-            _check(**merged, where=f"motion.per_part.{key}.")
-            clean[str(key)] = {str(k): v for k, v in over.items()}
+        if self.predict not in MOTION_PREDICTIONS:
+            raise ConfigError(f"motion.predict must be one of {', '.join(MOTION_PREDICTIONS)}, got {self.predict!r}")
+        clean = check_per_part(self.per_part, self)
         object.__setattr__(self, "per_part", clean)
         # for_part's results, one per part type, when every value is a plain number; tensors (learnable, maybe
         # updated in place) are derived on every call (None). Not a field: equality and replace ignore it.
-        values = [getattr(self, k) for k in _OVERRIDABLE[1:]] + [self.limb_scale]
+        values = [getattr(self, k) for k in MOTION_OVERRIDABLE[1:]] + [self.limb_scale]
         values += [v for over in clean.values() for v in over.values()]
         plain = not any(isinstance(v, Tensor) for v in values)
         object.__setattr__(self, "_for_part", {} if plain else None)
@@ -181,45 +144,21 @@ class MotionParams:
         return out
 
 
-def _plain(v: Any) -> Any:
-    """A config value to a Python object (OmegaConf containers to dicts), tensors untouched."""
-    try:
-        from omegaconf import DictConfig, ListConfig, OmegaConf
-
-        if isinstance(v, (DictConfig, ListConfig)):
-            return OmegaConf.to_container(v, resolve=True)
-    except ImportError:  # pragma: no cover - omegaconf comes with hydra
-        pass
-    return v
-
-
-def motion_params(cfg: Mapping | MotionParams | None) -> MotionParams:
-    """:class:`MotionParams` from the ``motion`` config group (a mapping or DictConfig; ``None`` = ``none``).
-
-    Keys: ``model``, ``v_max``, ``epsilon``, ``sigma_x``, ``sigma_y``, ``kappa``, ``per_part``, ``predict``,
-    ``limb_scale``; missing keys take
-    the dataclass defaults, unknown keys and out-of-range values raise :class:`ConfigError` (one line).
-    Integers are accepted for the floats (``v_max: 8``).
+def motion_params(cfg: Mapping | MotionConfig | MotionParams | None) -> MotionParams:
+    """:class:`MotionParams` from the ``motion`` config (:class:`~torchpose.core.config.MotionConfig`, or a
+    mapping / DictConfig of its keys, the missing ones at their defaults); ``None`` = no motion model
+    (``model=none``). Unknown keys and out-of-range values raise :class:`ConfigError` (one line).
 
     Example:
         >>> motion_params({"model": "bounded_velocity", "v_max": 8, "per_part": {"arm": {"v_max": 12}}}).for_part("upper_arm").v_max
         12
     """
     if cfg is None:
-        return MotionParams()
+        return MotionParams(model="none")
     if isinstance(cfg, MotionParams):
         return cfg
-    cfg = _plain(cfg)
-    if not isinstance(cfg, Mapping):
-        raise ConfigError(f"motion config must be a mapping, got {type(cfg).__name__}")
-    fields = [f.name for f in dataclasses.fields(MotionParams)]
-    unknown = sorted(set(cfg) - set(fields))
-    if unknown:
-        raise ConfigError(f"motion config has unknown key(s) {', '.join(map(str, unknown))}; allowed: {', '.join(fields)}")
-    kw = dict(cfg)
-    if kw.get("per_part", {}) is None:
-        kw["per_part"] = {}
-    return MotionParams(**kw)
+    c = typed(cfg, MotionConfig, "motion.")
+    return MotionParams(**{f.name: getattr(c, f.name) for f in dataclasses.fields(MotionConfig)})
 
 
 def _as(v: Number, like: Tensor) -> Tensor:

@@ -20,8 +20,9 @@ Differentiability: the soft terms are smooth functions of the rectangles' ``cent
 ``length`` and of the (float or tensor) weights in the parameter dataclasses, so gradients flow to both;
 hard constraints are piecewise constant (zero gradient).
 
-The thesis gives no numbers for its kinematic constraints; every default below is a choice, documented
-next to its field, sized for candidates on a pixel grid with 15 degree orientation steps (thesis 5.1).
+The thesis gives no numbers for its kinematic constraints; every default is a choice, documented with its
+config key (:mod:`torchpose.core.config`), sized for candidates on a pixel grid with 15 degree orientation steps
+(thesis 5.1).
 
 References:
     D. Ramanan, D. A. Forsyth, A. Zisserman. Tracking People by Learning Their Appearance. PAMI 29(1), 2007.
@@ -38,6 +39,7 @@ import torch
 from torch import Tensor
 
 from torchpose.core.body import PARTS, Body, Tree, part_type
+from torchpose.core.config import GeneralConstraints, StylisedConstraints
 from torchpose.core.types import Rects
 
 __all__ = [
@@ -60,60 +62,78 @@ __all__ = [
 _I = {name: i for i, name in enumerate(PARTS)}
 
 
+#: The defaults of the strict (stage 1) and general (stage 2) constraints: the ``build.constraints`` and
+#: ``detect.constraints`` configs (degrees there, radians here).
+_S, _G = StylisedConstraints(), GeneralConstraints()
+
+
 @dataclass(frozen=True)
 class StylisedParams:
     """Strict constraints of the lateral walking pose (thesis 4.2). Angles in radians; lengths as fractions.
+    The defaults are those of the ``build.constraints`` config (:class:`~torchpose.core.config.StylisedConstraints`);
+    :meth:`from_config` converts a config.
 
     Attributes:
         joint_tol: hard limit on the gap between a child's proximal end and its hinge point on the parent,
-            as a fraction of the child's length (0.25: a 15 degree orientation error of a limb moves its far
-            end by 0.26 of its length, so a parent one step off still meets its child).
+            as a fraction of the child's length (a 15 degree orientation error of a limb moves its far end by
+            0.26 of its length, so a parent one orientation step off still meets its child at 0.25 or more).
         joint_weight: soft quadratic joint term ``-w (d / (tol L))^2`` (equals ``-w`` at the hard limit);
             0 = hard constraint only, as the thesis's strict model.
         torso_tol: "the torso must be vertical such that the head is above it": ``|torso angle - pi/2|``
-            at most this (20 degrees: one orientation step plus slack).
+            at most this.
         head_tol: head axis (neck -> head top) within this of the torso axis reversed.
         head_oriented: False for square, unoriented head candidates (thesis 5.1: the head has the single
             orientation 0): the head's centre must then lie ``L_head / 2`` above the neck along the torso
             axis, and the head's angle is ignored.
         elbow_tol: "the bent in the elbow must be close to 180 degrees": upper and lower arm directions
-            differ by at most this (30 degrees).
-        upper_leg_max: "the legs must be below the torso": upper legs within this of straight down (60).
-        lower_leg_max: lower legs within this of straight down (75).
+            differ by at most this.
+        upper_leg_max: "the legs must be below the torso": upper legs within this of straight down.
+        lower_leg_max: lower legs within this of straight down.
         side_margin: "separate left upper legs and right upper legs based on orientation" (step 5): with
             ``s = angle - pi/2`` (> 0: pointing down and to the image left), ``upper_leg_1`` needs
             ``s >= -side_margin`` and ``upper_leg_2`` ``s <= side_margin`` (0: exactly vertical legs may be
             either).
         same_side_tol: "lower legs on the same side as their upper leg" (step 7): a lower leg may cross the
-            vertical to the other side by at most this (15 degrees).
+            vertical to the other side by at most this.
         knee_sep: sibling term, "rul far from lul": distal ends (knees) of the two upper legs at least
             this fraction of the upper leg length apart.
         ankle_sep: sibling term, "lower end points of the two lower legs must be away from each other":
             ankles at least this fraction of the lower leg length apart.
     """
 
-    joint_tol: float = 0.25
+    joint_tol: float = _S.joint_tol
     joint_weight: float | Tensor = 0.0
-    torso_tol: float = math.radians(20.0)
-    head_tol: float = math.radians(30.0)
+    torso_tol: float = math.radians(_S.torso_tol)
+    head_tol: float = math.radians(_S.head_tol)
     head_oriented: bool = True
-    elbow_tol: float = math.radians(30.0)
-    upper_leg_max: float = math.radians(60.0)
-    lower_leg_max: float = math.radians(75.0)
-    side_margin: float = 0.0
-    same_side_tol: float = math.radians(15.0)
-    knee_sep: float = 0.25
-    ankle_sep: float = 0.5
+    elbow_tol: float = math.radians(_S.elbow_tol)
+    upper_leg_max: float = math.radians(_S.upper_leg_max)
+    lower_leg_max: float = math.radians(_S.lower_leg_max)
+    side_margin: float = math.radians(_S.side_margin)
+    same_side_tol: float = math.radians(_S.same_side_tol)
+    knee_sep: float = _S.knee_sep
+    ankle_sep: float = _S.ankle_sep
+
+    @staticmethod
+    def from_config(c: StylisedConstraints) -> "StylisedParams":
+        """From the ``build.constraints`` config (degrees -> radians; ``leg_order`` is the stylised detector's)."""
+        deg = lambda k: math.radians(float(getattr(c, k)))
+        return StylisedParams(
+            joint_tol=float(c.joint_tol), torso_tol=deg("torso_tol"), head_tol=deg("head_tol"), elbow_tol=deg("elbow_tol"),
+            upper_leg_max=deg("upper_leg_max"), lower_leg_max=deg("lower_leg_max"), same_side_tol=deg("same_side_tol"),
+            knee_sep=float(c.knee_sep), ankle_sep=float(c.ankle_sep), side_margin=deg("side_margin"))
 
 
 @dataclass(frozen=True)
 class GeneralParams:
-    """Constraints of the general pose (thesis 5.2): hard connections plus soft preferences.
+    """Constraints of the general pose (thesis 5.2): hard connections plus soft preferences. Angles in radians.
+    The defaults are those of the ``detect.constraints`` config (:class:`~torchpose.core.config.GeneralConstraints`);
+    :meth:`from_config` converts a config.
 
     Attributes:
         joint_tol: hard limit on the joint gap, fraction of the child's length (as :class:`StylisedParams`).
-        joint_weight: soft quadratic joint term ``-w (d / (tol L))^2``; 1 = one nat at the limit.
-        head_tol: hard limit on the head axis vs. the torso axis reversed (60 degrees).
+        joint_weight: soft quadratic joint term ``-w (d / (tol L))^2``; ``-w`` at the limit.
+        head_tol: hard limit on the head axis vs. the torso axis reversed.
         head_weight: soft head alignment ``w (cos(delta) - 1)``.
         head_oriented: see :class:`StylisedParams`.
         away_weight: "the upper arm/leg position should preferably be far away from the torso": preference
@@ -126,15 +146,24 @@ class GeneralParams:
             wrist sits on the shoulder, 0 beyond ``r``).
     """
 
-    joint_tol: float = 0.25
-    joint_weight: float | Tensor = 1.0
-    head_tol: float = math.radians(60.0)
-    head_weight: float | Tensor = 1.0
+    joint_tol: float = _G.joint_tol
+    joint_weight: float | Tensor = _G.joint_weight
+    head_tol: float = math.radians(_G.head_tol)
+    head_weight: float | Tensor = _G.head_weight
     head_oriented: bool = True
-    away_weight: float | Tensor = 1.0
-    lower_leg_away_weight: float | Tensor = 1.0
-    wrist_radius: float = 0.5
-    wrist_weight: float | Tensor = 2.0
+    away_weight: float | Tensor = _G.away_weight
+    lower_leg_away_weight: float | Tensor = _G.lower_leg_away_weight
+    wrist_radius: float = _G.wrist_radius
+    wrist_weight: float | Tensor = _G.wrist_weight
+
+    @staticmethod
+    def from_config(c: GeneralConstraints) -> "GeneralParams":
+        """From the ``detect.constraints`` config (degrees -> radians)."""
+        return GeneralParams(
+            joint_tol=float(c.joint_tol), joint_weight=float(c.joint_weight), head_tol=math.radians(float(c.head_tol)),
+            head_weight=float(c.head_weight), away_weight=float(c.away_weight),
+            lower_leg_away_weight=float(c.lower_leg_away_weight), wrist_radius=float(c.wrist_radius),
+            wrist_weight=float(c.wrist_weight))
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -276,7 +305,7 @@ def angle_window(angle: Tensor, target: Tensor | float, tol: float) -> Tensor:
     return torch.cos(angle - target) >= math.cos(tol) - 1e-9
 
 
-def torso_upright(torso: Rects, tol: float = math.radians(20.0)) -> Tensor:
+def torso_upright(torso: Rects, tol: float = StylisedParams.torso_tol) -> Tensor:
     """``(B, K)`` log-potential, 0 where the torso axis is within ``tol`` of straight down (neck on top,
     angle ``+pi/2``), ``-inf`` elsewhere (thesis 4.2, constraint 1)."""
     _check_rects(torso, "torso")

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from torchpose.core.config import ChamferConfig, EdgesConfig
 from torchpose.ops.conv import FilterBank, out_size
 from torchpose.ops.edges import Edges
 from torchpose.ops.templates import canvas_size, orientations, rect_outline, rotate_bank
@@ -53,14 +54,15 @@ __all__ = [
     "DEFAULT_MAX_DISTANCE",
 ]
 
-#: Default truncation of the distance transforms, pixels.
-DEFAULT_MAX_DISTANCE = 16.0
+#: Default truncation of the distance transforms, pixels (``build.chamfer.max_distance``).
+DEFAULT_MAX_DISTANCE = ChamferConfig.max_distance
 _EXACT_SQRT = 1024.0  # _edt_cv2 recomputes distances below this from their (integer) squares
 
 _BACKENDS = ("auto", "cv2", "torch")
 
 
-def select_bins(template_angles: Tensor, num_bins: int = 24, tolerance_bins: int = 1) -> Tensor:
+def select_bins(template_angles: Tensor, num_bins: int = EdgesConfig.num_bins,
+                tolerance_bins: int = ChamferConfig.tolerance_bins) -> Tensor:
     """Which edge orientation bins each template orientation keeps.
 
     Args:
@@ -90,7 +92,7 @@ def select_bins(template_angles: Tensor, num_bins: int = 24, tolerance_bins: int
     return sel
 
 
-def orientation_masks(edges: Edges, template_angles: Tensor, tolerance_bins: int = 1) -> Tensor:
+def orientation_masks(edges: Edges, template_angles: Tensor, tolerance_bins: int = ChamferConfig.tolerance_bins) -> Tensor:
     """``(T, O, H, W)`` bool: the edge pixels each template orientation keeps (see :func:`select_bins`)."""
     _check_edges(edges)
     sel = select_bins(template_angles, edges.num_bins, tolerance_bins).to(edges.bins.device)
@@ -201,7 +203,7 @@ def distance_transform(features: Tensor, max_distance: float | None = DEFAULT_MA
 def orientation_distance_maps(
     edges: Edges,
     template_angles: Tensor,
-    tolerance_bins: int = 1,
+    tolerance_bins: int = ChamferConfig.tolerance_bins,
     max_distance: float | None = DEFAULT_MAX_DISTANCE,
     backend: str = "auto",
 ) -> Tensor:
@@ -285,11 +287,11 @@ class ChamferMatcher:
         lengths: Sequence[float] | Tensor,
         widths: Sequence[float] | Tensor,
         image_size: tuple[int, int],
-        num_orient: int = 12,
-        tolerance_bins: int = 1,
+        num_orient: int = ChamferConfig.num_orient,
+        tolerance_bins: int = ChamferConfig.tolerance_bins,
         max_distance: float | None = DEFAULT_MAX_DISTANCE,
         thickness: float = 1.0,
-        short_sides: bool = False,
+        short_sides: bool = ChamferConfig.short_sides,
         supersample: int = 4,
         method: str = "auto",
         backend: str = "auto",
@@ -399,7 +401,7 @@ class ChamferMatcher:
             angles = torch.stack([angles, angles + math.pi / 2], dim=1).reshape(-1)
         return orientation_distance_maps(edges, angles, self.tolerance_bins, self.max_distance, self.backend)
 
-    def __call__(self, edges: Edges, reduce: bool = True, frame_chunk: int = 4) -> ChamferResult:
+    def __call__(self, edges: Edges, reduce: bool = True, frame_chunk: int = ChamferConfig.frame_chunk) -> ChamferResult:
         """Chamfer costs of every part template at every pixel.
 
         Args:
@@ -445,8 +447,8 @@ def chamfer_cost(
     edges: Edges,
     lengths: Sequence[float] | Tensor,
     widths: Sequence[float] | Tensor,
-    num_orient: int = 12,
-    tolerance_bins: int = 1,
+    num_orient: int = ChamferConfig.num_orient,
+    tolerance_bins: int = ChamferConfig.tolerance_bins,
     max_distance: float | None = DEFAULT_MAX_DISTANCE,
     reduce: bool = True,
     **kwargs,

@@ -42,6 +42,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from torchpose.core.config import EdgesConfig
 from torchpose.core.types import _TensorData
 
 __all__ = [
@@ -80,7 +81,7 @@ class Edges(_TensorData):
         return self.mask.shape
 
 
-def derivative_kernels(sigma: float, elongation: float = 3.0, device=None, dtype=torch.float32) -> tuple[Tensor, Tensor]:
+def derivative_kernels(sigma: float, elongation: float = EdgesConfig.elongation, device=None, dtype=torch.float32) -> tuple[Tensor, Tensor]:
     """1-D taps of the elongated derivative filter, both of one odd length ``2 R + 1``.
 
     Returns:
@@ -114,7 +115,7 @@ def frames_per_block(num_frames: int, height: int, width: int, device) -> int:
     return max(1, FRAME_BLOCK_PIXELS // max(1, int(height) * int(width)))
 
 
-def image_gradients(frames: Tensor, sigma: float = 1.0, elongation: float = 3.0) -> tuple[Tensor, Tensor]:
+def image_gradients(frames: Tensor, sigma: float = EdgesConfig.sigma, elongation: float = EdgesConfig.elongation) -> tuple[Tensor, Tensor]:
     """Elongated Gaussian ``x`` and ``y`` derivatives of every channel.
 
     Args:
@@ -237,7 +238,7 @@ def nonmax_suppression(magnitude: Tensor, orientation: Tensor, interpolate: bool
     return (magnitude > 0) & (magnitude >= ahead - tol) & (magnitude > behind + tol)
 
 
-def orientation_bins(orientation: Tensor, num_bins: int = 24) -> Tensor:
+def orientation_bins(orientation: Tensor, num_bins: int = EdgesConfig.num_bins) -> Tensor:
     """Bin index in ``[0, num_bins)`` of directions (radians), bins centred on ``k * 2 pi / num_bins``."""
     width = 2.0 * math.pi / num_bins
     return torch.round(orientation / width).to(torch.int64) % num_bins
@@ -245,10 +246,10 @@ def orientation_bins(orientation: Tensor, num_bins: int = 24) -> Tensor:
 
 def oriented_edges(
     frames: Tensor,
-    sigma: float = 1.0,
-    elongation: float = 3.0,
-    threshold: float = 0.08,
-    num_bins: int = 24,
+    sigma: float = EdgesConfig.sigma,
+    elongation: float = EdgesConfig.elongation,
+    threshold: float = EdgesConfig.threshold,
+    num_bins: int = EdgesConfig.num_bins,
     weight: Tensor | None = None,
     relative: bool = False,
     correct: bool = True,

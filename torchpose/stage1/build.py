@@ -17,13 +17,13 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Any
 
 import torch
 
 from torchpose.model.appearance import AppearanceModel, fit_appearance, frame_score
 from torchpose.core.body import Body
-from torchpose.core.errors import ConfigError, NotFoundError
+from torchpose.core.config import ForegroundConfig, PipelineConfig, typed
+from torchpose.core.errors import NotFoundError
 from torchpose.model.foreground import (
     Background,
     foreground_weight,
@@ -37,56 +37,10 @@ from torchpose.stage1.background import (
     neighbour_indices,
     read_lookup,
 )
-from torchpose.stage1.frames import SCALE_BY, choose_frame, search_indices, shortlist_frames
+from torchpose.stage1.frames import choose_frame, search_indices, shortlist_frames
 from torchpose.stage1.stylised import StylisedDetection, StylisedDetector, cat_stylised
 
 log = logging.getLogger(__name__)
-
-
-
-
-
-
-
-
-
-
-
-def check_build_config(cfg: Any) -> None:
-    """Raise :class:`ConfigError` naming the first out-of-range value of the ``build`` config."""
-    def need(cond, what):
-        if not cond:
-            raise ConfigError(f"build.{what}")
-    need(float(cfg.k) > 0, f"k must be > 0, got {cfg.k}")
-    need(int(cfg.num_samples) >= 1, f"num_samples must be >= 1, got {cfg.num_samples}")
-    need(int(cfg.chamfer.max_candidates) >= 1, f"chamfer.max_candidates must be >= 1, got {cfg.chamfer.max_candidates}")
-    need(int(cfg.chamfer.num_orient) >= 2, f"chamfer.num_orient must be >= 2, got {cfg.chamfer.num_orient}")
-    st = cfg.chamfer.get("stride", 1)
-    need(isinstance(st, int) and not isinstance(st, bool) and st >= 1, f"chamfer.stride must be an integer >= 1, got {st}")
-    rf = cfg.chamfer.get("refine_frames", 0)
-    need(isinstance(rf, int) and not isinstance(rf, bool) and rf >= 0, f"chamfer.refine_frames must be an integer >= 0, got {rf}")
-    need(float(cfg.edges.threshold) >= 0, f"edges.threshold must be >= 0, got {cfg.edges.threshold}")
-    for k, v in cfg.chamfer.thresholds.items():
-        need(float(v) > 0, f"chamfer.thresholds.{k} must be > 0 (pixels), got {v}")
-    need(len(cfg.scale_factors) >= 1 and all(float(s) > 0 for s in cfg.scale_factors), "scale_factors must be positive numbers")
-    need(cfg.frame_stride is None or int(cfg.frame_stride) >= 1, f"frame_stride must be >= 1 or null, got {cfg.frame_stride}")
-    need(int(cfg.max_frames) >= 1, f"max_frames must be >= 1, got {cfg.max_frames}")
-    need(str(cfg.get("scale_by", "frame_score")) in SCALE_BY,
-         f"scale_by must be {', '.join(SCALE_BY[:-1])} or {SCALE_BY[-1]}, got {cfg.get('scale_by')}")
-    need(str(cfg.score_normalised) in ("True", "False", "part_mean"),
-         f"score_normalised must be true, false or part_mean, got {cfg.score_normalised}")
-
-
-
-
-
-
-
-
-
-
-
-
 
 
 @dataclass
@@ -116,7 +70,7 @@ class BuildResult:
     frame_scores: list[dict]
     background: Background | None = None
     detections: dict = field(default_factory=dict)
-    local_foreground: Any = None
+    local_foreground: ForegroundConfig | None = None
 
 
 
@@ -133,21 +87,23 @@ class BuildResult:
 
 
 
-def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cpu", seed: int = 0) -> BuildResult:
+def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.device | str = "cpu") -> BuildResult:
     """Run stage 1 on a :class:`~torchpose.io.video.VideoSource` at the processing ``scale``.
 
     Args:
         source: the opened video.
-        cfg: the full config (uses ``cfg.build``, ``cfg.body``, ``cfg.chunk_size``).
+        cfg: the tracker's config (:class:`~torchpose.core.config.PipelineConfig`, or a mapping of its keys;
+            uses ``build``, ``body``, ``chunk_size`` and ``seed``).
         scale: input -> processing pixels.
+        device: where the frames are processed.
 
     Raises:
         NotFoundError: no searched frame yields a pose that satisfies the strict constraints.
     """
+    cfg = typed(cfg, PipelineConfig)
     b = cfg.build
-    check_build_config(b)
     device = torch.device(device)
-    gen = torch.Generator(device=device).manual_seed(int(seed))
+    gen = torch.Generator(device=device).manual_seed(int(cfg.seed))
     idx_all = search_indices(source.num_frames, b)
     chunk = source.read(idx_all, scale)
     frames_u8, index = chunk.frames, chunk.index
@@ -160,7 +116,7 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
     heights = [base * float(f) for f in b.scale_factors]
     bodies = [Body.from_config(cfg.body, person_height=h) for h in heights]
     detector = StylisedDetector(bodies, (H, W), b, device)
-    cs = max(1, int(cfg.get("chunk_size", 16)))
+    cs = cfg.chunk_size
     local = local_foreground_on(b, background)
     lookup, cache = None, None
     if local:  # every searched frame's neighbours in one pass over the video (not one pass per chunk)
@@ -237,7 +193,7 @@ def build_model(source, cfg: Any, scale: float, device: torch.device | str = "cp
     pose = Pose(pose.rects, pose.score, pose.present, int(index[t]))
     fr = to_float(frames_u8[t], device)
     ap = b.appearance
-    model = fit_appearance(fr, pose.rects, pose.present, space=str(ap.space), negatives=str(ap.negatives),
+    model = fit_appearance(fr, pose.rects, pose.present, space=ap.space, negatives=ap.negatives,
                            max_negatives=int(ap.max_negatives), generator=gen)
     log.info("best frame %d (person height %.1f px, %.3f misclassified)", row["index"], h, row["fraction"])
     return BuildResult(int(index[t]), h, scale, pose, model, body, rows, background, detections,

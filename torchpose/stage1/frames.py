@@ -4,26 +4,26 @@
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import torch
 
-#: ``build.scale_by`` values: how the (frame, person height) is chosen among the found stylised poses.
-SCALE_BY = ("frame_score", "chamfer", "consensus", "rank_sum")
+from torchpose.core.config import BuildConfig
 
-def search_indices(num_frames: int, cfg: Any) -> list[int]:
+def search_indices(num_frames: int, cfg: BuildConfig) -> list[int]:
+    """The frames stage 1 searches: every ``build.frame_stride``-th, or evenly so that at most
+    ``build.max_frames`` are."""
     stride = cfg.frame_stride or max(1, math.ceil(num_frames / int(cfg.max_frames)))
     return list(range(0, num_frames, int(stride)))
 
-def _score_key(b: Any) -> str:
+def _score_key(b: BuildConfig) -> str:
     """The frame-score row field that ``build.score_normalised`` ranks by (lower is better)."""
     return {"True": "fraction", "False": "misclassified", "part_mean": "part_mean"}[str(b.score_normalised)]
 
-def shortlist_frames(rows: list[dict], b: Any) -> list[int]:
+def shortlist_frames(rows: list[dict], b: BuildConfig) -> list[int]:
     """The frame indices that a strided stage 1 searches again at every pixel: the ``build.chamfer.refine_frames``
     whose best found pose (over the heights) has the best frame score (the key ``build.score_normalised`` picks),
     best first; none when ``chamfer.refine_frames`` is 0."""
-    key, n = _score_key(b), int(b.chamfer.get("refine_frames", 0))
+    key, n = _score_key(b), int(b.chamfer.refine_frames)
     out: list[int] = []
     for r in sorted((r for r in rows if r["found"]), key=lambda r: r[key]):
         if len(out) >= n:
@@ -32,13 +32,13 @@ def shortlist_frames(rows: list[dict], b: Any) -> list[int]:
             out.append(r["index"])
     return out
 
-def choose_frame(rows: list[dict], detections: dict, b: Any) -> tuple[float, dict] | None:
+def choose_frame(rows: list[dict], detections: dict, b: BuildConfig) -> tuple[float, dict] | None:
     """The (person height, frame row) that model building keeps, per ``build.scale_by`` (see the config)."""
     key = _score_key(b)
     found = [r for r in rows if r["found"]]
     if not found:
         return None
-    mode = str(b.get("scale_by", "frame_score"))
+    mode = b.scale_by
     if mode == "rank_sum":
         return _rank_sum(found, key)
     if mode == "frame_score":

@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
 from torchpose.core.body import PART_CLASS, PART_TYPES, PARTS, Body, part_type
+from torchpose.core.config import BuildConfig, typed
 from torchpose.core.types import Candidates, Rects, Track
 from torchpose.model.inference import best_sample, sample_posterior
 from torchpose.model.potentials import StylisedParams, stylised_pairwise, stylised_sibling
@@ -54,16 +54,6 @@ class StylisedDetection:
     cost: Tensor | None = None
     chamfer: Tensor | None = None
 
-def stylised_params(cfg: Any) -> StylisedParams:
-    c = cfg.get("constraints", {}) or {}
-    deg = lambda k, d: math.radians(float(c.get(k, d)))
-    return StylisedParams(
-        joint_tol=float(c.get("joint_tol", 0.25)), torso_tol=deg("torso_tol", 20), head_tol=deg("head_tol", 30),
-        elbow_tol=deg("elbow_tol", 30), upper_leg_max=deg("upper_leg_max", 60), lower_leg_max=deg("lower_leg_max", 75),
-        same_side_tol=deg("same_side_tol", 15), knee_sep=float(c.get("knee_sep", 0.25)), ankle_sep=float(c.get("ankle_sep", 0.5)),
-        side_margin=deg("side_margin", 0),
-    )
-
 def stylised_orientations(params: StylisedParams, angles: Tensor) -> Tensor:
     """``(6, O)`` bool: the template orientations ``angles`` (a half turn) at which each part type (PART_TYPES
     order) can be in a stylised pose at all, from its absolute hard constraints: the torso within ``torso_tol`` of
@@ -89,20 +79,21 @@ class StylisedDetector:
     Args:
         bodies: part sizes (processing pixels), one :class:`Body` per person height tried.
         image_size: ``(H, W)`` of the frames.
-        cfg: the ``build`` config.
+        cfg: the ``build`` config (:class:`~torchpose.core.config.BuildConfig`, or a mapping of its keys).
         device: where templates and spectra live.
         stride: the chamfer costs' stride; None = ``cfg.chamfer.stride``.
     """
 
-    def __init__(self, bodies: Body | list[Body], image_size: tuple[int, int] | None, cfg: Any,
+    def __init__(self, bodies: Body | list[Body], image_size: tuple[int, int] | None, cfg: BuildConfig | None = None,
                  device: torch.device | str = "cpu", stride: int | None = None):
         self.bodies = [bodies] if isinstance(bodies, Body) else list(bodies)
-        self.cfg, self.device = cfg, torch.device(device)
-        self.stride = int(cfg.chamfer.get("stride", 1)) if stride is None else int(stride)
+        self.cfg = cfg = typed(cfg, BuildConfig, "build.")
+        self.device = torch.device(device)
+        self.stride = int(cfg.chamfer.stride) if stride is None else int(stride)
         self.lengths = torch.stack([b.length[TYPE_PART[t]] for b in self.bodies for t in PART_TYPES])
         self.widths = torch.stack([b.width[TYPE_PART[t]] for b in self.bodies for t in PART_TYPES])
         self.num_types = len(PART_TYPES)
-        self.params = stylised_params(cfg)
+        self.params = StylisedParams.from_config(cfg.constraints)
         self.matcher = None
         if image_size is not None:
             self._make_matcher(tuple(image_size))
@@ -110,7 +101,7 @@ class StylisedDetector:
     def _make_matcher(self, image_size: tuple[int, int]) -> None:
         ch = self.cfg.chamfer
         active = None
-        if bool(ch.get("prune_orientations", True)):
+        if ch.prune_orientations:
             angles = orientations(int(ch.num_orient), half_turn=True)
             active = stylised_orientations(self.params, angles).repeat(len(self.bodies), 1)
         self.matcher = ChamferMatcher(
@@ -130,9 +121,9 @@ class StylisedDetector:
         e = self.cfg.edges
         edges = oriented_edges(frames, sigma=float(e.sigma), elongation=float(e.elongation), threshold=float(e.threshold),
                                num_bins=int(e.num_bins), weight=weight)
-        per_o = bool(self.cfg.chamfer.get("per_orientation", True))
+        per_o = self.cfg.chamfer.per_orientation
         T = frames.shape[0]
-        step = max(1, int(self.cfg.chamfer.get("frame_chunk", 4))) if per_o else T
+        step = self.cfg.chamfer.frame_chunk if per_o else T
         cands_all: list[list[dict[str, Candidates]]] = [[] for _ in self.bodies]
         costs = [[] for _ in self.bodies]
         for t0 in range(0, T, step):
@@ -156,7 +147,7 @@ class StylisedDetector:
         Returns ``([{part_type: Candidates}] per body, best cost over orientations (t, B*6, H, W) or None)``."""
         if self.matcher is None or self.matcher.image_size != tuple(edges.bins.shape[-2:]):
             self._make_matcher(tuple(edges.bins.shape[-2:]))
-        if bool(self.cfg.chamfer.get("per_orientation", True)):
+        if self.cfg.chamfer.per_orientation:
             return self._sparse(edges, generator, keep_cost)
         res = self.matcher(edges, reduce=True)  # cost (t, B*6, H, W)
         n = self.num_types
@@ -176,7 +167,7 @@ class StylisedDetector:
         cfg = self.cfg
         k = float(cfg.k)
         B, n = len(self.bodies), self.num_types
-        thr = torch.tensor([float(cfg.chamfer.thresholds[PART_CLASS[t]]) for t in PART_TYPES], device=edges.bins.device)
+        thr = torch.tensor([float(getattr(cfg.chamfer.thresholds, PART_CLASS[t])) for t in PART_TYPES], device=edges.bins.device)
         thr = (-thr / k).repeat(B)  # score units
         found, best = [], None
         for o, idx, cost in self.matcher.orientation_costs(edges):  # cost (t, n_o, H, W)
@@ -201,7 +192,7 @@ class StylisedDetector:
         thesis's step 3, ``chamfer.per_orientation=false``; the per-orientation search is :meth:`_sparse`)."""
         cfg = self.cfg
         k = float(cfg.k)
-        thr = torch.tensor([float(cfg.chamfer.thresholds[PART_CLASS[t]]) for t in PART_TYPES], device=cost.device)
+        thr = torch.tensor([float(getattr(cfg.chamfer.thresholds, PART_CLASS[t])) for t in PART_TYPES], device=cost.device)
         N = int(cfg.chamfer.max_candidates)
         out = {}
         for n, t in enumerate(PART_TYPES):
@@ -224,7 +215,7 @@ class StylisedDetector:
         pairwise = stylised_pairwise(body, node_rects, self.params, tree)
         sibling = stylised_sibling(body, node_rects, self.params)
         sibling = self._add_leg_order(node_rects, sibling)
-        if cfg.get("leg_colour_similarity", False):
+        if cfg.leg_colour_similarity:
             sibling = self._add_colour_similarity(frames, node_rects, sibling, float(widths[PART_TYPES.index("upper_leg")]))
         samples, root, _ = sample_posterior(tree, unary, pairwise, int(cfg.num_samples),
                                             sibling_pairwise=sibling, generator=generator)
@@ -261,7 +252,7 @@ class StylisedDetector:
         """The two upper legs are told apart by orientation (thesis 4.2, step 5): ``upper_leg_1`` points at
         least ``constraints.leg_order`` degrees further to the image left than ``upper_leg_2``. Relative, so a
         stride with both thighs behind the hip (both pointing the same way) still splits."""
-        margin = math.radians(float(self.cfg.constraints.get("leg_order", 0.0)))
+        margin = math.radians(float(self.cfg.constraints.leg_order))
         if margin <= 0:
             return sibling
         a, b = PARTS.index("upper_leg_1"), PARTS.index("upper_leg_2")

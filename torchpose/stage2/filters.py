@@ -93,6 +93,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from torchpose.core.config import DetectConfig
 from torchpose.core.body import PART_TYPES, PARTS, Body
 from torchpose.ops.candidates import sparse_candidates
 from torchpose.ops.conv import FilterBank, fold_spectrum
@@ -156,7 +157,7 @@ def limb_filters(
     length: float,
     width: float,
     size: int | None = None,
-    spread: str = "variance",
+    spread: str = DetectConfig.spread,
     samples: int = 4,
     device=None,
     dtype=torch.float32,
@@ -204,7 +205,7 @@ def limb_filters(
     return interior, exterior.clamp_(min=0.0)
 
 
-def head_filters(width: float, size: int | None = None, spread: str = "variance", device=None,
+def head_filters(width: float, size: int | None = None, spread: str = DetectConfig.spread, device=None,
                  dtype=torch.float32) -> tuple[Tensor, Tensor]:
     """The head's interior ``f_1`` and exterior ``f_2`` (eqs. 5.1.4-5.1.6), sampled at pixel centres.
 
@@ -303,10 +304,10 @@ def _flank_scale(flank_weight: str | Tensor, interior: Tensor, exterior: Tensor)
 
 def part_filter_bank(
     body: Body,
-    num_orient: int = 12,
-    flank_weight: str | float | Sequence[float] = "thesis",
+    num_orient: int = DetectConfig.num_orient,
+    flank_weight: str | float | Sequence[float] = DetectConfig.flank_weight,
     k: float = 1.0,
-    spread: str = "variance",
+    spread: str = DetectConfig.spread,
     supersample: int = 4,
     device=None,
     dtype=torch.float32,
@@ -385,10 +386,10 @@ class PartFilters:
         self,
         body: Body,
         image_size: tuple[int, int],
-        num_orient: int = 12,
-        flank_weight: str | float | Sequence[float] = "thesis",
+        num_orient: int = DetectConfig.num_orient,
+        flank_weight: str | float | Sequence[float] = DetectConfig.flank_weight,
         k: float = 1.0,
-        spread: str = "variance",
+        spread: str = DetectConfig.spread,
         binarize: float | None = None,
         supersample: int = 4,
         method: str = "auto",

@@ -48,6 +48,7 @@ import torch
 from torch import Tensor
 
 from torchpose.core.body import PARTNER, PARTS, Tree, part_type
+from torchpose.core.config import VARIANTS
 from torchpose.core.errors import ConfigError
 from torchpose.model.inference import logsumexp_safe
 from torchpose.model.motion import MotionParams, motion_log_potential
@@ -55,8 +56,6 @@ from torchpose.core.types import Rects, Track
 
 __all__ = ["VARIANTS", "CHUNK_ELEMENTS", "check_variant", "mode_parent_prior", "sample_marginal_prior"]
 
-#: The tracking variants: the single-frame algorithm (5.2.1) and Algorithms 1 and 2 (5.2.2).
-VARIANTS: tuple[str, ...] = ("single_frame", "mode_parent", "sample_marginal")
 #: :func:`sample_marginal_prior` evaluates at most about this many (row, candidate, sample) potentials at once.
 CHUNK_ELEMENTS: int = 1 << 23
 
