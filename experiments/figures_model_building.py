@@ -1,9 +1,9 @@
 """The model-building stage's pictures for one clip: edges, chamfer cost, candidates, the chosen pose.
 
-    python experiments/figures_model_building.py [CLIP] [-- hydra overrides]
+    python -m experiments.figures_model_building [CLIP] [-- hydra overrides]
 
-CLIP defaults to ../shared/data/clips/sports2d_walk_wall.mp4; writes
-experiments/results/model_building_<clip>.png (a 2x2 panel at the processing scale).
+CLIP defaults to ../shared/data/clips/sports2d_walk_wall.mp4; writes docs/figures/model_building_<clip>.png
+(a 2x2 panel at the processing scale).
 """
 
 from __future__ import annotations
@@ -15,23 +15,23 @@ import cv2
 import numpy as np
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data"
+from experiments.common import DATA, track_config, write_still
 
 
-def make_figures(clip: Path, cfg, out: Path) -> Path:
+def make_figures(clip: Path, cfg) -> Path:
+    """The 2x2 panel of ``clip`` under the ``track`` config ``cfg``, as docs/figures/model_building_<clip>.png."""
     from torchpose.core.body import PART_TYPES
-    from torchpose.stage1.stylised import StylisedDetector
-    from torchpose.stage1.build import build_model
-    from torchpose.io.video import to_float
-    from torchpose.ops.edges import oriented_edges
-    from torchpose.model.foreground import foreground_weight
-    from torchpose.io.video import PART_COLOURS, VideoSource, draw_label, draw_pose
-    from torchpose.tracker import processing_scale
     from torchpose.core.types import Track
+    from torchpose.io.video import PART_COLOURS, VideoSource, draw_label, draw_pose, to_float
+    from torchpose.model.foreground import foreground_weight
+    from torchpose.ops.edges import oriented_edges
+    from torchpose.stage1.build import build_model
+    from torchpose.stage1.stylised import StylisedDetector
+    from torchpose.tracker import processing_scale
 
+    clip = Path(clip)
     src = VideoSource(clip)
-    scale = processing_scale(src, cfg)
+    scale = processing_scale(src, cfg.processing)
     res = build_model(src, cfg, scale)
     chunk = src.read([res.best_frame], scale)
     fr = to_float(chunk.frames, "cpu")
@@ -39,11 +39,21 @@ def make_figures(clip: Path, cfg, out: Path) -> Path:
     if res.local_foreground is not None:  # a moving camera: the neighbour-registered foreground stage 1 used
         from torchpose.stage1.background import local_weight, read_lookup
 
-        weight = local_weight(chunk.frames, chunk.index.tolist(), read_lookup(src, scale), src.num_frames,
-                              res.local_foreground)
+        weight = local_weight(
+            chunk.frames, chunk.index.tolist(), read_lookup(src, scale), src.num_frames, res.local_foreground
+        )
     e = cfg.build.edges
-    edges = oriented_edges(fr, sigma=float(e.sigma), elongation=float(e.elongation), threshold=float(e.threshold), weight=weight)
-    det = StylisedDetector([res.body], fr.shape[-2:], cfg.build)(fr, weight, torch.Generator().manual_seed(0), keep_cost=True)[0]
+    edges = oriented_edges(
+        fr,
+        sigma=float(e.sigma),
+        elongation=float(e.elongation),
+        threshold=float(e.threshold),
+        num_bins=int(e.num_bins),
+        weight=weight,
+    )
+    det = StylisedDetector([res.body], fr.shape[-2:], cfg.build)(
+        fr, weight, torch.Generator().manual_seed(0), keep_cost=True
+    )[0]
     img = chunk.frames[0].permute(1, 2, 0).numpy().copy()
     # edges coloured by orientation bin
     hue = ((edges.bins[0].clamp(min=0).numpy() * 180) // int(e.num_bins)).astype(np.uint8)
@@ -71,20 +81,19 @@ def make_figures(clip: Path, cfg, out: Path) -> Path:
     draw_pose(pose_img, Track.from_poses([res.pose]), 0, 2)
     draw_label(pose_img, f"chosen pose, frame {res.best_frame}")
     panel = np.concatenate([np.concatenate([edge_img, cost_img], 1), np.concatenate([cand_img, pose_img], 1)], 0)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out), cv2.cvtColor(panel, cv2.COLOR_RGB2BGR))
-    return out
+    return write_still(panel, f"model_building_{clip.stem}.png")
 
 
 def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
-    clip = Path(argv.pop(0)) if argv and not argv[0].startswith("--") and "=" not in argv[0] else DATA / "clips" / "sports2d_walk_wall.mp4"
+    first = argv[0] if argv else ""
+    clip = (
+        Path(argv.pop(0))
+        if first and not first.startswith("--") and "=" not in first
+        else DATA / "clips" / "sports2d_walk_wall.mp4"
+    )
     overrides = [a for a in argv if a != "--"]
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    from model_building import compose
-
-    out = make_figures(clip, compose(overrides), REPO / "experiments" / "results" / f"model_building_{clip.stem}.png")
-    print(out)
+    print(make_figures(clip, track_config(overrides)))
 
 
 if __name__ == "__main__":

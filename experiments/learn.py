@@ -2,13 +2,14 @@
 single-leg tree and the motion model, fitted by gradient descent on the log-likelihood of the reference poses
 (torchpose/learn.py), then plugged into the full stage 2 and scored on the clip left out.
 
-    python experiments/learn.py                     # every clip (15 min on 2 shared CPU cores, builds cached)
-    python experiments/learn.py --clips synthetic:walk sports2d_run.mp4 haggui_walk3
+    python -m experiments.learn                     # every clip (model building cached)
+    python -m experiments.learn --clips synthetic:walk sports2d_run.mp4 haggui_walk3
 
-**Data.** Per clip, the frames of the tuning study (:mod:`clipset`: 4 runs of 8 consecutive frames), detected
-with the default configuration; each tree node keeps ``--top`` candidates (``Z`` runs over these).
+**Data.** Per clip, the frames of the tuning study (:func:`experiments.common.load_clip`: 4 runs of 8
+consecutive frames), detected with the default configuration; each tree node keeps ``--top`` candidates (``Z``
+runs over these).
 
-* Kinematics, target ``reference`` (the issue's recipe): the best-scoring candidates plus the reference pose
+* Kinematics, target ``reference``: the best-scoring candidates plus the reference pose
   appended as candidates (centre and angle from the reference stick, size from the body, image score read
   from the part filters' potentials at its place); ``log p(x_ref)`` under the tree, side-agnostic (the tree's
   arm may be either reference arm, its leg either leg), over the frames where the reference sees the torso,
@@ -25,17 +26,19 @@ initial values (the hand-set model's sizes), which keeps parameters the data doe
 
 **Folds.** Fold ``i`` fits on every clip but ``i`` (warm-started from the fit on all clips) and runs stage 2 on
 clip ``i``'s frames with the learned parameters (the learned pairwise replaces ``Prepared.pairwise`` in a
-:class:`~torchpose.stage2.detect.Detector` subclass; detect.py is unchanged). Columns (side-agnostic strict PCP,
-overall): ``default`` (the shipped defaults or ``--base``; the published run: ``variant=single_frame``, the
-hand-set thresholds and kinematics, now ``preset=hand_set``), ``handset_gvm``
+:class:`~torchpose.stage2.detect.Detector` subclass, which the temporal variants wrap as they wrap the
+detector). Columns (side-agnostic strict PCP, overall): ``default`` (the shipped defaults or ``--base``, e.g.
+``--base preset=hand_set`` for the hand-set thresholds and the single-frame variant), ``handset_gvm``
 (``variant=mode_parent``, ``motion=gaussian_von_mises`` at its config values), ``learned_motion`` (the same
 with the learned motion parameters), ``smooth_init`` (single frame, the learned potentials' smooth form at its
-initial values, not fitted: separates the form from the fit), ``ref_kin`` / ``correct_kin`` (single frame, kinematics learned with
-target ``reference`` / ``correct``), ``ref_both`` / ``correct_both`` (mode_parent with learned kinematics and
+initial values, not fitted: separates the form from the fit), ``ref_kin`` / ``correct_kin`` (single frame, kinematics
+learned with target ``reference`` / ``correct``), ``ref_both`` / ``correct_both`` (mode_parent with learned kinematics
+and
 learned motion); ``*_frames``: the training frames of the fold.
 
-Writes experiments/results/learn.csv, learn.md (the table, the parameters learned on all clips, the fit
-diagnostics), learn.png (per-clip bars) and learn_params.json (the all-clip fit).
+Publishes docs/results/<name>.{csv,md} (default ``learn``: the table, then the parameters learned on all clips
+and the fit diagnostics; markers ``<name>``), docs/figures/<name>.png (per-clip bars) and
+docs/results/<name>_params.json (the all-clip fit).
 """
 
 from __future__ import annotations
@@ -44,7 +47,6 @@ import argparse
 import json
 import logging
 import math
-import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -52,13 +54,24 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from tables import write_rows  # noqa: E402
-
-from torchpose.stage2.detect import Detector  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-RESULTS = REPO / "experiments" / "results"
+from experiments.common import (
+    SYNTHETIC,
+    all_clips,
+    bar_chart,
+    command_line,
+    detect_clip,
+    load_clip,
+    make_detector,
+    mean,
+    publish,
+    results_dir,
+    reuse_filters,
+    score,
+    sub_reference,
+    track_config,
+    write_atomic,
+)
+from torchpose.stage2.detect import Detector
 
 
 class LearnedDetector(Detector):
@@ -75,8 +88,9 @@ class LearnedDetector(Detector):
         prep = super().prepare(prob, i, generator, keep_potentials)
         if self.kinematics is not None:
             with torch.no_grad():
-                prep.pairwise = learned_pairwise(self.bodies[i], prep.rects, self.kinematics,
-                                                 self.bodies[i].trees["single"])
+                prep.pairwise = learned_pairwise(
+                    self.bodies[i], prep.rects, self.kinematics, self.bodies[i].trees["single"]
+                )
         return prep
 
 
@@ -129,8 +143,12 @@ def _take(r, idx):
     """Rects ``(B, K)`` at candidate indices ``idx`` ``(B, M)``."""
     from torchpose.core.types import Rects
 
-    return Rects(r.center.gather(1, idx[..., None].expand(-1, -1, 2)), r.angle.gather(1, idx), r.length.gather(1, idx),
-                 r.width.gather(1, idx))
+    return Rects(
+        r.center.gather(1, idx[..., None].expand(-1, -1, 2)),
+        r.angle.gather(1, idx),
+        r.length.gather(1, idx),
+        r.width.gather(1, idx),
+    )
 
 
 def _topk(key, k):
@@ -145,13 +163,12 @@ def _topk(key, k):
 
 
 def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
-    """Training data of a loaded :class:`clipset.Clip` under ``cfg`` (the default ``track`` config)."""
+    """Training data of a loaded :class:`experiments.common.Clip` under ``cfg`` (the default ``track`` config)."""
     import torch.nn.functional as F
 
-    from clipset import make_detector, sub_reference
     from torchpose.core.body import PART_TYPES, PARTS, part_type
+    from torchpose.core.types import Rects
     from torchpose.io.video import to_float
-    from torchpose.stage2.filters import HEAD_ANGLE
     from torchpose.model.learn import (
         SIDES,
         configuration_score,
@@ -160,17 +177,26 @@ def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
         potential_at,
         reference_rects,
     )
-    from torchpose.core.types import Rects
+    from torchpose.stage2.filters import HEAD_ANGLE
+    from torchpose.tracker import resolve_device
 
-    det = make_detector(clip, cfg)
+    b = clip.build
+    det = Detector(b.body, b.appearance, tuple(clip.frames.shape[-2:]), cfg.detect, resolve_device(cfg.device))
     body = det.bodies[det.base]
     tree = body.trees["single"]
-    gen = torch.Generator().manual_seed(int(cfg.get("seed", 0)) + 1)
+    gen = torch.Generator().manual_seed(cfg.seed + 1)
     ref = sub_reference(clip.ref, clip.frame_index)
     row = {int(i): k for k, i in enumerate(ref.index.tolist())}
     unit = (lambda v: v) if det.units == "thesis" else (lambda v: v / det.k)
-    acc = {t: {"feats": {c: [] for c in tree.nodes[1:]}, "unary": {n: [] for n in tree.nodes}, "x": [],
-               "mask": {n: [] for n in tree.nodes}} for t in TARGETS}
+    acc = {
+        t: {
+            "feats": {c: [] for c in tree.nodes[1:]},
+            "unary": {n: [] for n in tree.nodes},
+            "x": [],
+            "mask": {n: [] for n in tree.nodes},
+        }
+        for t in TARGETS
+    }
     masses = []
     motion: dict[str, list] = {t: [] for t in PART_TYPES}
     for a, b in clip.runs:
@@ -196,8 +222,9 @@ def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
             sv, si = _topk(s, top)
             sides = real + [real[0]] * (2 - len(real))
             r_side = refr[:, sides]  # (B, 2)
-            r_score = potential_at(prep.potentials, PART_TYPES.index(t), r_side, det.filters[det.base].angles,
-                                   det.filters[det.base].stride)
+            r_score = potential_at(
+                prep.potentials, PART_TYPES.index(t), r_side, det.filters[det.base].angles, det.filters[det.base].stride
+            )
             r_ok = vis[:, sides].clone()
             if len(real) == 1:
                 r_ok[:, 1] = False
@@ -215,7 +242,9 @@ def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
             _, ci = _topk(key, top)
             rects["correct"][n] = _take(c.rects, ci)
             cs = s.gather(1, ci)
-            acc["correct"]["unary"][n].append(torch.log_softmax(unit(cs), 1).nan_to_num(nan=-math.inf, neginf=-math.inf))
+            acc["correct"]["unary"][n].append(
+                torch.log_softmax(unit(cs), 1).nan_to_num(nan=-math.inf, neginf=-math.inf)
+            )
             acc["correct"]["mask"][n].append(ok.gather(1, ci) & torch.isfinite(cs))
             # motion examples: every visible part of this type, consecutive frames
             cr = c.rects
@@ -223,8 +252,8 @@ def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
                 okp = vis[1:, p] & vis[:-1, p]
                 if not bool(okp.any()):
                     continue
-                prev = refr[:-1, p:p + 1][okp]
-                cur = Rects.cat([cr[1:], refr[1:, p:p + 1]], 1)[okp]
+                prev = refr[:-1, p : p + 1][okp]
+                cur = Rects.cat([cr[1:], refr[1:, p : p + 1]], 1)[okp]
                 logw = torch.cat([torch.where(c.valid[1:], 0.0, -math.inf), torch.zeros(B - 1, 1)], 1)[okp]
                 motion[t].append((prev, cur, logw))
         for tg in TARGETS:
@@ -233,8 +262,13 @@ def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
         combos = []
         for sa in (0, 1):
             for sl in (0, 1):
-                side = lambda n: (sa if part_type(PARTS[n]) in ("upper_arm", "lower_arm") else
-                                  sl if part_type(PARTS[n]) in ("upper_leg", "lower_leg") else 0)
+                side = lambda n: (
+                    sa
+                    if part_type(PARTS[n]) in ("upper_arm", "lower_arm")
+                    else sl
+                    if part_type(PARTS[n]) in ("upper_leg", "lower_leg")
+                    else 0
+                )
                 combos.append([top + side(n) for n in tree.nodes])
         acc["reference"]["x"].append(torch.tensor(combos)[None].expand(B, -1, -1))
     if not acc["reference"]["x"]:
@@ -252,8 +286,11 @@ def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
         else:
             mask = {n: torch.cat(v) for n, v in acc[tg]["mask"].items()}
             keep = torch.stack([m.any(1) for m in mask.values()]).all(0)  # every node has a matching candidate
-            kin[tg] = KinData({c: f[keep] for c, f in feats.items()}, {n: u[keep] for n, u in unary.items()},
-                              mask={n: m[keep] for n, m in mask.items()})
+            kin[tg] = KinData(
+                {c: f[keep] for c, f in feats.items()},
+                {n: u[keep] for n, u in unary.items()},
+                mask={n: m[keep] for n, m in mask.items()},
+            )
     mot = {}
     for t, items in motion.items():
         if not items:
@@ -263,12 +300,16 @@ def clip_data(clip, cfg, top: int = 64) -> ClipData | None:
         for _, cur, logw in items:  # pad the candidates (not the reference, the last column) to K - 1
             k = cur.shape[1]
             p = K - k
-            cand = cur[:, :k - 1]
+            cand = cur[:, : k - 1]
             if p:
-                cand = Rects(F.pad(cand.center, (0, 0, 0, p)), F.pad(cand.angle, (0, p)),
-                             F.pad(cand.length, (0, p), value=1.0), F.pad(cand.width, (0, p), value=1.0))
-            curs.append(Rects.cat([cand, cur[:, k - 1:]], 1))
-            logws.append(torch.cat([F.pad(logw[:, :k - 1], (0, p), value=-math.inf), logw[:, k - 1:]], 1))
+                cand = Rects(
+                    F.pad(cand.center, (0, 0, 0, p)),
+                    F.pad(cand.angle, (0, p)),
+                    F.pad(cand.length, (0, p), value=1.0),
+                    F.pad(cand.width, (0, p), value=1.0),
+                )
+            curs.append(Rects.cat([cand, cur[:, k - 1 :]], 1))
+            logws.append(torch.cat([F.pad(logw[:, : k - 1], (0, p), value=-math.inf), logw[:, k - 1 :]], 1))
             targets.append(torch.full((cur.shape[0],), K - 1))
         mot[t] = (Rects.cat([i[0] for i in items], 0), Rects.cat(curs, 0), torch.cat(logws), torch.cat(targets))
     return ClipData(clip.name, kin, mot, sum(masses) / max(1, len(masses)))
@@ -342,18 +383,13 @@ CONFIGS = {
 def evaluate_clip(clip, models: dict | None, names=tuple(CONFIGS), base=()) -> dict:
     """PCP (overall) of ``clip`` under the configurations ``names`` of :data:`CONFIGS` with ``models`` (``base``:
     Hydra overrides under every configuration)."""
-    from omegaconf import open_dict
-
-    from clipset import compose, detect_clip, make_detector, score
-
     out = {}
     for name in names:
         ov, target, learned_motion = CONFIGS[name]
-        cfg = compose([*base, *ov])
+        cfg = track_config([*base, *ov])
         cfg.processing.input_person_height = clip.person_height
         if learned_motion:
-            with open_dict(cfg):
-                cfg.motion.per_part = models["motion"].config()["per_part"]
+            cfg.motion.per_part = models["motion"].config()["per_part"]
         det = make_detector(clip, cfg, LearnedDetector, kinematics=models[target] if target else None)
         out[name] = score(clip, detect_clip(clip, cfg, det))["overall"]
     return out
@@ -361,44 +397,51 @@ def evaluate_clip(clip, models: dict | None, names=tuple(CONFIGS), base=()) -> d
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--clips", nargs="*", default=None, help="default: clipset.all_clips()")
+    ap.add_argument("--clips", nargs="*", default=None, help="default: experiments.common.SYNTHETIC + every real clip")
     ap.add_argument("--frames", type=int, default=32)
     ap.add_argument("--runs", type=int, default=4)
     ap.add_argument("--top", type=int, default=64, help="candidates kept per tree node for the likelihood")
     ap.add_argument("--steps", type=int, default=60, help="L-BFGS iterations per fit")
     ap.add_argument("--prior", type=float, default=1e-3)
-    ap.add_argument("--base", nargs="*", default=[],
-                    help="Hydra overrides under every configuration and the training detections (e.g. preset=hand_set "
-                         "once the shipped defaults are a tuned setting)")
-    ap.add_argument("--out", default=str(RESULTS / "learn"))
+    ap.add_argument(
+        "--base",
+        nargs="*",
+        default=[],
+        help="Hydra overrides under every configuration and the training detections (e.g. preset=hand_set)",
+    )
+    ap.add_argument("--name", default="learn", help="the table's name in docs/results")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(1)
-    from clipset import all_clips, compose, load_clip, reuse_filters
-
     reuse_filters()
     t_start = time.perf_counter()
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         clips, failed, data = [], {}, {}
-        for name in a.clips or all_clips():
+        for name in a.clips or all_clips(SYNTHETIC):
             t0 = time.perf_counter()
             c = load_clip(name, Path(tmp), a.frames, a.runs)
             if c.error:
                 failed[name] = c.error
                 print(json.dumps({"clip": name, "error": c.error}), flush=True)
                 continue
-            cfg = compose(list(a.base))
+            cfg = track_config(list(a.base))
             cfg.processing.input_person_height = c.person_height
             d = clip_data(c, cfg, a.top)
             clips.append(c)
             if d is not None:
                 data[name] = d
-            print(json.dumps({"clip": name, "seconds": round(time.perf_counter() - t0, 1),
-                              "frames": {t: 0 if d is None else d.kin[t].frames for t in TARGETS},
-                              "motion_pairs": 0 if d is None else {t: int(v[3].shape[0]) for t, v in d.motion.items()},
-                              "top_mass": None if d is None else round(d.mass, 3)}), flush=True)
+            print(
+                json.dumps(
+                    {
+                        "clip": name,
+                        "seconds": round(time.perf_counter() - t0, 1),
+                        "frames": {t: 0 if d is None else d.kin[t].frames for t in TARGETS},
+                        "motion_pairs": 0 if d is None else {t: int(v[3].shape[0]) for t, v in d.motion.items()},
+                        "top_mass": None if d is None else round(d.mass, 3),
+                    }
+                ),
+                flush=True,
+            )
         tree = clips[0].build.body.trees["single"]
         t0 = time.perf_counter()
         full, full_diag = fit_fold(list(data.values()), tree, steps=a.steps, prior=a.prior)
@@ -408,61 +451,79 @@ def main(argv=None):
             t0 = time.perf_counter()
             train = [d for n, d in data.items() if n != c.name]
             models, diag = fit_fold(train, tree, start=full, steps=a.steps, prior=a.prior)
-            r = {"clip": c.name, **{k: None if v is None else round(v, 4) for k, v in evaluate_clip(c, models, base=a.base).items()}}
+            r = {
+                "clip": c.name,
+                **{k: None if v is None else round(v, 4) for k, v in evaluate_clip(c, models, base=a.base).items()},
+            }
             for t in TARGETS:
                 r[f"{t}_frames"] = sum(d.kin[t].frames for d in train)
             rows.append(r)
             print(json.dumps({**r, "seconds": round(time.perf_counter() - t0, 1), **diag}), flush=True)
     rows += [{"clip": n, "error": e} for n, e in failed.items()]
     scored = [r for r in rows if "error" not in r]
-    mean = {"clip": "mean"}
-    for k in CONFIGS:
-        vals = [r[k] for r in scored if r.get(k) is not None]
-        mean[k] = round(sum(vals) / len(vals), 4) if vals else None
-    rows.append(mean)
-    write_rows(rows, out, ["clip", *CONFIGS, *[f"{t}_frames" for t in TARGETS], "error"])
+    rows.append({"clip": "mean", **{k: mean((r.get(k) for r in scored), 4) for k in CONFIGS}})
     params = {t: full[t].table() for t in TARGETS}
     params["motion"] = full["motion"].config()
-    (out.parent / (out.name + "_params.json")).write_text(json.dumps(params, indent=1))
+    write_atomic(results_dir() / f"{a.name}_params.json", json.dumps(params, indent=1))
+    lines = notes(params, full_diag, data, track_config(list(a.base)))
+    lines += ["", f"Run time: {time.perf_counter() - t_start:.0f} s ({a.frames} frames per clip, 1 torch thread)."]
+    publish(
+        a.name,
+        rows,
+        ["clip", *CONFIGS, *[f"{t}_frames" for t in TARGETS], "error"],
+        command_line("learn", argv),
+        notes="\n".join(lines),
+    )
+    print("\n".join(lines))
+    plot(rows, f"{a.name}.png")
+
+
+def notes(params: dict, diag: dict, data: dict, cfg) -> list[str]:
+    """The Markdown after the table: the parameters learned on all clips beside the hand-set ones of ``cfg``, and
+    the fit's diagnostics."""
+    c, m = cfg.detect.constraints, cfg.motion
+    sigma = c.joint_tol / math.sqrt(2 * c.joint_weight) if c.joint_weight > 0 else math.inf
     keys = ("child", "parent", "along_mean", "sigma_along", "sigma_across", "angle_mean_deg", "kappa")
-    lines = ["Parameters learned on all clips (kinematics: joint offsets in child lengths, angles in degrees; "
-             "hand-set model for comparison: joint term ~ sigma 0.18, hard limit 0.25):"]
+    lines = [
+        "Parameters learned on all clips (kinematics: joint offsets in child lengths, angles in degrees; "
+        f"hand-set model for comparison: joint term ~ sigma {sigma:.2f}, hard limit {c.joint_tol:g}):"
+    ]
     for t in TARGETS:
         lines += ["", f"Target `{t}`:", "", "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
         lines += ["| " + " | ".join(str(r[k]) for k in keys) + " |" for r in params[t]]
-    lines += ["", "Motion (processing pixels, person ~120 px; config: sigma 10, kappa 2):", "",
-              "| part type | sigma_x | sigma_y | kappa |", "|---|---|---|---|"]
-    lines += [f"| {t} | {v['sigma_x']} | {v['sigma_y']} | {v['kappa']} |" for t, v in params["motion"]["per_part"].items()]
-    lines += ["", "Fit on all clips (NLL first -> last, evaluations): " +
-              "; ".join(f"{k} {v[0]} -> {v[1]} ({v[2]})" for k, v in full_diag.items()) +
-              ". Kept candidates (target reference) hold " + ", ".join(f"{n} {d.mass:.2f}" for n, d in data.items()) +
-              " of the image likelihood mass.",
-              "", f"Run time: {time.perf_counter() - t_start:.0f} s ({a.frames} frames per clip, 1 torch thread)."]
-    with open(out.with_suffix(".md"), "a") as f:
-        f.write("\n" + "\n".join(lines) + "\n")
-    print("\n".join(lines))
-    plot(rows, out.with_suffix(".png"))
+    lines += [
+        "",
+        f"Motion (processing pixels, person ~{cfg.processing.person_height:g} px; config: sigma_x "
+        f"{m.sigma_x:g}, sigma_y {m.sigma_y:g}, kappa {m.kappa:g}):",
+        "",
+        "| part type | sigma_x | sigma_y | kappa |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {t} | {v['sigma_x']} | {v['sigma_y']} | {v['kappa']} |" for t, v in params["motion"]["per_part"].items()
+    ]
+    lines += [
+        "",
+        "Fit on all clips (NLL first -> last, evaluations): "
+        + "; ".join(f"{k} {v[0]} -> {v[1]} ({v[2]})" for k, v in diag.items())
+        + ". Kept candidates (target reference) hold "
+        + ", ".join(f"{n} {d.mass:.2f}" for n, d in data.items())
+        + " of the image likelihood mass.",
+    ]
+    return lines
 
 
-def plot(rows: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def plot(rows: list[dict], name: str):
+    """Per clip, the PCP of every configuration of :data:`CONFIGS`, as docs/figures/<name>."""
     rows = [r for r in rows if "error" not in r]
-    fig, ax = plt.subplots(figsize=(max(8, 1.0 * len(rows)), 4))
-    w = 0.8 / len(CONFIGS)
-    for k, name in enumerate(CONFIGS):
-        ax.bar([i + (k - (len(CONFIGS) - 1) / 2) * w for i in range(len(rows))], [r.get(name) or 0.0 for r in rows], w, label=name)
-    ax.set_xticks(range(len(rows)))
-    ax.set_xticklabels([r["clip"].replace("synthetic:", "syn:") for r in rows], rotation=30, ha="right", fontsize=7)
-    ax.set_ylabel("strict PCP (overall, side-agnostic)")
-    ax.set_title("Learned potentials, leave-one-clip-out")
-    ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return bar_chart(
+        name,
+        [r["clip"] for r in rows],
+        {k: [r.get(k) for r in rows] for k in CONFIGS},
+        "strict PCP (overall, side-agnostic)",
+        "Learned potentials, leave-one-clip-out",
+        ncol=2,
+    )
 
 
 if __name__ == "__main__":

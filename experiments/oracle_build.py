@@ -1,23 +1,25 @@
 """How much of detection's error is model building's: the tracker with stage 1 as it is, and with stage 1's pose
 replaced by the reference pose of the same frame (an oracle model building), on every real clip.
 
-    python experiments/oracle_build.py                                   # every real clip
-    python experiments/oracle_build.py --clips haggui_walk3 -- detect.fuse_moving_foreground=true
-    python experiments/oracle_build.py --clips haggui_walk3 --spread 12   # also 12 other frames' oracles
+    python -m experiments.oracle_build                                   # every real clip
+    python -m experiments.oracle_build --clips synthetic:walk             # a synthetic clip (exact truth)
+    python -m experiments.oracle_build --clips haggui_walk3 --name oracle_build_haggui_walk3 \
+        -- detect.fuse_moving_foreground=true
+    python -m experiments.oracle_build --clips haggui_walk3 --spread 12   # also 12 other frames' oracles
 
-For each clip, stage 1 runs as usual (cached by experiments/cache.py) and detection tracks every frame with its
-result ("stage1" rows). Then the oracle: the frame stage 1 chose (or, when the reference does not see the torso
-there, the nearest frame where it does), the reference sticks of that frame as the pose (rectangles of the body
-model's widths, at the height whose torso has the reference torso's length), and the appearance models fitted on
-that pose exactly as model building fits them (``build.appearance``); everything else of stage 1 (background,
-moving-camera foreground) is kept. Detection then runs again with the same settings ("oracle" rows). Both are
-scored as experiments/detection.py scores (side-agnostic strict PCP against the MediaPipe reference, over the
-frames where it sees the person). With ``--spread K`` the oracle is also built on K frames spread evenly over
-those where the reference sees the torso ("spread" rows), since which frame the appearance comes from matters
-as much as whether its pose is right. The oracle is an upper bound for a better stage 1, not a method: the tracker
-never sees the reference.
+For each clip, stage 1 runs as usual (:func:`experiments.common.cached_build`) and detection tracks every frame
+with its result ("stage1" rows). Then the oracle: the frame stage 1 chose (or, when the reference does not see the
+torso there, the nearest frame where it does), the reference sticks of that frame as the pose (rectangles of the
+body model's widths, at the height whose torso has the reference torso's length), and the appearance models
+fitted on that pose exactly as model building fits them (``build.appearance``); everything else of stage 1
+(background, moving-camera foreground) is kept. Detection then runs again with the same settings ("oracle"
+rows). Both are scored as experiments/detection.py scores (side-agnostic strict PCP against the MediaPipe
+reference, over the frames where it sees the person). With ``--spread K`` the oracle is also built on K frames
+spread evenly over those where the reference sees the torso ("spread" rows), since which frame the appearance
+comes from matters as much as whether its pose is right. The oracle is an upper bound for a better stage 1, not
+a method: the tracker never sees the reference.
 
-Writes experiments/results/oracle_build.csv and .md.
+Publishes docs/results/<name>.{csv,md} (default ``oracle_build``; markers of the same name).
 """
 
 from __future__ import annotations
@@ -26,15 +28,25 @@ import argparse
 import dataclasses
 import json
 import logging
-import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Iterator
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from cache import DATA, cached_build, compose  # noqa: E402
-from detection import RESULTS, TYPES, scores  # noqa: E402
-from tables import write_rows  # noqa: E402
+from experiments.common import (
+    DATA,
+    TYPES,
+    available,
+    cached_build,
+    clip_input,
+    command_line,
+    publish,
+    real_clips,
+    scores,
+    track_config,
+)
+
+KEYS = ["clip", "mode", "frame", "height", *TYPES, "torso_found", "seconds", "parts", "error"]
 
 
 def torso_rows(ref) -> list[int]:
@@ -55,10 +67,10 @@ def oracle_build(build, source, ref, row: int, cfg):
     the appearance models refitted on them as :func:`torchpose.stage1.build.build_model` fits them."""
     import torch
 
-    from torchpose.model.appearance import fit_appearance
     from torchpose.core.body import PARTS, Body, part_type
-    from torchpose.io.video import to_float
     from torchpose.core.types import Pose, Rects
+    from torchpose.io.video import to_float
+    from torchpose.model.appearance import fit_appearance
 
     scale = build.scale
     frame = int(ref.index[row])
@@ -71,12 +83,20 @@ def oracle_build(build, source, ref, row: int, cfg):
     pose = Pose(rects, present.float(), present, frame)
     img = to_float(source.read([frame], scale).frames[0], "cpu")
     ap = cfg.build.appearance
-    gen = torch.Generator().manual_seed(int(cfg.get("seed", 0)))
-    model = fit_appearance(img, rects, present, space=str(ap.space), negatives=str(ap.negatives),
-                           max_negatives=int(ap.max_negatives), generator=gen)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    model = fit_appearance(
+        img,
+        rects,
+        present,
+        space=str(ap.space),
+        negatives=str(ap.negatives),
+        max_negatives=int(ap.max_negatives),
+        generator=gen,
+    )
     parts = sorted({part_type(PARTS[p]) for p in range(len(PARTS)) if bool(present[p])})
-    return dataclasses.replace(build, best_frame=frame, person_height=height, pose=pose, appearance=model,
-                               body=body), parts
+    return dataclasses.replace(
+        build, best_frame=frame, person_height=height, pose=pose, appearance=model, body=body
+    ), parts
 
 
 def spread_rows(ref, k: int) -> list[int]:
@@ -90,14 +110,18 @@ def spread_rows(ref, k: int) -> list[int]:
 
 def run(name: str, overrides: list[str], spread: int = 0) -> Iterator[dict]:
     """The clip's rows, each as soon as it is measured: "stage1", "oracle", then the ``spread`` rows."""
-    from torchpose.eval.datasets import find_reference, load_reference
+    with tempfile.TemporaryDirectory() as tmp:
+        path, ref, ph = clip_input(name, Path(tmp))
+        cfg = track_config(overrides)
+        cfg.processing.input_person_height = ph
+        yield from _rows(name, path, ref, cfg, spread)
+
+
+def _rows(name: str, path, ref, cfg, spread: int) -> Iterator[dict]:
     from torchpose.core.errors import TorchposeError
     from torchpose.io.video import VideoSource
     from torchpose.tracker import Tracker
 
-    cfg = compose(overrides)
-    path = DATA / "clips" / name
-    ref = load_reference(find_reference(path))
     base = {"clip": name}
     try:
         build = cached_build(path, cfg, name)
@@ -107,40 +131,49 @@ def run(name: str, overrides: list[str], spread: int = 0) -> Iterator[dict]:
     tracker = Tracker(cfg)
     t0 = time.perf_counter()
     res = tracker.track(path, build=build)
-    yield {**base, "mode": "stage1", "frame": build.best_frame, "height": round(build.person_height, 1),
-           **scores(res, ref), "seconds": round(time.perf_counter() - t0, 1)}
+    yield {
+        **base,
+        "mode": "stage1",
+        "frame": build.best_frame,
+        "height": round(build.person_height, 1),
+        **scores(res, ref),
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
     source = VideoSource(path)
     todo = [("oracle", oracle_frame(ref, build.best_frame))] + [("spread", j) for j in spread_rows(ref, spread)]
     for mode, row in todo:
         ob, parts = oracle_build(build, source, ref, row, cfg)
         t0 = time.perf_counter()
         res = tracker.track(path, build=ob)
-        yield {**base, "mode": mode, "frame": ob.best_frame, "height": round(ob.person_height, 1),
-               **scores(res, ref), "seconds": round(time.perf_counter() - t0, 1), "parts": " ".join(parts)}
+        yield {
+            **base,
+            "mode": mode,
+            "frame": ob.best_frame,
+            "height": round(ob.person_height, 1),
+            **scores(res, ref),
+            "seconds": round(time.perf_counter() - t0, 1),
+            "parts": " ".join(parts),
+        }
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--clips", nargs="*", default=None, help="default: every clip of ../shared/data/clips")
     ap.add_argument("--spread", type=int, default=0, help="oracles on this many more frames per clip")
-    ap.add_argument("--out", default=str(RESULTS / "oracle_build"))
+    ap.add_argument("--name", default="oracle_build", help="the table's name in docs/results")
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    if not (DATA / "clips").exists():
+    clips = available(a.clips or real_clips())
+    if not clips:
         print(f"no clips: {DATA / 'clips'} is absent")
         return
-    clips = a.clips or sorted(p.name for p in (DATA / "clips").iterdir())
     rows = []
     for name in clips:
-        if not (DATA / "clips" / name).exists():
-            print(f"skip {name}: not in {DATA / 'clips'}")
-            continue
         for r in run(name, a.overrides, a.spread):
             print(json.dumps(r), flush=True)
             rows.append(r)
-    write_rows(rows, Path(a.out), ["clip", "mode", "frame", "height", *TYPES, "torso_found", "seconds", "parts",
-                                   "error"])
+    publish(a.name, rows, KEYS, command_line("oracle_build", argv))
 
 
 if __name__ == "__main__":

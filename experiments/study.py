@@ -1,14 +1,20 @@
 """Thesis Tables 6.1 and 6.2 on the real clips, as Hydra sweeps: candidate search precision against the
 MediaPipe reference.
 
-    python experiments/study.py --multirun study=table6_1    # stage 2: colour (appearance) candidates
-    python experiments/study.py --multirun study=table6_2    # stage 1: chamfer (rectangle template) candidates
+    python -m experiments.study --multirun study=table6_1    # stage 2: colour (appearance) candidates
+    python -m experiments.study --multirun study=table6_2    # stage 1: chamfer (rectangle template) candidates
+
+The config is torchpose's (``pkg://torchpose.conf``, the pipeline sections of
+:class:`torchpose.core.config.PipelineConfig`) plus the study's own keys (:class:`StudyConfig`, stored in
+Hydra's ConfigStore as ``study_schema``, the first entry of experiments/conf/study.yaml's defaults list).
 
 Each job is one clip x one threshold setting (x one appearance source for Table 6.1); it writes
 ``rows.json`` (one row per part type) into its job folder. When the sweep ends, the :class:`Aggregate`
-callback (``hydra.callbacks`` in experiments/conf/study.yaml) collects the jobs' rows into
-``<results_dir>/<study.name>.csv`` and ``.md``, a thesis-layout summary ``<study.name>_summary.md`` and the
-plot ``<study.name>.png`` (precision and count against the threshold, a line per clip).
+callback (``hydra.callbacks`` in experiments/conf/study.yaml) collects the jobs' rows and publishes them
+(:func:`experiments.common.publish`) as docs/results/<study.name>.{csv,md}, a thesis-layout summary
+docs/results/<study.name>_summary.md (markers ``<study.name>`` and ``<study.name>_summary``) and the plot
+docs/figures/<study.name>.png (precision and count against the threshold, a line per clip); with
+``results_dir=DIR`` all of them go to DIR.
 The sweep (clips, thresholds) is ``hydra.sweeper.params`` of experiments/conf/study/<table>.yaml; any of it
 can be overridden, e.g. ``clip=sports2d_run.mp4 study.threshold=0.5,0.7``. Jobs run with the joblib launcher
 (``hydra.launcher.n_jobs``, one torch thread each).
@@ -20,7 +26,8 @@ local maxima per orientation; ``detect.max_candidates`` is raised so none is dro
 correct when its centre is less than ``study.fractions`` (thesis: 0.4) x the reference part's diagonal from
 the centre of a reference part of its type (either side). Two appearance sources (``study.appearance``):
 
-* ``build``: what the tracker uses, the stage-1 model (``cache.cached_build``), at its learned part sizes;
+* ``build``: what the tracker uses, the stage-1 model (:func:`experiments.common.cached_build`), at its
+  learned part sizes;
 * ``reference``: an oracle, the colour models fitted on the reference pose of one frame (the thesis's
   set-up: "body part size and appearance parameters known"), part sizes from the reference of each frame.
 
@@ -36,35 +43,73 @@ a candidate needs ``cost <= threshold``); ``null`` keeps the config's per-part v
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
-import sys
 import tempfile
 import time
 import traceback
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import hydra
+from hydra.core.config_store import ConfigStore
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-EXPERIMENTS = Path(__file__).resolve().parent
-REPO = EXPERIMENTS.parent
-DATA = REPO.parent / "shared" / "data"
-if str(EXPERIMENTS) not in sys.path:
-    sys.path.insert(0, str(EXPERIMENTS))
+from experiments.common import (
+    DATA,
+    cached_build,
+    clip_input,
+    command_line,
+    pipeline,
+    publish,
+    publish_text,
+    save_figure,
+)
+from torchpose.core.config import PipelineConfig
 
 log = logging.getLogger("study")
 
+
+@dataclass
+class StudyConfig(PipelineConfig):
+    """The study app's config: torchpose's pipeline sections and the study's own keys."""
+
+    #: the table's settings (``study=table6_1`` or ``table6_2``: experiments/conf/study/*.yaml)
+    study: Any = None
+    #: a clip of ../shared/data/clips, ``synthetic:<motion>``, or a path to a video / frames folder (then
+    #: ``reference=PATH`` of its MediaPipe reference or truth json, unless it lies in ../shared/data)
+    clip: str = "sports2d_walk_wall.mp4"
+    reference: Optional[str] = None
+    #: where the aggregate tables, summary and plot go (null = docs/results and docs/figures)
+    results_dir: Optional[str] = None
+
+
+ConfigStore.instance().store(name="study_schema", node=StudyConfig)
+
 #: Part types in PARTS order and the columns of their side-agnostic truth (left, right).
-TYPE_PARTS = {"torso": (0,), "head": (1,), "upper_arm": (2, 4), "lower_arm": (3, 5), "upper_leg": (6, 8),
-              "lower_leg": (7, 9)}
+TYPE_PARTS = {
+    "torso": (0,),
+    "head": (1,),
+    "upper_arm": (2, 4),
+    "lower_arm": (3, 5),
+    "upper_leg": (6, 8),
+    "lower_leg": (7, 9),
+}
 #: Index in PARTS of the first part of each type (its size).
 PARTS_FIRST = {t: ix[0] for t, ix in TYPE_PARTS.items()}
 #: Chamfer threshold class of each part type (build.chamfer.thresholds).
-CLASS = {"torso": "torso", "head": "head", "upper_arm": "arm", "lower_arm": "arm", "upper_leg": "leg", "lower_leg": "leg"}
+CLASS = {
+    "torso": "torso",
+    "head": "head",
+    "upper_arm": "arm",
+    "lower_arm": "arm",
+    "upper_leg": "leg",
+    "lower_leg": "leg",
+}
 
 
 # -- pure pieces ---------------------------------------------------------------------------------------------
@@ -178,21 +223,19 @@ def _fkey(f: float) -> str:
 def clip_paths(cfg, tmp: Path):
     """``(video path, Reference, input person height or None)`` of ``cfg.clip``: a clip of ../shared/data/clips,
     ``synthetic:<motion>``, or a path (with ``cfg.reference``, or the reference found beside the data)."""
-    from torchpose.eval.datasets import find_reference, load_reference
     from torchpose.core.errors import InputError
-
-    from cache import clip_input
+    from torchpose.eval.datasets import find_reference, load_reference
 
     name = str(cfg.clip)
     p = Path(name)
     if not name.startswith("synthetic:") and (p.is_absolute() or not (DATA / "clips" / name).exists()) and p.exists():
-        refp = cfg.get("reference") or find_reference(p)
+        refp = cfg.reference or find_reference(p)
         if refp is None:
             raise InputError(f"no reference for {p}: set reference=PATH")
-        return p, load_reference(refp), cfg.processing.get("input_person_height")
+        return p, load_reference(refp), cfg.processing.input_person_height
     if not name.startswith("synthetic:") and not (DATA / "clips" / name).exists():
         raise InputError(f"clip {name!r} is neither in {DATA / 'clips'} nor a path")
-    return clip_input(name, tmp, int(cfg.study.get("synthetic_frames", 48)))
+    return clip_input(name, tmp, int(cfg.study.synthetic_frames))
 
 
 def clip_background(source, cfg, scale: float, device):
@@ -204,52 +247,64 @@ def clip_background(source, cfg, scale: float, device):
     return background(lambda pos: source.read([idx[i] for i in pos], scale).frames, len(idx), cfg.build, device)
 
 
-def _threshold_setting(cfg, section) -> str:
-    """Apply ``study.threshold`` to every value of ``section`` (a thresholds mapping); the setting's label."""
-    thr = cfg.study.get("threshold")
+def _threshold_setting(s, section) -> str:
+    """Apply ``study.threshold`` (of the study section ``s``) to every value of ``section`` (a thresholds
+    dataclass); the setting's label."""
+    thr = s.threshold
     if thr is None or str(thr) == "default":
         return "default"
-    for k in section:
-        section[k] = float(thr)
+    for f in dataclasses.fields(section):
+        setattr(section, f.name, float(thr))
     return str(float(thr))
 
 
-def appearance_rows(cfg, path, ref, name: str) -> list[dict]:
-    """Table 6.1 rows of one clip and threshold setting (see the module docstring)."""
+def _proportions(body) -> dict[str, float]:
+    """Each part type's length fraction of the ``body`` config."""
+    from torchpose.core.body import PART_TYPES
+
+    return {t: getattr(body.proportions, t).length for t in PART_TYPES}
+
+
+def appearance_rows(s, cfg, path, ref, name: str) -> list[dict]:
+    """Table 6.1 rows of one clip and threshold setting (see the module docstring); ``s``: the study section,
+    ``cfg``: the typed pipeline config."""
     import torch
 
-    from torchpose.model.appearance import fit_appearance
     from torchpose.core.body import PART_TYPES, Body
-    from torchpose.io.video import to_float
+    from torchpose.io.video import VideoSource, to_float
+    from torchpose.model.appearance import fit_appearance
+    from torchpose.model.foreground import foreground_weight
     from torchpose.stage2.detect import Detector
     from torchpose.stage2.filters import candidates_from_potentials
-    from torchpose.model.foreground import foreground_weight
-    from torchpose.io.video import VideoSource
-    from torchpose.tracker import Tracker, processing_scale, resolve_device
+    from torchpose.tracker import processing_scale, resolve_device
 
-    s = cfg.study
-    setting = _threshold_setting(cfg, cfg.detect.thresholds)
-    device = resolve_device(cfg.get("device", "auto"))
+    setting = _threshold_setting(s, cfg.detect.thresholds)
+    device = resolve_device(cfg.device)
     source = VideoSource(path)
     train = training_frame(ref)
     test = spread_frames(ref, int(s.frames), exclude={train})
     source_kind = str(s.appearance)
-    gen = torch.Generator(device=device).manual_seed(int(cfg.get("seed", 0)) + 1)
-    heights = person_heights(ref, {t: v.length for t, v in cfg.body.proportions.items()})
+    gen = torch.Generator(device=device).manual_seed(cfg.seed + 1)
+    heights = person_heights(ref, _proportions(cfg.body))
     if source_kind == "build":
-        from cache import cached_build
-
         build = cached_build(path, cfg, name)
         scale, model, background = build.scale, build.appearance, build.background
         bodies = [build.body] * len(test)
     elif source_kind == "reference":
-        scale = processing_scale(source, cfg)
+        scale = processing_scale(source, cfg.processing)
         background = clip_background(source, cfg, scale, device)
         fr = to_float(source.read([int(ref.index[train])], scale).frames, device)[0]
-        truth = ref.to_track()[train:train + 1].scale(scale)
+        truth = ref.to_track()[train : train + 1].scale(scale)
         ap = cfg.build.appearance
-        model = fit_appearance(fr, truth.rects[0], truth.present[0], space=str(ap.space), negatives=str(ap.negatives),
-                               max_negatives=int(ap.max_negatives), generator=torch.Generator().manual_seed(int(cfg.get("seed", 0))))
+        model = fit_appearance(
+            fr,
+            truth.rects[0],
+            truth.present[0],
+            space=str(ap.space),
+            negatives=str(ap.negatives),
+            max_negatives=int(ap.max_negatives),
+            generator=torch.Generator().manual_seed(cfg.seed),
+        )
         bodies = [Body.from_config(cfg.body, person_height=float(heights[i]) * scale) for i in test]
     else:
         raise ValueError(f"study.appearance must be build or reference, got {source_kind!r}")
@@ -260,24 +315,24 @@ def appearance_rows(cfg, path, ref, name: str) -> list[dict]:
     fractions = [float(f) for f in s.fractions]
     acc = {t: {"total": 0, **{f: 0 for f in fractions}} for t in PART_TYPES}
     thresholds = {}
-    det = Tracker(cfg).detector(build, tuple(frames.shape[-2:])) if source_kind == "build" else None
+    det = Detector(build.body, model, tuple(frames.shape[-2:]), cfg.detect, device) if source_kind == "build" else None
     for j, i in enumerate(test):  # one frame at a time: the reference variant has a body per frame
         if source_kind == "reference":
             det = Detector(bodies[j], model, tuple(frames.shape[-2:]), cfg.detect, device)
-        prob = det.probability_maps(frames[j:j + 1], None if fg is None else fg[j:j + 1])
+        prob = det.probability_maps(frames[j : j + 1], None if fg is None else fg[j : j + 1])
         pot = det.potentials(prob)
-        cands = candidates_from_potentials(pot, det.filters[det.base].angles, det.bodies[det.base], det.log_thresholds,
-                                           int(cfg.detect.max_candidates), gen, stride=det.filters[det.base].stride)
-        thresholds = {t: float(cfg.detect.thresholds[t]) for t in PART_TYPES}
+        cands = candidates_from_potentials(
+            pot,
+            det.filters[det.base].angles,
+            det.bodies[det.base],
+            det.log_thresholds,
+            int(cfg.detect.max_candidates),
+            gen,
+            stride=det.filters[det.base].stride,
+        )
+        thresholds = {t: float(getattr(cfg.detect.thresholds, t)) for t in PART_TYPES}
         for t in PART_TYPES:
-            c = one_direction(cands[t], doubled=t != "head")
-            cols = list(TYPE_PARTS[t])
-            tr = truth.rects[i:i + 1, cols]
-            tp = truth.present[i:i + 1, cols]
-            for f in fractions:
-                correct, counted = part_precision(c.rects, c.valid, tr, tp, f)
-                acc[t][f] += int(correct.sum())
-            acc[t]["total"] += int(counted.sum())
+            _count(acc[t], one_direction(cands[t], doubled=t != "head"), truth, i, t, fractions)
     rows = []
     for t in PART_TYPES:
         if t not in s.parts:
@@ -286,17 +341,40 @@ def appearance_rows(cfg, path, ref, name: str) -> list[dict]:
         if source_kind == "build":
             size = _size(float(build.body.length[k]), float(build.body.width[k]))
         else:
-            size = _size(sum(float(b.length[k]) for b in bodies) / len(bodies), sum(float(b.width[k]) for b in bodies) / len(bodies))
+            size = _size(
+                sum(float(b.length[k]) for b in bodies) / len(bodies),
+                sum(float(b.width[k]) for b in bodies) / len(bodies),
+            )
         ref_len = _median_length(truth, test, TYPE_PARTS[t])
-        row = {"study": str(s.name), "clip": name, "appearance": source_kind, "part": t, "size": size,
-               "ref_length": ref_len, "setting": setting, "threshold": thresholds.get(t), "frames": len(test),
-               "total": acc[t]["total"]}
+        row = {
+            "study": str(s.name),
+            "clip": name,
+            "appearance": source_kind,
+            "part": t,
+            "size": size,
+            "ref_length": ref_len,
+            "setting": setting,
+            "threshold": thresholds.get(t),
+            "frames": len(test),
+            "total": acc[t]["total"],
+        }
         for f in fractions:
             row[f"correct_{_fkey(f)}"] = acc[t][f]
             row[f"precision_{_fkey(f)}"] = _ratio(acc[t][f], acc[t]["total"])
         rows.append(row)
     return rows
 
+
+def _count(acc: dict, cands, truth, i: int, part: str, fractions: list[float]) -> None:
+    """Add the candidates ``cands`` (one frame) of part type ``part`` to ``acc``: the correct ones at each
+    fraction (``acc[f]``) and the counted ones (``acc["total"]``) against reference row ``i`` of ``truth``."""
+    cols = list(TYPE_PARTS[part])
+    tr, tp = truth.rects[i : i + 1, cols], truth.present[i : i + 1, cols]
+    counted = None
+    for f in fractions:
+        correct, counted = part_precision(cands.rects, cands.valid, tr, tp, f)
+        acc[f] += int(correct.sum())
+    acc["total"] += int(counted.sum())
 
 
 def _median_length(truth, rows: list[int], cols) -> float | None:
@@ -310,37 +388,43 @@ def _median_length(truth, rows: list[int], cols) -> float | None:
     return round(float(torch.median(v)), 1) if v.numel() else None
 
 
-def chamfer_rows(cfg, path, ref, name: str) -> list[dict]:
-    """Table 6.2 rows of one clip and chamfer threshold setting (see the module docstring)."""
+def chamfer_rows(s, cfg, path, ref, name: str) -> list[dict]:
+    """Table 6.2 rows of one clip and chamfer threshold setting (see the module docstring); ``s``: the study
+    section, ``cfg``: the typed pipeline config."""
     import torch
 
     from torchpose.core.body import PART_TYPES, Body
-    from torchpose.stage1.stylised import StylisedDetector
-    from torchpose.io.video import to_float
-    from torchpose.ops.edges import oriented_edges
+    from torchpose.io.video import VideoSource, to_float
     from torchpose.model.foreground import foreground_weight
-    from torchpose.io.video import VideoSource
+    from torchpose.ops.edges import oriented_edges
+    from torchpose.stage1.stylised import StylisedDetector
     from torchpose.tracker import processing_scale, resolve_device
 
-    s, b = cfg.study, cfg.build
-    setting = _threshold_setting(cfg, b.chamfer.thresholds)
-    device = resolve_device(cfg.get("device", "auto"))
+    b = cfg.build
+    setting = _threshold_setting(s, b.chamfer.thresholds)
+    device = resolve_device(cfg.device)
     source = VideoSource(path)
-    rows_ref = walking_frames(ref, int(s.frames), int(s.get("min_gap", 5)))
+    rows_ref = walking_frames(ref, int(s.frames), int(s.min_gap))
     if not rows_ref:
         raise ValueError("no frame where the reference shows the torso and both legs")
-    heights = person_heights(ref, {t: v.length for t, v in cfg.body.proportions.items()})
+    heights = person_heights(ref, _proportions(cfg.body))
     cfg.processing.input_person_height = float(heights[rows_ref].median())  # the person ~processing.person_height
-    scale = processing_scale(source, cfg)
+    scale = processing_scale(source, cfg.processing)
     background = clip_background(source, cfg, scale, device)
     truth = ref.to_track().scale(scale)
     chunk = source.read([int(ref.index[i]) for i in rows_ref], scale)
     frames = to_float(chunk.frames, device)
     weight = foreground_weight(frames, background)
     e = b.edges
-    edges = oriented_edges(frames, sigma=float(e.sigma), elongation=float(e.elongation), threshold=float(e.threshold),
-                           num_bins=int(e.num_bins), weight=weight)
-    gen = torch.Generator(device=device).manual_seed(int(cfg.get("seed", 0)))
+    edges = oriented_edges(
+        frames,
+        sigma=float(e.sigma),
+        elongation=float(e.elongation),
+        threshold=float(e.threshold),
+        num_bins=int(e.num_bins),
+        weight=weight,
+    )
+    gen = torch.Generator(device=device).manual_seed(cfg.seed)
     fractions = [float(f) for f in s.fractions]
     acc = {t: {"total": 0, **{f: 0 for f in fractions}} for t in PART_TYPES}
     sizes = {t: [] for t in PART_TYPES}
@@ -348,26 +432,30 @@ def chamfer_rows(cfg, path, ref, name: str) -> list[dict]:
         body = Body.from_config(cfg.body, person_height=float(heights[i]) * scale)
         det = StylisedDetector(body, tuple(frames.shape[-2:]), b, device)
         # the candidate step of StylisedDetector.__call__, without the tree (the counts are the point here)
-        cands = det.candidates(edges[j:j + 1], gen)[0][0]
+        cands = det.candidates(edges[j : j + 1], gen)[0][0]
         for t in PART_TYPES:
             k = PARTS_FIRST[t]
             sizes[t].append((float(body.length[k]), float(body.width[k])))
-            c = one_direction(cands[t])
-            cols = list(TYPE_PARTS[t])
-            for f in fractions:
-                correct, counted = part_precision(c.rects, c.valid, truth.rects[i:i + 1, cols], truth.present[i:i + 1, cols], f)
-                acc[t][f] += int(correct.sum())
-            acc[t]["total"] += int(counted.sum())
+            _count(acc[t], one_direction(cands[t]), truth, i, t, fractions)
     rows = []
     for t in PART_TYPES:
         if t not in s.parts:
             continue
         L = sum(a for a, _ in sizes[t]) / len(sizes[t])
         W = sum(w for _, w in sizes[t]) / len(sizes[t])
-        row = {"study": str(s.name), "clip": name, "part": t, "class": CLASS[t], "size": _size(L, W),
-               "ref_length": _median_length(truth, rows_ref, TYPE_PARTS[t]), "setting": setting,
-               "threshold": float(b.chamfer.thresholds[CLASS[t]]), "frames": len(rows_ref),
-               "frame_index": " ".join(str(int(ref.index[i])) for i in rows_ref), "total": acc[t]["total"]}
+        row = {
+            "study": str(s.name),
+            "clip": name,
+            "part": t,
+            "class": CLASS[t],
+            "size": _size(L, W),
+            "ref_length": _median_length(truth, rows_ref, TYPE_PARTS[t]),
+            "setting": setting,
+            "threshold": float(getattr(b.chamfer.thresholds, CLASS[t])),
+            "frames": len(rows_ref),
+            "frame_index": " ".join(str(int(ref.index[i])) for i in rows_ref),
+            "total": acc[t]["total"],
+        }
         for f in fractions:
             row[f"correct_{_fkey(f)}"] = acc[t][f]
             row[f"precision_{_fkey(f)}"] = _ratio(acc[t][f], acc[t]["total"])
@@ -380,25 +468,26 @@ def run_job(cfg: DictConfig, out_dir: Path) -> list[dict]:
     (no stylised pose found, unreadable clip, ...) become one row with ``error`` so that the sweep goes on."""
     import torch
 
-    threads = cfg.study.get("threads")
-    if threads:
-        torch.set_num_threads(int(threads))
+    s = cfg.study
+    if s.threads:
+        torch.set_num_threads(int(s.threads))
     name = str(cfg.clip)
-    base = {"study": str(cfg.study.name), "clip": name, "setting": str(cfg.study.get("threshold") or "default")}
-    if cfg.study.kind == "appearance":
-        base["appearance"] = str(cfg.study.appearance)
+    base = {"study": str(s.name), "clip": name, "setting": str(s.threshold or "default")}
+    if s.kind == "appearance":
+        base["appearance"] = str(s.appearance)
     t0 = time.perf_counter()
     try:
         with tempfile.TemporaryDirectory() as tmp:
             path, ref, ph = clip_paths(cfg, Path(tmp))
+            pcfg = pipeline(cfg)
             if ph is not None:
-                cfg.processing.input_person_height = float(ph)
-            if cfg.study.kind == "appearance":
-                rows = appearance_rows(cfg, path, ref, name)
-            elif cfg.study.kind == "chamfer":
-                rows = chamfer_rows(cfg, path, ref, name)
+                pcfg.processing.input_person_height = float(ph)
+            if s.kind == "appearance":
+                rows = appearance_rows(s, pcfg, path, ref, name)
+            elif s.kind == "chamfer":
+                rows = chamfer_rows(s, pcfg, path, ref, name)
             else:
-                raise ValueError(f"study.kind must be appearance or chamfer, got {cfg.study.kind!r}")
+                raise ValueError(f"study.kind must be appearance or chamfer, got {s.kind!r}")
     except Exception as e:  # noqa: BLE001 - one failed clip must not stop the sweep (and its aggregate)
         log.error("%s: %s", name, traceback.format_exc())
         rows = [{**base, "error": f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"}]
@@ -413,17 +502,56 @@ def run_job(cfg: DictConfig, out_dir: Path) -> list[dict]:
 # -- aggregation ---------------------------------------------------------------------------------------------
 
 KEYS = {
-    "appearance": ["study", "clip", "appearance", "part", "size", "ref_length", "setting", "threshold", "frames",
-                   "total", "correct_40", "precision_40", "correct_10", "precision_10", "seconds", "error"],
-    "chamfer": ["study", "clip", "part", "class", "size", "ref_length", "setting", "threshold", "frames",
-                "frame_index", "total", "correct_10", "precision_10", "correct_40", "precision_40", "seconds", "error"],
+    "appearance": [
+        "study",
+        "clip",
+        "appearance",
+        "part",
+        "size",
+        "ref_length",
+        "setting",
+        "threshold",
+        "frames",
+        "total",
+        "correct_40",
+        "precision_40",
+        "correct_10",
+        "precision_10",
+        "seconds",
+        "error",
+    ],
+    "chamfer": [
+        "study",
+        "clip",
+        "part",
+        "class",
+        "size",
+        "ref_length",
+        "setting",
+        "threshold",
+        "frames",
+        "frame_index",
+        "total",
+        "correct_10",
+        "precision_10",
+        "correct_40",
+        "precision_40",
+        "seconds",
+        "error",
+    ],
 }
 
 
 def collect(sweep_dir: Path) -> list[dict]:
     """The rows of every job folder of a sweep (``<num>/rows.json``), in job order."""
-    files = sorted(Path(sweep_dir).glob("*/rows.json"), key=lambda p: (not p.parent.name.isdigit(),
-                                                                       int(p.parent.name) if p.parent.name.isdigit() else 0, p.parent.name))
+    files = sorted(
+        Path(sweep_dir).glob("*/rows.json"),
+        key=lambda p: (
+            not p.parent.name.isdigit(),
+            int(p.parent.name) if p.parent.name.isdigit() else 0,
+            p.parent.name,
+        ),
+    )
     rows = []
     for f in files:
         rows.extend(json.loads(f.read_text()))
@@ -444,8 +572,10 @@ def summary_appearance(rows: list[dict], fraction_key: str) -> str:
         sub = [r for r in ok if r.get("appearance") == source and r["setting"] == "default"]
         if not sub:
             continue
-        out.append(f"**appearance = {source}**, default thresholds, correct = centre within "
-                   f"{int(fraction_key) / 100:g} x diagonal; cells: precision (correct/total), size LxW px\n")
+        out.append(
+            f"**appearance = {source}**, default thresholds, correct = centre within "
+            f"{int(fraction_key) / 100:g} x diagonal; cells: precision (correct/total), size LxW px\n"
+        )
         out.append("| part | " + " | ".join(clips) + " |")
         out.append("|---|" + "---|" * len(clips))
         parts = list(dict.fromkeys(r["part"] for r in sub))
@@ -475,8 +605,10 @@ def summary_chamfer(rows: list[dict], fraction_keys: list[str]) -> str:
     for cls in dict.fromkeys(r["class"] for r in ok):
         sub = [r for r in ok if r["class"] == cls]
         frames = {r["clip"]: r["frames"] for r in sub}
-        out.append(f"**{cls}**: total / correct (centre within {fr} x diagonal), summed over "
-                   f"{'/'.join(str(frames[c]) for c in clips if c in frames)} frames per clip\n")
+        out.append(
+            f"**{cls}**: total / correct (centre within {fr} x diagonal), summed over "
+            f"{'/'.join(str(frames[c]) for c in clips if c in frames)} frames per clip\n"
+        )
         out.append("| threshold (px) | " + " | ".join(clips) + " |")
         out.append("|---|" + "---|" * len(clips))
         for thr in sorted({r["threshold"] for r in sub}):
@@ -495,7 +627,7 @@ def summary_chamfer(rows: list[dict], fraction_keys: list[str]) -> str:
     return "\n".join(out) + "\n"
 
 
-def plot(rows: list[dict], kind: str, fraction_keys: list[str], out: Path) -> None:
+def plot(rows: list[dict], kind: str, fraction_keys: list[str], name: str, folder: Path | None = None) -> None:
     """Precision (top) and candidate count (bottom, log scale) against the threshold: one column per part
     type (Table 6.1) or part class (Table 6.2, upper and lower limbs pooled), a line per clip. Line styles:
     Table 6.1 solid = stage-1 appearance, dashed = reference appearance; Table 6.2 solid = the first
@@ -532,8 +664,14 @@ def plot(rows: list[dict], kind: str, fraction_keys: list[str], out: Path) -> No
                     prec = [k / t if t else math.nan for k, t in zip(cor, tot)]
                     label = c if (gi == 0 and c not in labelled) else None
                     labelled.add(c)
-                    axes[0, gi].plot(thr, prec, color=colour, ls=ls if kind == "appearance" else frac_style[fi % 3],
-                                     marker=".", label=label)
+                    axes[0, gi].plot(
+                        thr,
+                        prec,
+                        color=colour,
+                        ls=ls if kind == "appearance" else frac_style[fi % 3],
+                        marker=".",
+                        label=label,
+                    )
                 axes[1, gi].plot(thr, [max(t, 0.5) for t in tot], color=colour, ls=ls, marker=".")
         axes[0, gi].set_title(g)
         axes[0, gi].set_ylim(-0.02, 1.02)
@@ -546,34 +684,36 @@ def plot(rows: list[dict], kind: str, fraction_keys: list[str], out: Path) -> No
     if kind == "appearance":
         note = "solid: stage-1 appearance and sizes, dashed: appearance fitted on the reference, reference sizes"
     else:
-        note = "chamfer candidates at the reference's person height; precision solid: " + \
-            " / dotted: ".join(f"{int(k) / 100:g} x diagonal" for k in fraction_keys)
-    fig.suptitle(f"{out.stem}: {note}", fontsize=10)
+        note = "chamfer candidates at the reference's person height; precision solid: " + " / dotted: ".join(
+            f"{int(k) / 100:g} x diagonal" for k in fraction_keys
+        )
+    fig.suptitle(f"{name}: {note}", fontsize=10)
     fig.tight_layout(rect=(0, 0.1, 1, 0.96))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
+    save_figure(fig, f"{name}.png", folder, dpi=90)
 
 
-def aggregate(sweep_dir: Path, results_dir: Path, name: str, kind: str, fraction_keys: list[str]) -> list[dict]:
-    """Write ``<results_dir>/<name>.csv/.md``, ``<name>_summary.md`` and ``<name>.png`` from a sweep's jobs."""
-    from tables import write_rows
-
+def aggregate(
+    sweep_dir: Path,
+    results_dir: Path | None,
+    name: str,
+    kind: str,
+    fraction_keys: list[str],
+    command: str | None = None,
+) -> list[dict]:
+    """Publish ``<name>.csv/.md``, ``<name>_summary.md`` and ``<name>.png`` from a sweep's jobs (into
+    ``results_dir``, or docs/results and docs/figures when it is None)."""
     rows = collect(sweep_dir)
     if not rows:
         log.warning("no job results under %s", sweep_dir)
         return rows
-    results_dir = Path(results_dir)
-    write_rows(rows, results_dir / name, KEYS[kind])
-    summary = summary_appearance(rows, fraction_keys[0]) if kind == "appearance" else summary_chamfer(rows, fraction_keys)
-    (results_dir / f"{name}_summary.md").write_text(summary)
-    plot(rows, kind, fraction_keys, results_dir / f"{name}.png")
+    folder = Path(results_dir) if results_dir else None
+    publish(name, rows, KEYS[kind], command, folder=folder)
+    summary = (
+        summary_appearance(rows, fraction_keys[0]) if kind == "appearance" else summary_chamfer(rows, fraction_keys)
+    )
+    publish_text(f"{name}_summary", summary, command, folder=folder)
+    plot(rows, kind, fraction_keys, name, folder)
     return rows
-
-
-def results_dir(cfg) -> Path:
-    d = cfg.get("results_dir")
-    return Path(d) if d else EXPERIMENTS / "results"
 
 
 class Aggregate(Callback):
@@ -581,9 +721,15 @@ class Aggregate(Callback):
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         s = config.study
-        rows = aggregate(Path(config.hydra.sweep.dir), results_dir(config), str(s.name), str(s.kind),
-                         [_fkey(f) for f in s.fractions])
-        log.info("aggregated %d rows into %s", len(rows), results_dir(config))
+        rows = aggregate(
+            Path(config.hydra.sweep.dir),
+            config.results_dir,
+            str(s.name),
+            str(s.kind),
+            [_fkey(f) for f in s.fractions],
+            command_line("study"),
+        )
+        log.info("aggregated %d rows of %s", len(rows), s.name)
 
 
 @hydra.main(config_path="conf", config_name="study", version_base="1.3")

@@ -1,41 +1,40 @@
 """Tuning without hand work, checked leave-one-clip-out: an Optuna sweep of the appearance thresholds
 (``detect.thresholds.*``), the second-mode thresholds (``detect.second_mode.*``) and the motion model
-(``motion=none|bounded_velocity|gaussian_von_mises`` with its parameters, ``motion.predict`` where the config
-has it, and ``detect.motion_floor``) of the
-two-frame tracker (``variant=mode_parent``), maximising side-agnostic strict PCP against the reference.
+(``motion=none|bounded_velocity|gaussian_von_mises`` with its parameters, ``motion.predict`` and
+``detect.motion_floor``) of the two-frame tracker (``variant=mode_parent``), maximising side-agnostic strict PCP
+against the reference.
 
-    python experiments/tune.py                      # 40 trials on every clip (41 min on 2 shared CPU cores)
-    python experiments/tune.py --trials 8 --clips synthetic:walk sports2d_run.mp4   # a quick look
-    python experiments/tune.py --report-only        # the tables and plot again from tune_trials.csv
+    python -m experiments.tune                      # 40 trials on every clip
+    python -m experiments.tune --trials 8 --clips synthetic:walk sports2d_run.mp4   # a quick look
+    python -m experiments.tune --report-only        # the tables and plot again from docs/results/tune_trials.csv
 
 **One shared set of trials, an exact leave-one-clip-out.** The sampler (Optuna's ``RandomSampler``, seeded) does
 not look at the scores, so the trials it draws do not depend on which clips are scored. Every trial is run
 once on every clip and its per-clip PCP is stored. Fold ``i`` (clip ``i`` left out) then picks, among those
 trials, the one with the best mean PCP over all clips but ``i`` -- exactly what a random search tuned on the
 other clips alone would have picked -- and scores it on clip ``i``: the left-out score. No trial is re-run, and
-no fold sees its own clip. The first three trials are the shipped detection defaults with each motion model at
-its config defaults, so every fold can also pick "no change". (A score-guided sampler such as TPE would need
-one study per fold: the trials it draws depend on the scores of the clips it tunes on.)
+no fold sees its own clip. The first three trials are the base configuration's detection values with each
+motion model at its config defaults, so every fold can also pick "no change". (A score-guided sampler such as
+TPE would need one study per fold: the trials it draws depend on the scores of the clips it tunes on.)
 
-**Frames.** Model building runs once per clip (:mod:`cache`); each trial runs stage 2 on 4 runs of 8
-consecutive frames per clip (:mod:`clipset`), the default row on the same frames. The part filters of a clip
-are built once per process (:func:`clipset.reuse_filters`). A trial costs 45-80 s on the 12 clips (davis_parkour
-has no model: stage 1 finds no pose) with one torch thread on the 2 shared cores; the 41 minutes above are with
-the model-building cache filled. A clean clone first builds every clip (measured 35-75 s per synthetic clip and
-up to 6 minutes per real clip under load, about 20 minutes in all); ``--trials 30`` keeps a clean run near an hour.
+**Frames.** Model building runs once per clip (:func:`experiments.common.cached_build`); each trial runs stage 2
+on 4 runs of 8 consecutive frames per clip (:func:`experiments.common.load_clip`), the default row on the same
+frames. The part filters of a clip are built once per process (:func:`experiments.common.reuse_filters`), and
+every trial runs with one torch thread.
 
-Reported per clip: ``default`` (the shipped defaults, or ``--base``; the published run: ``variant=single_frame``,
-``motion=none`` and the hand-set thresholds, now ``preset=hand_set``), ``tuned`` (the
-trial with the best mean over all clips, in-sample), ``left_out`` (the trial picked without the clip, scored on
-it), ``left_out_trial``, and ``clip_best`` / ``clip_best_trial`` (the best trial for that clip alone: what tuning
-on the clip itself would reach, the thesis's per-video setting). The summary compares the mean left-out PCP with the mean default PCP and gives the
-overrides of the majority choice of the folds (ties: the better all-clip mean).
+Reported per clip: ``default`` (the shipped defaults, or ``--base``: ``--base preset=hand_set`` scores and tunes
+from the hand-set values), ``tuned`` (the trial with the best mean over all clips, in-sample), ``left_out`` (the
+trial picked without the clip, scored on it), ``left_out_trial``, and ``clip_best`` / ``clip_best_trial`` (the
+best trial for that clip alone: what tuning on the clip itself would reach, the thesis's per-video setting).
+The summary compares the mean left-out PCP with the mean default PCP and gives the overrides of the majority
+choice of the folds (ties: the better all-clip mean).
 
-Writes experiments/results/tune.csv, tune.md (table and summary), tune.png (per-clip bars), and
-tune_trials.csv (every trial: parameters and per-clip PCP).
+Publishes docs/results/<name>.{csv,md} (default ``tune``: the table, then the summary and the run time),
+docs/figures/<name>.png (per-clip bars) and docs/results/<name>_trials.{csv,md} (every trial: parameters and
+per-clip PCP); markers ``<name>`` and ``<name>_trials``.
 
-Optuna is used directly: hydra-optuna-sweeper 1.3 (the last release) pins ``optuna<3.0.0``, which clashes with
-the optuna 5 that installs here (``pip install -e .[experiments]``).
+Optuna is used directly (``pip install -e .[experiments]``): hydra-optuna-sweeper 1.3, its last release, pins
+``optuna<3.0.0``.
 """
 
 from __future__ import annotations
@@ -44,18 +43,26 @@ import argparse
 import json
 import logging
 import math
-import sys
 import tempfile
 import time
 from collections import Counter
 from collections.abc import Hashable, Mapping
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from tables import write_rows  # noqa: E402
+from experiments.common import (
+    SYNTHETIC,
+    all_clips,
+    bar_chart,
+    command_line,
+    detect_clip,
+    load_clip,
+    publish,
+    results_dir,
+    reuse_filters,
+    score,
+    track_config,
+)
 
-REPO = Path(__file__).resolve().parents[1]
-RESULTS = REPO / "experiments" / "results"
 #: The first trials: the shipped detection values with each motion model at its defaults.
 BASE_MOTIONS = ("none", "bounded_velocity", "gaussian_von_mises")
 
@@ -124,9 +131,8 @@ def majority_choice(selection: Mapping[str, dict], scores: Mapping[Hashable, Map
 TYPES6 = ("torso", "head", "upper_arm", "lower_arm", "upper_leg", "lower_leg")
 
 
-def suggest(trial, predict: bool = False) -> list[str]:
-    """Draw one trial's parameters; returns its Hydra overrides (``variant=mode_parent`` included).
-    ``predict``: also draw ``motion.predict`` (none | torso_velocity) where the motion config has it."""
+def suggest(trial) -> list[str]:
+    """Draw one trial's parameters; returns its Hydra overrides (``variant=mode_parent`` included)."""
     ov = ["variant=mode_parent"]
     for t in TYPES6:
         ov.append(f"detect.thresholds.{t}={trial.suggest_float(f'thr_{t}', 0.4, 1.0):.4f}")
@@ -136,8 +142,7 @@ def suggest(trial, predict: bool = False) -> list[str]:
     ov.append(f"motion={model}")
     if model != "none":
         ov.append(f"detect.motion_floor={trial.suggest_float('motion_floor', 0.0, 0.9):.4f}")
-        if predict:
-            ov.append(f"motion.predict={trial.suggest_categorical('predict', ['none', 'torso_velocity'])}")
+        ov.append(f"motion.predict={trial.suggest_categorical('predict', ['none', 'torso_velocity'])}")
     if model == "bounded_velocity":
         ov.append(f"motion.v_max={trial.suggest_float('v_max', 2.0, 30.0, log=True):.3f}")
         ov.append(f"motion.epsilon={trial.suggest_float('epsilon', 1e-4, 0.3, log=True):.3g}")
@@ -150,19 +155,16 @@ def suggest(trial, predict: bool = False) -> list[str]:
 
 def base_params(model: str, base: list[str] = ()) -> dict:
     """The base configuration's detection values with ``model`` at its config defaults, as Optuna parameters."""
-    from clipset import compose
-
-    cfg = compose([*base, f"motion={model}"])
-    p = {f"thr_{t}": float(cfg.detect.thresholds[t]) for t in TYPES6}
-    p.update(second_arm=float(cfg.detect.second_mode.arm), second_leg=float(cfg.detect.second_mode.leg), motion=model)
+    cfg = track_config([*base, f"motion={model}"])
+    d, m = cfg.detect, cfg.motion
+    p = {f"thr_{t}": getattr(d.thresholds, t) for t in TYPES6}
+    p.update(second_arm=d.second_mode.arm, second_leg=d.second_mode.leg, motion=model)
     if model != "none":
-        p["motion_floor"] = float(cfg.detect.motion_floor)
-        if "predict" in cfg.motion:
-            p["predict"] = str(cfg.motion.predict)
+        p.update(motion_floor=d.motion_floor, predict=m.predict)
     if model == "bounded_velocity":
-        p.update(v_max=float(cfg.motion.v_max), epsilon=float(cfg.motion.epsilon))
+        p.update(v_max=m.v_max, epsilon=m.epsilon)
     elif model == "gaussian_von_mises":
-        p.update(sigma_x=float(cfg.motion.sigma_x), sigma_y=float(cfg.motion.sigma_y), kappa=float(cfg.motion.kappa))
+        p.update(sigma_x=m.sigma_x, sigma_y=m.sigma_y, kappa=m.kappa)
     return p
 
 
@@ -171,11 +173,9 @@ def base_params(model: str, base: list[str] = ()) -> dict:
 # ----------------------------------------------------------------------------------------------------------
 def run_config(clips, overrides: list[str]) -> dict[str, float | None]:
     """Overall PCP per loaded clip under ``overrides`` (on each clip's chosen frames)."""
-    from clipset import compose, detect_clip, score
-
     out = {}
     for clip in clips:
-        cfg = compose(overrides)
+        cfg = track_config(overrides)
         cfg.processing.input_person_height = clip.person_height
         out[clip.name] = score(clip, detect_clip(clip, cfg))["overall"]
     return out
@@ -184,87 +184,114 @@ def run_config(clips, overrides: list[str]) -> dict[str, float | None]:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--trials", type=int, default=40, help="trials of the shared set (the first 3 are the defaults)")
-    ap.add_argument("--clips", nargs="*", default=None, help="default: clipset.all_clips()")
+    ap.add_argument("--clips", nargs="*", default=None, help="default: experiments.common.SYNTHETIC + every real clip")
     ap.add_argument("--frames", type=int, default=32, help="frames per clip (in --runs runs of consecutive frames)")
     ap.add_argument("--runs", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0, help="seed of the random sampler")
-    ap.add_argument("--out", default=str(RESULTS / "tune"))
-    ap.add_argument("--base", nargs="*", default=[],
-                    help="Hydra overrides under the default row and every trial (e.g. preset=hand_set once the shipped "
-                         "defaults are themselves a tuned setting)")
-    ap.add_argument("--report-only", action="store_true",
-                    help="rewrite tune.csv/md/png from an earlier run's tune_trials.csv and tune.csv (no trials)")
+    ap.add_argument("--name", default="tune", help="the table's name in docs/results")
+    ap.add_argument(
+        "--base",
+        nargs="*",
+        default=[],
+        help="Hydra overrides under the default row and every trial (e.g. preset=hand_set: tune from the "
+        "hand-set values)",
+    )
+    ap.add_argument(
+        "--report-only",
+        action="store_true",
+        help="publish <name>.csv/md/png again from docs/results/<name>_trials.csv and <name>.csv (no trials)",
+    )
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
-    out = Path(a.out)
+    command = command_line("tune", argv)
     if a.report_only:
-        return rereport(out)
+        return rereport(a.name, command)
     import optuna
     import torch
 
     torch.set_num_threads(1)
-    from clipset import all_clips, compose, load_clip, reuse_filters
-
     reuse_filters()
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    out.parent.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         loaded, failed = [], {}
-        for name in a.clips or all_clips():
+        for name in a.clips or all_clips(SYNTHETIC):
             t0 = time.perf_counter()
             c = load_clip(name, Path(tmp), a.frames, a.runs)
             if c.error:
                 failed[name] = c.error
             else:
                 loaded.append(c)
-            print(json.dumps({"clip": name, "load_s": round(time.perf_counter() - t0, 1), "error": c.error}), flush=True)
+            print(
+                json.dumps({"clip": name, "load_s": round(time.perf_counter() - t0, 1), "error": c.error}), flush=True
+            )
         default = run_config(loaded, list(a.base))
         print(json.dumps({"default": default}), flush=True)
         study = optuna.create_study(direction="maximize", sampler=optuna.samplers.RandomSampler(seed=a.seed))
-        for m in BASE_MOTIONS[:a.trials]:
+        for m in BASE_MOTIONS[: a.trials]:
             study.enqueue_trial(base_params(m, a.base))
         scores: dict[int, dict[str, float | None]] = {}
         overrides: dict[int, list[str]] = {}
 
-        predict = "predict" in compose([*a.base, "motion=bounded_velocity"]).motion
-
         def objective(trial):
-            ov = suggest(trial, predict)
+            ov = suggest(trial)
             t0 = time.perf_counter()
             s = run_config(loaded, [*a.base, *ov])
             scores[trial.number], overrides[trial.number] = s, ov
             trial.set_user_attr("pcp", s)
             trial.set_user_attr("overrides", ov)
-            print(json.dumps({"trial": trial.number, "seconds": round(time.perf_counter() - t0, 1),
-                              "mean": round(_mean(s.values()), 4), "overrides": ov}), flush=True)
+            print(
+                json.dumps(
+                    {
+                        "trial": trial.number,
+                        "seconds": round(time.perf_counter() - t0, 1),
+                        "mean": round(_mean(s.values()), 4),
+                        "overrides": ov,
+                    }
+                ),
+                flush=True,
+            )
             return _mean(s.values())
 
         study.optimize(objective, n_trials=a.trials)
-    trial_rows = [{"trial": t, "mean": round(_mean(s.values()), 4), **s, "overrides": " ".join(overrides[t])}
-                  for t, s in scores.items()]
-    write_rows(trial_rows, out.parent / (out.name + "_trials"), ["trial", "mean", *[c.name for c in loaded], "overrides"])
-    write_outputs(out, default, scores, overrides, failed,
-                  f"Run time: {time.perf_counter() - t_start:.0f} s for {len(scores)} trials on {len(loaded)} clips "
-                  f"({a.frames} frames each, 1 torch thread).")
+    trial_rows = [
+        {"trial": t, "mean": round(_mean(s.values()), 4), **s, "overrides": " ".join(overrides[t])}
+        for t, s in scores.items()
+    ]
+    publish(f"{a.name}_trials", trial_rows, ["trial", "mean", *[c.name for c in loaded], "overrides"], command)
+    write_outputs(
+        a.name,
+        default,
+        scores,
+        overrides,
+        failed,
+        f"Run time: {time.perf_counter() - t_start:.0f} s for {len(scores)} trials on {len(loaded)} clips "
+        f"({a.frames} frames each, 1 torch thread).",
+        command,
+    )
 
 
-def write_outputs(out: Path, default, scores, overrides, failed, run_line: str) -> None:
+def write_outputs(name: str, default, scores, overrides, failed, run_line: str, command: str | None = None) -> None:
+    """Publish the per-clip table with the summary and ``run_line`` after it, and its plot."""
     rows, summary = report(default, scores, overrides, failed)
-    write_rows(rows, out, ["clip", "default", "tuned", "left_out", "left_out_trial", "clip_best", "clip_best_trial",
-                           "error"])
     summary.append(run_line)
-    with open(out.with_suffix(".md"), "a") as f:
-        f.write("\n" + "\n\n".join(summary) + "\n")
+    publish(
+        name,
+        rows,
+        ["clip", "default", "tuned", "left_out", "left_out_trial", "clip_best", "clip_best_trial", "error"],
+        command,
+        notes="\n\n".join(summary),
+    )
     print("\n\n".join(summary))
-    plot(rows, out.with_suffix(".png"))
+    plot(rows, f"{name}.png")
 
 
-def rereport(out: Path) -> None:
-    """``--report-only``: the tables and plot again from ``<out>_trials.csv`` and ``<out>.csv`` (the default
-    column and the failed clips), keeping the run-time line of ``<out>.md``."""
+def rereport(name: str, command: str | None = None) -> None:
+    """``--report-only``: the tables and plot again from ``<name>_trials.csv`` and ``<name>.csv`` of docs/results
+    (the default column and the failed clips), keeping the run-time line of ``<name>.md``."""
     import csv
 
+    out = results_dir() / name
     num = lambda v: None if v in ("", None) else float(v)
     with open(out.parent / (out.name + "_trials.csv")) as f:
         trials = list(csv.DictReader(f))
@@ -277,7 +304,7 @@ def rereport(out: Path) -> None:
     failed = {r["clip"]: r["error"] for r in old if r.get("error")}
     md = out.with_suffix(".md").read_text() if out.with_suffix(".md").exists() else ""
     run_line = next((ln for ln in md.splitlines() if ln.startswith("Run time:")), "Run time: (not recorded)")
-    write_outputs(out, default, scores, overrides, failed, run_line)
+    write_outputs(name, default, scores, overrides, failed, run_line, command)
 
 
 def report(default: dict, scores: dict, overrides: dict, failed: dict) -> tuple[list[dict], list[str]]:
@@ -289,49 +316,64 @@ def report(default: dict, scores: dict, overrides: dict, failed: dict) -> tuple[
     rows = []
     for c in clips:
         cb, cbm = best_trial(scores, [c])
-        rows.append({"clip": c, "default": r(default.get(c)),
-                     "tuned": r(scores[tuned].get(c)) if tuned is not None else None,
-                     "left_out": r(sel[c]["left_out"]), "left_out_trial": sel[c]["trial"],
-                     "clip_best": r(cbm) if cb is not None else None, "clip_best_trial": cb})
+        rows.append(
+            {
+                "clip": c,
+                "default": r(default.get(c)),
+                "tuned": r(scores[tuned].get(c)) if tuned is not None else None,
+                "left_out": r(sel[c]["left_out"]),
+                "left_out_trial": sel[c]["trial"],
+                "clip_best": r(cbm) if cb is not None else None,
+                "clip_best_trial": cb,
+            }
+        )
     rows += [{"clip": c, "error": e} for c, e in failed.items()]
     dmean = _mean(default.get(c) for c in clips)
     lmean = _mean(sel[c]["left_out"] for c in clips)
-    rows.append({"clip": "mean", "default": r(dmean), "tuned": r(tuned_mean), "left_out": r(lmean),
-                 "clip_best": r(_mean(x["clip_best"] for x in rows if "clip_best" in x))})
+    rows.append(
+        {
+            "clip": "mean",
+            "default": r(dmean),
+            "tuned": r(tuned_mean),
+            "left_out": r(lmean),
+            "clip_best": r(_mean(x["clip_best"] for x in rows if "clip_best" in x)),
+        }
+    )
     maj = majority_choice(sel, scores)
     picks = Counter(v["trial"] for v in sel.values())
-    lines = [f"Trials: {len(scores)} (random sampler); in-sample best trial {tuned} (mean PCP {tuned_mean:.4f}); "
-             f"folds picked {dict(picks)}."]
+    lines = [
+        f"Trials: {len(scores)} (random sampler); in-sample best trial {tuned} (mean PCP {tuned_mean:.4f}); "
+        f"folds picked {dict(picks)}."
+    ]
     if maj is not None:
         verdict = "beats" if lmean > dmean else "does not beat"
-        lines.append(f"Cross-validated: the mean left-out PCP {lmean:.4f} {verdict} the default's {dmean:.4f}. "
-                     f"Majority choice of the folds: trial {maj} (all-clip mean {_mean(scores[maj].values()):.4f}, "
-                     f"default {dmean:.4f}); its overrides:\n\n    " + " ".join(overrides[maj]))
+        lines.append(
+            f"Cross-validated: the mean left-out PCP {lmean:.4f} {verdict} the default's {dmean:.4f}. "
+            f"Majority choice of the folds: trial {maj} (all-clip mean {_mean(scores[maj].values()):.4f}, "
+            f"default {dmean:.4f}); its overrides:\n\n    " + " ".join(overrides[maj])
+        )
     return rows, lines
 
 
-def plot(rows: list[dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def plot(rows: list[dict], name: str):
+    """Per clip: the default, in-sample tuned, left-out and clip-best PCP, as docs/figures/<name>."""
     rows = [x for x in rows if x.get("default") is not None or x.get("tuned") is not None]
-    names = [x["clip"].replace("synthetic:", "syn:") for x in rows]
-    fig, ax = plt.subplots(figsize=(max(8, 0.9 * len(rows)), 4))
-    w = 0.2
-    for k, (key, label) in enumerate((("default", "default"), ("tuned", "tuned on all (in-sample)"),
-                                      ("left_out", "tuned without the clip (left out)"),
-                                      ("clip_best", "best trial for the clip alone"))):
-        ax.bar([i + (k - 1.5) * w for i in range(len(rows))], [x.get(key) or 0.0 for x in rows], w, label=label)
-    ax.set_xticks(range(len(rows)))
-    ax.set_xticklabels(names, rotation=30, ha="right", fontsize=7)
-    ax.set_ylabel("strict PCP (overall, side-agnostic)")
-    ax.set_title("Leave-one-clip-out tuning (mode_parent)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    series = {
+        label: [x.get(key) for x in rows]
+        for key, label in (
+            ("default", "default"),
+            ("tuned", "tuned on all (in-sample)"),
+            ("left_out", "tuned without the clip (left out)"),
+            ("clip_best", "best trial for the clip alone"),
+        )
+    }
+    return bar_chart(
+        name,
+        [x["clip"] for x in rows],
+        series,
+        "strict PCP (overall, side-agnostic)",
+        "Leave-one-clip-out tuning (mode_parent)",
+    )
 
 
 if __name__ == "__main__":

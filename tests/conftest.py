@@ -12,6 +12,13 @@ def pytest_addoption(parser):
     parser.addoption("--device", default="cpu", help="device to run the device-parametrised tests on (cpu, cuda)")
 
 
+@pytest.fixture(autouse=True)
+def _docs_elsewhere(tmp_path_factory, monkeypatch):
+    """The experiments publish their tables into a temporary docs folder during the tests (TORCHPOSE_DOCS,
+    experiments/common.py), never into the repository's docs/."""
+    monkeypatch.setenv("TORCHPOSE_DOCS", str(tmp_path_factory.mktemp("docs")))
+
+
 @pytest.fixture
 def device(request) -> torch.device:
     return torch.device(request.config.getoption("--device"))

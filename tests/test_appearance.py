@@ -11,8 +11,12 @@ import torch
 from scipy.optimize import minimize
 from scipy.special import expit
 
+from torchpose.core.body import PART_TYPES, PARTS, part_type
+from torchpose.core.errors import InputError
+from torchpose.core.types import Rects
 from torchpose.model.appearance import (
     AppearanceModel,
+    _auc,
     classification_accuracy,
     colour_features,
     fit_appearance,
@@ -20,12 +24,8 @@ from torchpose.model.appearance import (
     fit_logistic_batched,
     frame_score,
     part_probability_maps,
-    _auc,
 )
-from torchpose.core.body import PART_TYPES, PARTS, part_type
-from torchpose.core.errors import InputError
 from torchpose.ops.raster import rect_masks
-from torchpose.core.types import Rects
 
 
 def data_root() -> Path:
@@ -157,7 +157,7 @@ def test_step_halving_never_increases_loss():
 
 
 def _irls_recomputing_z(X, y, s, ridge, max_iter, tol, max_halvings=30):
-    """The damped Newton of appearance._irls as first written: X w recomputed from w at every iteration."""
+    """The damped Newton of appearance._irls written plainly: X w recomputed from w at every iteration."""
     from torchpose.model.appearance import logistic_loss
 
     B, N, Fd = X.shape
@@ -263,8 +263,12 @@ def test_logistic_bad_input():
 
 # ------------------------------------------------------------------------------------- synthetic person frame
 COLOURS = {  # RGB in [0, 1], one per part type, far from the grey background and from each other
-    "torso": (0.85, 0.1, 0.1), "head": (0.95, 0.75, 0.55), "upper_arm": (0.1, 0.75, 0.15),
-    "lower_arm": (0.9, 0.9, 0.1), "upper_leg": (0.1, 0.2, 0.85), "lower_leg": (0.75, 0.1, 0.8),
+    "torso": (0.85, 0.1, 0.1),
+    "head": (0.95, 0.75, 0.55),
+    "upper_arm": (0.1, 0.75, 0.15),
+    "lower_arm": (0.9, 0.9, 0.1),
+    "upper_leg": (0.1, 0.2, 0.85),
+    "lower_leg": (0.75, 0.1, 0.8),
 }
 
 
@@ -274,11 +278,16 @@ def synthetic_pose(shift=(0.0, 0.0)) -> Rects:
     j = lambda x, y: (x + dx, y + dy)  # noqa: E731
     neck, pelvis, top = j(60, 28), j(60, 68), j(60, 8)
     sticks = [
-        (neck, pelvis), (neck, top),
-        (j(60, 31), j(48, 50)), (j(48, 50), j(50, 68)),  # arm 1, in front of the torso
-        (j(60, 31), j(72, 48)), (j(72, 48), j(84, 58)),
-        (pelvis, j(48, 90)), (j(48, 90), j(44, 112)),
-        (pelvis, j(74, 89)), (j(74, 89), j(78, 112)),
+        (neck, pelvis),
+        (neck, top),
+        (j(60, 31), j(48, 50)),
+        (j(48, 50), j(50, 68)),  # arm 1, in front of the torso
+        (j(60, 31), j(72, 48)),
+        (j(72, 48), j(84, 58)),
+        (pelvis, j(48, 90)),
+        (j(48, 90), j(44, 112)),
+        (pelvis, j(74, 89)),
+        (j(74, 89), j(78, 112)),
     ]
     widths = [20, 16, 7, 6, 7, 6, 9, 8, 9, 8]
     ends = torch.tensor(sticks, dtype=torch.float32)
@@ -288,7 +297,9 @@ def synthetic_pose(shift=(0.0, 0.0)) -> Rects:
 def synthetic_frame(pose: Rects, H=120, W=160, seed=0):
     """Grey textured background with the parts drawn as filled polygons (arms over the torso)."""
     rng = np.random.default_rng(seed)
-    base = cv2.resize(rng.uniform(0.25, 0.75, (H // 8, W // 8)).astype(np.float32), (W, H), interpolation=cv2.INTER_CUBIC)
+    base = cv2.resize(
+        rng.uniform(0.25, 0.75, (H // 8, W // 8)).astype(np.float32), (W, H), interpolation=cv2.INTER_CUBIC
+    )
     img = np.repeat(base[:, :, None], 3, 2) + rng.normal(0, 0.03, (H, W, 3)).astype(np.float32)
     for _ in range(25):  # low-saturation blobs
         c = tuple(float(v) for v in rng.uniform(0.3, 0.6) + rng.uniform(-0.05, 0.05, 3))
@@ -320,8 +331,9 @@ def _type_pixels(frame):
 @pytest.mark.parametrize("negatives", ["background", "background+parts"])
 def test_fit_appearance_separates_parts(scene, negatives):
     frame, pose, present = scene
-    model = fit_appearance(frame, pose, present, negatives=negatives, max_negatives=5000,
-                           generator=torch.Generator().manual_seed(0))
+    model = fit_appearance(
+        frame, pose, present, negatives=negatives, max_negatives=5000, generator=torch.Generator().manual_seed(0)
+    )
     assert model.weights.shape == (6, 10) and model.fitted.all()
     maps = part_probability_maps(frame[None], model)
     assert maps.shape == (1, 6, 120, 160) and maps.min() >= 0 and maps.max() <= 1
@@ -336,7 +348,9 @@ def test_fit_appearance_separates_parts(scene, negatives):
         assert acc > 0.9, (PART_TYPES[t], acc)
         if negatives == "background+parts":  # also vs the other parts
             others = truth.any(0) & ~truth[t]
-            acc_parts = ((pred & truth[t]).sum() + (~pred & others).sum()).item() / (truth[t].sum() + others.sum()).item()
+            acc_parts = ((pred & truth[t]).sum() + (~pred & others).sum()).item() / (
+                truth[t].sum() + others.sum()
+            ).item()
             assert acc_parts > 0.9, (PART_TYPES[t], acc_parts)
 
 
@@ -344,7 +358,9 @@ def test_fit_appearance_torso_excludes_arm_and_absent_types(scene):
     frame, pose, present = scene
     present = present.clone()
     present[[6, 7, 8, 9]] = False  # no legs
-    model = fit_appearance(frame, pose, present, negatives="background+parts", generator=torch.Generator().manual_seed(1))
+    model = fit_appearance(
+        frame, pose, present, negatives="background+parts", generator=torch.Generator().manual_seed(1)
+    )
     assert model.fitted.tolist() == [True, True, True, True, False, False]
     assert torch.all(model.weights[4:] == 0)
     maps = part_probability_maps(frame[None], model)[0]
@@ -391,7 +407,9 @@ def test_save_load_round_trip(tmp_path, scene):
     model.save(path)
     assert path.is_file() and not [p for p in path.parent.iterdir() if p.name != "appearance.pt"]  # no temp left
     back = AppearanceModel.load(path)
-    assert back.space == "chroma" and torch.equal(back.weights, model.weights) and torch.equal(back.fitted, model.fitted)
+    assert (
+        back.space == "chroma" and torch.equal(back.weights, model.weights) and torch.equal(back.fitted, model.fitted)
+    )
     assert torch.equal(part_probability_maps(frame[None], back), part_probability_maps(frame[None], model))
 
 
@@ -440,8 +458,12 @@ def test_frame_score_counts_misclassified_pixels():
     img = torch.full((3, H, W), 0.5)
     pose = Rects(torch.full((10, 2), -100.0), torch.zeros(10), torch.full((10,), 4.0), torch.full((10,), 4.0))
     part = Rects(torch.tensor([20.0, 20.0]), torch.tensor(0.0), torch.tensor(10.0), torch.tensor(4.0))
-    pose = Rects(torch.cat([part.center[None], pose.center[1:]]), torch.cat([part.angle[None], pose.angle[1:]]),
-                 torch.cat([part.length[None], pose.length[1:]]), torch.cat([part.width[None], pose.width[1:]]))
+    pose = Rects(
+        torch.cat([part.center[None], pose.center[1:]]),
+        torch.cat([part.angle[None], pose.angle[1:]]),
+        torch.cat([part.length[None], pose.length[1:]]),
+        torch.cat([part.width[None], pose.width[1:]]),
+    )
     present = torch.zeros(10, dtype=torch.bool)
     present[0] = True
     m = rect_masks(part, H, W)
@@ -489,19 +511,31 @@ def test_cuda_matches_cpu(scene):
     maps_cpu = part_probability_maps(frame[None], m_cpu)
     maps_gpu = part_probability_maps(frame[None].cuda(), m_gpu).cpu()
     assert (maps_cpu - maps_gpu).abs().max() < 1e-3
-    assert abs(frame_score(frame, pose, present)[0] - frame_score(frame.cuda(), pose.to("cuda"), present.cuda())[0]) <= 2
+    assert (
+        abs(frame_score(frame, pose, present)[0] - frame_score(frame.cuda(), pose.to("cuda"), present.cuda())[0]) <= 2
+    )
 
 
 # ------------------------------------------------------------------------------------------------ real frame
 def _mediapipe_pose(lm):
-    """Rough pose from BlazePose landmarks (sticks of data/README.md, widths of notes/appearance-upper-bound.md)."""
+    """Rough pose from BlazePose landmarks (the sticks of ../shared/data/README.md and the default part widths)."""
     P = torch.tensor([[p[0], p[1]] for p in lm], dtype=torch.float32)
     vis = torch.tensor([p[2] for p in lm])
     mid = lambda a, b: 0.5 * (P[a] + P[b])  # noqa: E731
     neck, pelvis, ear = mid(11, 12), mid(23, 24), mid(7, 8)
     head_top = ear + 0.6 * (ear - neck)
-    sticks = [(neck, pelvis), (neck, head_top), (P[11], P[13]), (P[13], P[15]), (P[12], P[14]), (P[14], P[16]),
-              (P[23], P[25]), (P[25], P[27]), (P[24], P[26]), (P[26], P[28])]
+    sticks = [
+        (neck, pelvis),
+        (neck, head_top),
+        (P[11], P[13]),
+        (P[13], P[15]),
+        (P[12], P[14]),
+        (P[14], P[16]),
+        (P[23], P[25]),
+        (P[25], P[27]),
+        (P[24], P[26]),
+        (P[26], P[28]),
+    ]
     joints = [(11, 23), (7, 8), (11, 13), (13, 15), (12, 14), (14, 16), (23, 25), (25, 27), (24, 26), (26, 28)]
     frac = {"torso": 0.5, "head": 0.9, "upper_arm": 0.3, "lower_arm": 0.25, "upper_leg": 0.35, "lower_leg": 0.3}
     ends = torch.stack([torch.stack(s) for s in sticks])

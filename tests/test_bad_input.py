@@ -11,9 +11,11 @@ import numpy as np
 import pytest
 import torch
 
+from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 from torchpose.io.poses import read_poses
 from torchpose.io.video import VideoSource
-from torchpose.eval.synth import SynthConfig, render_clip, write_clip
+
+pytestmark = pytest.mark.slow  # the command line in subprocesses: make test-fast skips these
 
 ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
 #: small and fast: the person's size is given, one height, few samples
@@ -23,11 +25,17 @@ H, W = 64, 80
 
 def track(tmp_path, video, *overrides):
     out = tmp_path / "out"
-    p = subprocess.run([sys.executable, "-m", "torchpose.cli", "track", f"video={video}", f"output_dir={out}", *FAST,
-                        *overrides], capture_output=True, cwd=tmp_path, env=ENV, timeout=300)
+    p = subprocess.run(
+        [sys.executable, "-m", "torchpose.cli", "track", f"video={video}", f"output_dir={out}", *FAST, *overrides],
+        capture_output=True,
+        cwd=tmp_path,
+        env=ENV,
+        timeout=300,
+    )
     # decode leniently: native libraries may print raw bytes, which must fail the test, not crash it
-    return subprocess.CompletedProcess(p.args, p.returncode, p.stdout.decode("utf-8", "replace"),
-                                       p.stderr.decode("utf-8", "replace")), out
+    return subprocess.CompletedProcess(
+        p.args, p.returncode, p.stdout.decode("utf-8", "replace"), p.stderr.decode("utf-8", "replace")
+    ), out
 
 
 def _frames(n=6):
@@ -82,12 +90,13 @@ def test_truncated_video(tmp_path, name):
     cut.write_bytes(data[: int(0.3 * len(data))])
     p, out = track(tmp_path, cut)
     # an mp4v .mp4 keeps its index at the end, an MJPG .avi its header at the start: 30 % decodes nothing
-    # (OpenCV's own AVI reader used to print a raw binary line on stderr for this one)
     assert_clean_error(p, out, "cannot decode", cut.name)
 
 
-@pytest.mark.parametrize("override,key", [("body.person_height=-1", "body.person_height"), ("build.k=0", "build.k"),
-                                          ("chunk_size=0", "chunk_size")])
+@pytest.mark.parametrize(
+    "override,key",
+    [("body.person_height=-1", "body.person_height"), ("build.k=0", "build.k"), ("chunk_size=0", "chunk_size")],
+)
 def test_invalid_config_values(tmp_path, override, key):
     p, out = track(tmp_path, _clip(tmp_path), override)
     assert_clean_error(p, out, key)
@@ -105,7 +114,7 @@ def _ok_or_not_found(p, out, num_frames):
 
 def test_one_frame_video(tmp_path):
     p, out = track(tmp_path, _clip(tmp_path, n=1))
-    # measured: model building finds the pose on the one frame and poses.json (and the overlay) is written
+    # model building finds the pose on the one frame and poses.json (and the overlay) is written
     assert _ok_or_not_found(p, out, 1) == "poses.json"
     assert (out / "overlay.mp4").is_file()
 
@@ -140,8 +149,12 @@ def test_unknown_config_group_option_one_line(tmp_path, override):
     import subprocess
     import sys
 
-    p = subprocess.run([sys.executable, "-m", "torchpose.cli", "track", "video=x.mp4", f"output_dir={tmp_path}", override],
-                       capture_output=True, text=True, cwd=tmp_path)
+    p = subprocess.run(
+        [sys.executable, "-m", "torchpose.cli", "track", "video=x.mp4", f"output_dir={tmp_path}", override],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert p.returncode == 2
     lines = [l for l in p.stderr.splitlines() if l.strip()]
     assert len(lines) == 1 and lines[0].startswith("torchpose: error: unknown "), p.stderr
@@ -161,8 +174,9 @@ def test_very_large_frame_is_downscaled_with_a_notice(tmp_path, caplog):
     folder.mkdir()
     cv2.imwrite(str(folder / "00000.png"), np.full((3000, 4000, 3), 128, np.uint8))
     src = VideoSource(folder)
-    cfg = OmegaConf.create({"processing": {"person_height": 120.0, "max_side": 960, "input_person_height": 200.0,
-                                           "person_fraction": 0.45}})
+    cfg = OmegaConf.create(
+        {"processing": {"person_height": 120.0, "max_side": 960, "input_person_height": 200.0, "person_fraction": 0.45}}
+    )
     with caplog.at_level(logging.INFO, logger="torchpose.tracker"):
         s = processing_scale(src, cfg.processing)
     assert max(src.width, src.height) * s <= 960 + 1e-6
@@ -176,14 +190,29 @@ def test_killed_run_leaves_no_half_written_file(tmp_path):
     import signal
     import time
 
-    video = write_clip(render_clip(SynthConfig(height=240, width=320, num_frames=120, clutter=2)),
-                       tmp_path / "src" / "clip.mp4")
+    video = write_clip(
+        render_clip(SynthConfig(height=240, width=320, num_frames=120, clutter=2)), tmp_path / "src" / "clip.mp4"
+    )
     out = tmp_path / "out"
-    p = subprocess.Popen([sys.executable, "-m", "torchpose.cli", "track", f"video={video}", f"output_dir={out}",
-                          "processing.input_person_height=120"], cwd=tmp_path, env=ENV,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "torchpose.cli",
+            "track",
+            f"video={video}",
+            f"output_dir={out}",
+            "processing.input_person_height=120",
+        ],
+        cwd=tmp_path,
+        env=ENV,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     t0 = time.time()
-    while not any(tmp_path.glob("outputs/**/.hydra")) and time.time() - t0 < 120:  # the job started (Hydra wrote its config)
+    while (
+        not any(tmp_path.glob("outputs/**/.hydra")) and time.time() - t0 < 120
+    ):  # the job started (Hydra wrote its config)
         time.sleep(0.2)
     time.sleep(3.0)
     assert p.poll() is None, "the run finished before it could be killed; make the clip longer"
@@ -196,7 +225,7 @@ def test_killed_run_leaves_no_half_written_file(tmp_path):
 # -- damaged inputs tracked over what can be read (torchpose/io/video.py): one notice line each ---------------
 
 NOTICE = "torchpose: notice: "
-#: model building on the clips below is measured to find the pose without the background model too
+#: model building on the clips below finds the pose without the background model too
 NO_FG = ["build.foreground.enabled=false"]
 
 
@@ -207,10 +236,10 @@ def _boxes(data: bytes, start: int = 0, end: int | None = None):
     end = len(data) if end is None else end
     i = start
     while i + 8 <= end:
-        size, typ = struct.unpack(">I4s", data[i:i + 8])
+        size, typ = struct.unpack(">I4s", data[i : i + 8])
         hdr = 8
         if size == 1:
-            size, hdr = struct.unpack(">Q", data[i + 8:i + 16])[0], 16
+            size, hdr = struct.unpack(">Q", data[i + 8 : i + 16])[0], 16
         elif size == 0:
             size = end - i
         yield typ, i, size, hdr
@@ -225,7 +254,7 @@ def _faststart(data: bytes) -> bytes:
 
     top = list(_boxes(data))
     _, start, size, _ = next(b for b in top if b[0] == b"moov")
-    moov = bytearray(data[start:start + size])
+    moov = bytearray(data[start : start + size])
 
     def shift(a: int, b: int) -> None:
         for typ, s, n, hdr in _boxes(moov, a, b):
@@ -233,10 +262,10 @@ def _faststart(data: bytes) -> bytes:
                 shift(s + hdr, s + n)
             elif typ in (b"stco", b"co64"):
                 w, fmt = (4, ">I") if typ == b"stco" else (8, ">Q")
-                count = struct.unpack(">I", moov[s + hdr + 4:s + hdr + 8])[0]
+                count = struct.unpack(">I", moov[s + hdr + 4 : s + hdr + 8])[0]
                 for k in range(count):
                     o = s + hdr + 8 + k * w
-                    struct.pack_into(fmt, moov, o, struct.unpack(fmt, moov[o:o + w])[0] + size)
+                    struct.pack_into(fmt, moov, o, struct.unpack(fmt, moov[o : o + w])[0] + size)
 
     shift(8, len(moov))
     out = bytearray()
@@ -244,7 +273,7 @@ def _faststart(data: bytes) -> bytes:
         if typ == b"mdat":
             out += moov
         if typ != b"moov":
-            out += data[s:s + n]
+            out += data[s : s + n]
     return bytes(out)
 
 
@@ -276,7 +305,9 @@ def test_faststart_keeps_the_video_whole(tmp_path):
     clip = _clip(tmp_path, n=10)
     fast = tmp_path / "fast.mp4"
     fast.write_bytes(_faststart(clip.read_bytes()))
-    assert [b[0] for b in _boxes(fast.read_bytes())].index(b"moov") < [b[0] for b in _boxes(fast.read_bytes())].index(b"mdat")
+    assert [b[0] for b in _boxes(fast.read_bytes())].index(b"moov") < [b[0] for b in _boxes(fast.read_bytes())].index(
+        b"mdat"
+    )
     assert _decodable(fast) == _decodable(clip) == (10, 10)
     a, b = VideoSource(clip), VideoSource(fast)
     assert all(np.array_equal(x, y) for (_, x), (_, y) in zip(a.frames(), b.frames()))
@@ -290,8 +321,10 @@ def test_truncated_video_is_tracked_over_the_frames_that_decode(tmp_path, kind):
     p, out = track(tmp_path, cut, *NO_FG)
     assert "Traceback" not in p.stdout + p.stderr
     assert p.returncode == 0, p.stderr
-    assert _lines(p.stderr) == [f"{NOTICE}video {cut} states {stated} frames but only {decodable} could be decoded "
-                                f"(truncated or corrupt): tracking those {decodable}"], p.stderr
+    assert _lines(p.stderr) == [
+        f"{NOTICE}video {cut} states {stated} frames but only {decodable} could be decoded "
+        f"(truncated or corrupt): tracking those {decodable}"
+    ], p.stderr
     assert read_poses(out / "poses.json").track.index.tolist() == list(range(decodable))
     assert _decodable(out / "overlay.mp4")[1] == decodable
 
@@ -299,7 +332,7 @@ def test_truncated_video_is_tracked_over_the_frames_that_decode(tmp_path, kind):
 @pytest.mark.parametrize("kind,fraction", [("mp4", 0.6), ("mp4_faststart", "header")])
 def test_truncated_video_with_no_frame_left(tmp_path, kind, fraction):
     """An OpenCV mp4 cut at 60 % has lost its index (written last); a faststart mp4 cut after its index has no
-    frame data: both are the one-line error, as before."""
+    frame data: both are the one-line error."""
     if fraction == "header":
         data = _faststart(_clip(tmp_path, n=10).read_bytes())
         end = max(s + n for t, s, n, _ in _boxes(data) if t == b"moov")
@@ -329,8 +362,9 @@ def test_folder_with_a_corrupt_image_skips_that_frame(tmp_path, bad):
     p, out = track(tmp_path, folder, *NO_FG)
     assert "Traceback" not in p.stdout + p.stderr
     assert p.returncode == 0, p.stderr
-    assert _lines(p.stderr) == [f"{NOTICE}cannot read image {folder / f'{bad:05d}.png'} (corrupt or not an image): "
-                                f"frame {bad} skipped"], p.stderr
+    assert _lines(p.stderr) == [
+        f"{NOTICE}cannot read image {folder / f'{bad:05d}.png'} (corrupt or not an image): frame {bad} skipped"
+    ], p.stderr
     # the other frames keep their position in the sorted folder as their index
     assert read_poses(out / "poses.json").track.index.tolist() == [i for i in range(8) if i != bad]
     assert _decodable(out / "overlay.mp4")[1] == 7
@@ -355,8 +389,10 @@ def test_video_source_skips_and_notices_once(tmp_path, capfd):
     assert [i for i, _ in src.frames()] == [0, 1, 3, 4, 6]
     assert torch.cat([c.index for c in src.chunks(chunk_size=2)]).tolist() == [0, 1, 3, 4, 6]
     assert src.skipped == {2, 5}
-    assert _lines(capfd.readouterr().err) == [f"{NOTICE}cannot read image {folder / f'0000{i}.png'} (corrupt or not an "
-                                              f"image): frame {i} skipped" for i in (2, 5)]
+    assert _lines(capfd.readouterr().err) == [
+        f"{NOTICE}cannot read image {folder / f'0000{i}.png'} (corrupt or not an image): frame {i} skipped"
+        for i in (2, 5)
+    ]
     with pytest.raises(InputError, match="cannot read any of the requested frames"):
         src.read([2, 5])
 
@@ -384,8 +420,20 @@ def test_video_one_frame_short_of_its_count_is_no_notice(tmp_path, capfd):
 @pytest.mark.parametrize("override", ["motion.v_max=-1", "detect.tresholds.torso=0.5"])
 def test_override_of_a_key_the_config_lacks_is_one_line(tmp_path, override):
     """``motion.v_max`` with ``motion=none`` (or a typo) is refused in one line with exit 2, not Hydra's block."""
-    r = subprocess.run([sys.executable, "-m", "torchpose.cli", "track", f"video={tmp_path / 'x.mp4'}",
-                        f"output_dir={tmp_path / 'out'}", override], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torchpose.cli",
+            "track",
+            f"video={tmp_path / 'x.mp4'}",
+            f"output_dir={tmp_path / 'out'}",
+            override,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and override.split("=")[0] in lines[0] and "Traceback" not in r.stderr

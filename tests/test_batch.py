@@ -26,13 +26,21 @@ from torchpose.batch import (
 )
 from torchpose.cli import conf_dir
 from torchpose.core.errors import InputError, NotFoundError
-from torchpose.io.poses import read_poses
 from torchpose.eval.synth import SynthConfig, render_clip, write_clip
+from torchpose.io.poses import read_poses
+
+pytestmark = pytest.mark.slow  # the command line in subprocesses: make test-fast skips these
 
 ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
-#: small and fast; measured: model building finds the pose in the 72x96 clips below as mp4, avi and PNGs
-FAST = ["processing.person_height=null", "body.person_height=48", "build.scale_factors=[1.0]",
-        "build.num_samples=200", "detect.num_samples=50", "build.foreground.enabled=false"]
+#: small and fast; model building finds the pose in the 72x96 clips below as mp4, avi and PNGs
+FAST = [
+    "processing.person_height=null",
+    "body.person_height=48",
+    "build.scale_factors=[1.0]",
+    "build.num_samples=200",
+    "detect.num_samples=50",
+    "build.foreground.enabled=false",
+]
 OUTPUTS = {"poses.json", "overlay.mp4", "model_building.json", "appearance.pt", DONE}
 
 
@@ -59,9 +67,9 @@ def test_list_batch_finds_videos_and_clip_folders_in_natural_order(tmp_path):
     b = tmp_path / "batch"
     for name in ["v10.mp4", "v2.AVI", "v1.mov", "notes.txt", "truth.json", ".v3.mp4.part.mp4"]:
         _touch(b / name)
-    _touch(b / "clip" / "00000.png")                  # a clip folder of frames
-    _touch(b / "dataset_clip" / "frames" / "1.jpg")   # dataset layout: clip/frames/*.jpg
-    (b / "empty").mkdir()                             # no images: ignored
+    _touch(b / "clip" / "00000.png")  # a clip folder of frames
+    _touch(b / "dataset_clip" / "frames" / "1.jpg")  # dataset layout: clip/frames/*.jpg
+    (b / "empty").mkdir()  # no images: ignored
     _touch(b / "out" / "x-1234abcd" / "overlay.mp4")  # an output folder inside: no images, ignored
     got = [p.name for p in list_batch(b)]
     assert got == ["clip", "dataset_clip", "v1.mov", "v2.AVI", "v10.mp4"]
@@ -121,7 +129,7 @@ def test_is_done_needs_matching_hash_signature_and_files(tmp_path):
     (out / DONE).write_text(json.dumps({"config_hash": "abcd0123", "input": sig, "files": ["poses.json"]}))
     assert is_done(out, "abcd0123", sig)
     assert not is_done(out, "abcd0124", sig)
-    video.write_text("01234567890")                      # size changed
+    video.write_text("01234567890")  # size changed
     assert not is_done(out, "abcd0123", input_signature(video))
     video.write_text("0123456789")
     os.utime(video, ns=(sig["mtime_ns"] + 10**9, sig["mtime_ns"] + 10**9))  # same size, newer mtime
@@ -160,6 +168,7 @@ def _fake_track_one(calls):
         if Path(cfg["video"]).name == "cv.mp4":
             raise cv2.error("OpenCV(4.x) resize.cpp:4065: error: (-215:Assertion failed)\n !ssize.empty()")
         return {"poses": out / "poses.json"}
+
     return track_one
 
 
@@ -171,9 +180,11 @@ def test_run_batch_goes_on_after_a_failure_and_resumes(tmp_path):
     h = config_hash(cfg)
     assert calls == ["a.mp4", "bad.mp4", "cv.mp4", "d.avi"]
     assert res.summary() == "tracked 2, skipped 0, failed 2"
-    assert lines == [f"torchpose: error: {b / 'bad.mp4'}: cannot decode video bad.mp4",
-                     f"torchpose: error: {b / 'cv.mp4'}: decoding error: OpenCV(4.x) resize.cpp:4065: error: "
-                     "(-215:Assertion failed) !ssize.empty()"]
+    assert lines == [
+        f"torchpose: error: {b / 'bad.mp4'}: cannot decode video bad.mp4",
+        f"torchpose: error: {b / 'cv.mp4'}: decoding error: OpenCV(4.x) resize.cpp:4065: error: "
+        "(-215:Assertion failed) !ssize.empty()",
+    ]
     assert sorted(p.name for p in out.iterdir()) == [f"a-{h}", f"bad-{h}", f"cv-{h}", f"d-{h}"]
     assert sorted(p.name for p in (out / f"a-{h}").iterdir()) == [DONE, "poses.json"]
     # a failed input keeps only error.txt (its partial poses.json removed)
@@ -224,10 +235,12 @@ def test_run_batch_counts_not_found_as_a_failure(tmp_path):
 
 
 def _cli(cwd, *args, exe=sys.executable, timeout=300):
-    p = subprocess.run([exe, "-m", "torchpose.cli", "track", *args, *FAST], capture_output=True, cwd=cwd,
-                       env=ENV, timeout=timeout)
-    return subprocess.CompletedProcess(p.args, p.returncode, p.stdout.decode("utf-8", "replace"),
-                                       p.stderr.decode("utf-8", "replace"))
+    p = subprocess.run(
+        [exe, "-m", "torchpose.cli", "track", *args, *FAST], capture_output=True, cwd=cwd, env=ENV, timeout=timeout
+    )
+    return subprocess.CompletedProcess(
+        p.args, p.returncode, p.stdout.decode("utf-8", "replace"), p.stderr.decode("utf-8", "replace")
+    )
 
 
 def _assert_tracked(folder: Path, num_frames=3):
@@ -248,7 +261,9 @@ def test_track_a_batch_folder_then_resume(tmp_path, clip):
     assert p.returncode == 2, (p.returncode, p.stderr)
     h = config_hash(_compose(f"video={b}", f"output_dir={out}", *FAST))
     lines = [l for l in p.stderr.splitlines() if l.strip()]
-    assert lines == [f"torchpose: error: {b / 'bad.mp4'}: cannot decode video {b / 'bad.mp4'} (not a video, or corrupt)"]
+    assert lines == [
+        f"torchpose: error: {b / 'bad.mp4'}: cannot decode video {b / 'bad.mp4'} (not a video, or corrupt)"
+    ]
     assert "tracked 3, skipped 0, failed 1" in p.stdout
     assert sorted(x.name for x in out.iterdir()) == [f"a-{h}", f"b-{h}", f"bad-{h}", f"c-{h}"]
     for n in "abc":
@@ -312,25 +327,37 @@ def test_launcher_configs_name_their_plugins():
         assert f"hydra/launcher={name}" in text and "pip install" in text
 
 
-@pytest.mark.skipif(importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
-                    reason="hydra-submitit-launcher not installed (pip install hydra-submitit-launcher)")
+@pytest.mark.skipif(
+    importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
+    reason="hydra-submitit-launcher not installed (pip install hydra-submitit-launcher)",
+)
 def test_submitit_slurm_config_composes():
     with initialize_config_dir(config_dir=conf_dir(), version_base="1.3"):
-        cfg = compose("track", overrides=["video=a.mp4", "hydra/launcher=submitit_slurm_torchpose"],
-                      return_hydra_config=True)
+        cfg = compose(
+            "track", overrides=["video=a.mp4", "hydra/launcher=submitit_slurm_torchpose"], return_hydra_config=True
+        )
     lc = cfg.hydra.launcher
     assert lc._target_.endswith("SlurmLauncher") and lc.timeout_min == 120 and lc.tasks_per_node == 1
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(importlib.util.find_spec("ray") is None
-                    or importlib.util.find_spec("hydra_plugins.hydra_ray_launcher") is None,
-                    reason="ray / hydra-ray-launcher not installed (pip install hydra-ray-launcher)")
+@pytest.mark.skipif(
+    importlib.util.find_spec("ray") is None or importlib.util.find_spec("hydra_plugins.hydra_ray_launcher") is None,
+    reason="ray / hydra-ray-launcher not installed (pip install hydra-ray-launcher)",
+)
 def test_ray_multirun_on_a_local_ray_instance(tmp_path, clip):
     a, b = _two_clips(tmp_path, clip)
     out = tmp_path / "out"
-    p = _cli(tmp_path, "--multirun", "hydra/launcher=ray_torchpose", "hydra.launcher.ray.init.num_cpus=2",
-             f"video={a},{b}", f"output_dir={out}", f"hydra.sweep.dir={tmp_path / 'sweep'}", timeout=600)
+    p = _cli(
+        tmp_path,
+        "--multirun",
+        "hydra/launcher=ray_torchpose",
+        "hydra.launcher.ray.init.num_cpus=2",
+        f"video={a},{b}",
+        f"output_dir={out}",
+        f"hydra.sweep.dir={tmp_path / 'sweep'}",
+        timeout=600,
+    )
     assert p.returncode == 0 and "Traceback" not in p.stdout + p.stderr, p.stderr[-3000:]
     h = config_hash(_compose(f"video={a}", *FAST))
     for n in "ab":
@@ -338,7 +365,7 @@ def test_ray_multirun_on_a_local_ray_instance(tmp_path, clip):
 
 
 def test_multirun_over_three_clips_with_a_corrupt_one_then_resume(tmp_path, clip):
-    """Issue 8's scenario: 3 clips and a corrupt file in one --multirun on the joblib launcher; the corrupt one
+    """The cluster scenario: 3 clips and a corrupt file in one --multirun on the joblib launcher; the corrupt one
     is reported, the others finish; a second identical run skips the 3 finished clips."""
     a, b = _two_clips(tmp_path, clip)
     c = write_clip(clip, tmp_path / "src" / "c")

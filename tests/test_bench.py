@@ -11,11 +11,11 @@ import torch
 
 from torchpose.bench import baseline as bl
 from torchpose.core.body import Body, Tree
+from torchpose.model.inference import sample_posterior, upward_messages
 from torchpose.ops.chamfer import ChamferMatcher, select_bins
 from torchpose.ops.edges import oriented_edges
-from torchpose.stage2.filters import PartFilters
-from torchpose.model.inference import sample_posterior, upward_messages
 from torchpose.ops.templates import orientations
+from torchpose.stage2.filters import PartFilters
 
 
 def _close(out: np.ndarray, ref: np.ndarray, rtol: float = 1e-3) -> None:
@@ -120,8 +120,8 @@ def test_upward_messages_empty_candidates():
 
 
 def test_hot_stages_patch_time_and_restore():
-    from torchpose.model import inference
     from torchpose.bench.run import HotStages
+    from torchpose.model import inference
 
     tree = Body.from_height(100.0).trees["single"]
     unary, pairwise, _ = _random_inputs(tree, B=2, seed=4)
@@ -138,8 +138,10 @@ def test_hot_stages_patch_time_and_restore():
 def test_summary_line_nearest_sizes():
     from torchpose.bench.run import summary_line
 
-    rows = [{"size": [240, 320], "fps": 2.0, "seconds": {"track": 8.0, "base_track": 16.0}},
-            {"size": [480, 640], "fps": 0.5, "seconds": {"track": 32.0, "base_track": 64.0}}]
+    rows = [
+        {"size": [240, 320], "fps": 2.0, "seconds": {"track": 8.0, "base_track": 16.0}},
+        {"size": [480, 640], "fps": 0.5, "seconds": {"track": 32.0, "base_track": 64.0}},
+    ]
     assert summary_line(rows) == "speedup 2 fps240 2 fps480 0.5"
     assert summary_line(rows[:1]) == "speedup 2 fps240 2 fps480 2"
 
@@ -147,14 +149,27 @@ def test_summary_line_nearest_sizes():
 LINE = re.compile(r"^speedup (\S+) fps240 (\S+) fps480 (\S+)$")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("strides", [[], ["build.chamfer.stride=2", "detect.stride=2"]])
 def test_bench_tiny_run(capsys, strides):
     from torchpose.bench.run import compose, run_bench
 
     # plumbing only: one thread, one person height in model building and fewer samples keep it fast on a busy CPU;
     # with strides, the baseline's full-size outputs are compared at the strided pixels
-    cfg = compose(["sizes=[[60,80]]", "frames=4", "repeats=1", "device=cpu", "warmup=false", "threads=1",
-                   "build.scale_factors=[1.0]", "build.num_samples=200", "detect.num_samples=200"] + strides)
+    cfg = compose(
+        [
+            "sizes=[[60,80]]",
+            "frames=4",
+            "repeats=1",
+            "device=cpu",
+            "warmup=false",
+            "threads=1",
+            "build.scale_factors=[1.0]",
+            "build.num_samples=200",
+            "detect.num_samples=200",
+        ]
+        + strides
+    )
     threads_before = torch.get_num_threads()
     res = run_bench(cfg)
     printed = capsys.readouterr().out.strip().splitlines()

@@ -1,6 +1,5 @@
 import pytest
 import torch
-from omegaconf import OmegaConf
 
 from torchpose.core.body import PARTNER, PARTS, TRUTH_PARTS, Body, Tree, part_type
 from torchpose.core.config import BodyConfig
@@ -41,7 +40,9 @@ def test_trees_from_config():
     for tree in (sty, single):
         for n, p in zip(tree.nodes, tree.parent):
             assert p == -1 or tree.nodes.index(p) < tree.nodes.index(n)
-    assert set(sty.children(PARTS.index("torso"))) == {PARTS.index(n) for n in ("head", "upper_arm_1", "upper_leg_1", "upper_leg_2")}
+    assert set(sty.children(PARTS.index("torso"))) == {
+        PARTS.index(n) for n in ("head", "upper_arm_1", "upper_leg_1", "upper_leg_2")
+    }
     assert PARTS.index("upper_arm_2") not in single.nodes
 
 

@@ -1,6 +1,5 @@
 """Stage 1 (model building) end to end on synthetic clips, and its pieces' contracts."""
 
-
 import math
 
 import pytest
@@ -8,16 +7,15 @@ import torch
 from omegaconf import OmegaConf
 
 from torchpose.core.body import Body
-from torchpose.stage1.stylised import StylisedDetector
-from torchpose.stage1.build import build_model
-from torchpose.stage1.frames import search_indices
-from torchpose.io.video import to_float
 from torchpose.core.config import BuildConfig, PipelineConfig, typed
 from torchpose.core.errors import ConfigError, NotFoundError
-from torchpose.io.video import VideoSource
+from torchpose.core.types import Track
 from torchpose.eval.metrics import pcp_one_arm, sticks_from_track
 from torchpose.eval.synth import SynthConfig, render_clip, write_clip
-from torchpose.core.types import Track
+from torchpose.io.video import VideoSource, to_float
+from torchpose.stage1.build import build_model
+from torchpose.stage1.frames import search_indices
+from torchpose.stage1.stylised import StylisedDetector
 
 
 def _cfg(**build):
@@ -34,6 +32,7 @@ def walk_clip(tmp_path_factory):
     return clip, path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stride", [1, 2])
 def test_detector_finds_walking_pose(walk_clip, stride):
     clip, _ = walk_clip
@@ -61,11 +60,12 @@ def test_detector_finds_walking_pose(walk_clip, stride):
         est.append(pe[det.found]), pres.append(pp[det.found]), true.append(te[det.found]), vis.append(tv[det.found])
         c = det.candidates["torso"]
         assert bool((torch.remainder(c.rects.center[c.valid], stride) == 0).all())  # on the stride's grid
-    assert found >= 16  # of 24: the mid-stride frames (measured: 18-23 over both strides and kornia 0.8 / 0.9)
+    assert found >= 16  # of 24: the mid-stride frames
     r = pcp_one_arm(torch.cat(est), torch.cat(pres), torch.cat(true), torch.cat(vis))
     assert r.overall >= 0.85
 
 
+@pytest.mark.slow
 def test_build_model_on_synthetic_walk(walk_clip):
     clip, path = walk_clip
     cfg = _cfg(max_frames=12, scale_factors=[0.87, 1.0, 1.15])
@@ -74,12 +74,13 @@ def test_build_model_on_synthetic_walk(walk_clip):
     t = res.best_frame
     pose = Track.from_poses([res.pose])
     pe, pp = sticks_from_track(pose)
-    te, tv = sticks_from_track(clip.truth[t:t + 1])
-    assert pcp_one_arm(pe, pp, te, tv).overall >= 0.9  # issue 3: chosen frame strict PCP >= 0.9
+    te, tv = sticks_from_track(clip.truth[t : t + 1])
+    assert pcp_one_arm(pe, pp, te, tv).overall >= 0.9  # the chosen frame's pose, strict PCP
     scores = [r for r in res.frame_scores if r["found"]]
     assert scores and all(0.0 <= r["fraction"] <= 1.0 for r in scores)
     assert min(r["fraction"] for r in scores if r["person_height"] == res.person_height) == pytest.approx(
-        next(r["fraction"] for r in scores if r["index"] == t and r["person_height"] == res.person_height))
+        next(r["fraction"] for r in scores if r["index"] == t and r["person_height"] == res.person_height)
+    )
     # the appearance model separates the person from the background on another frame
     from torchpose.model.appearance import classification_accuracy
     from torchpose.ops.raster import rect_masks
@@ -102,11 +103,22 @@ def test_no_pose_is_a_clear_error(tmp_path):
         build_model(VideoSource(path), _cfg(scale_factors=[1.0]), 1.0)
 
 
-@pytest.mark.parametrize("key,value", [("k", 0), ("num_samples", 0), ("chamfer.max_candidates", 0),
-                                       ("chamfer.thresholds.torso", -1), ("scale_factors", [0.0]), ("max_frames", 0),
-                                       ("scale_by", "best"), ("score_normalised", "sometimes"),
-                                       ("chamfer.stride", 0), ("chamfer.refine_frames", -1),
-                                       ("chamfer.refine_frames", 1.5)])
+@pytest.mark.parametrize(
+    "key,value",
+    [
+        ("k", 0),
+        ("num_samples", 0),
+        ("chamfer.max_candidates", 0),
+        ("chamfer.thresholds.torso", -1),
+        ("scale_factors", [0.0]),
+        ("max_frames", 0),
+        ("scale_by", "best"),
+        ("score_normalised", "sometimes"),
+        ("chamfer.stride", 0),
+        ("chamfer.refine_frames", -1),
+        ("chamfer.refine_frames", 1.5),
+    ],
+)
 def test_bad_config(key, value):
     with pytest.raises(ConfigError, match=key.split(".")[0]):
         typed(_cfg(**{key: value}).build, BuildConfig, "build.")
@@ -133,9 +145,18 @@ def test_rank_sum_against_brute_force():
     b = OmegaConf.create({"scale_by": "rank_sum", "score_normalised": True})
     for trial in range(200):
         n = rng.randint(1, 12)
-        rows = [{"index": i, "person_height": rng.choice([90.0, 120.0, 156.0]), "found": rng.random() < 0.8,
-                 "fraction": rng.choice([0.1, 0.2, 0.3, rng.random()]), "misclassified": 0, "part_mean": 0.0,
-                 "loglik": rng.choice([-30.0, -40.0, -rng.random() * 50])} for i in range(n)]
+        rows = [
+            {
+                "index": i,
+                "person_height": rng.choice([90.0, 120.0, 156.0]),
+                "found": rng.random() < 0.8,
+                "fraction": rng.choice([0.1, 0.2, 0.3, rng.random()]),
+                "misclassified": 0,
+                "part_mean": 0.0,
+                "loglik": rng.choice([-30.0, -40.0, -rng.random() * 50]),
+            }
+            for i in range(n)
+        ]
         found = [r for r in rows if r["found"]]
         got = choose_frame(rows, {}, b)
         if not found:
@@ -151,10 +172,12 @@ def test_rank_sum_against_brute_force():
         want = min(found, key=lambda r: (rank(r), r["fraction"], found.index(r)))
         assert got == (want["person_height"], want), trial
     # ranks (score, likelihood): (0, 3), (1, 1), (3, 0), (2, 2): second on both beats first on one
-    rows = [{"index": 0, "person_height": 90.0, "found": True, "fraction": 0.05, "loglik": -60.0},
-            {"index": 1, "person_height": 120.0, "found": True, "fraction": 0.06, "loglik": -31.0},
-            {"index": 2, "person_height": 156.0, "found": True, "fraction": 0.20, "loglik": -30.0},
-            {"index": 3, "person_height": 104.4, "found": True, "fraction": 0.10, "loglik": -50.0}]
+    rows = [
+        {"index": 0, "person_height": 90.0, "found": True, "fraction": 0.05, "loglik": -60.0},
+        {"index": 1, "person_height": 120.0, "found": True, "fraction": 0.06, "loglik": -31.0},
+        {"index": 2, "person_height": 156.0, "found": True, "fraction": 0.20, "loglik": -30.0},
+        {"index": 3, "person_height": 104.4, "found": True, "fraction": 0.10, "loglik": -50.0},
+    ]
     assert choose_frame(rows, {}, b)[0] == 120.0
     b.scale_by = "frame_score"
     assert choose_frame(rows, {}, b)[0] == 90.0
@@ -165,13 +188,15 @@ def test_shortlist_frames_best_first_and_distinct():
     from torchpose.stage1.frames import shortlist_frames
 
     b = OmegaConf.create({"score_normalised": True, "chamfer": {"refine_frames": 3}})
-    rows = [{"index": 5, "person_height": 90.0, "found": True, "fraction": 0.30},
-            {"index": 5, "person_height": 120.0, "found": True, "fraction": 0.10},
-            {"index": 7, "person_height": 90.0, "found": False},
-            {"index": 9, "person_height": 90.0, "found": True, "fraction": 0.20},
-            {"index": 9, "person_height": 120.0, "found": True, "fraction": 0.15},
-            {"index": 2, "person_height": 90.0, "found": True, "fraction": 0.40},
-            {"index": 4, "person_height": 120.0, "found": True, "fraction": 0.35}]
+    rows = [
+        {"index": 5, "person_height": 90.0, "found": True, "fraction": 0.30},
+        {"index": 5, "person_height": 120.0, "found": True, "fraction": 0.10},
+        {"index": 7, "person_height": 90.0, "found": False},
+        {"index": 9, "person_height": 90.0, "found": True, "fraction": 0.20},
+        {"index": 9, "person_height": 120.0, "found": True, "fraction": 0.15},
+        {"index": 2, "person_height": 90.0, "found": True, "fraction": 0.40},
+        {"index": 4, "person_height": 120.0, "found": True, "fraction": 0.35},
+    ]
     assert shortlist_frames(rows, b) == [5, 9, 4]
     b.chamfer.refine_frames = 10
     assert shortlist_frames(rows, b) == [5, 9, 4, 2]  # only frames with a found pose
@@ -199,11 +224,11 @@ def test_strided_search_then_refined_shortlist(walk_clip, refine):
     pool = [r for r in rows if r["found"] and r["stride"] == (1 if refine else 2)]
     best = min(pool, key=lambda r: r["fraction"])
     assert (res.best_frame, res.person_height) == (best["index"], best["person_height"])
-    for h, (index, det) in res.detections.items():
+    for index, det in res.detections.values():
         assert sorted(index.tolist()) == (fine if refine else sorted({r["index"] for r in rows}))
         assert det.found.shape == (len(index),)
     pe, pp = sticks_from_track(Track.from_poses([res.pose]))
-    te, tv = sticks_from_track(clip.truth[res.best_frame:res.best_frame + 1])
+    te, tv = sticks_from_track(clip.truth[res.best_frame : res.best_frame + 1])
     assert pcp_one_arm(pe, pp, te, tv).overall >= 0.9
     # the poses the choice is made from: on the 2-pixel grid from the strided search, off it from the refined one
     centres = torch.cat([det.track.rects.center[det.track.present] for _, det in res.detections.values()])
@@ -245,14 +270,17 @@ def test_scale_choice_options_run(walk_clip, scale_by):
     _, path = walk_clip
     res = build_model(VideoSource(path), _cfg(max_frames=6, scale_factors=[0.87, 1.0], scale_by=scale_by), 1.0)
     assert res.person_height in (0.87 * 120.0, 120.0)
-    assert any(r["found"] and r["index"] == res.best_frame and r["person_height"] == res.person_height for r in res.frame_scores)
+    assert any(
+        r["found"] and r["index"] == res.best_frame and r["person_height"] == res.person_height
+        for r in res.frame_scores
+    )
 
 
 def test_stylised_orientations_follow_the_hard_constraints():
     """A (type, orientation) pair is kept iff a candidate there can pass the type's absolute hard constraint."""
-    from torchpose.stage1.stylised import stylised_orientations
     from torchpose.model.potentials import StylisedParams, angle_window
     from torchpose.ops.templates import orientations
+    from torchpose.stage1.stylised import stylised_orientations
 
     p = StylisedParams()
     a = orientations(12, half_turn=True)
@@ -274,11 +302,12 @@ def _orientation_index(angle, num_orient: int = 12) -> int:
     return round(float(angle) % math.pi / (math.pi / num_orient)) % num_orient
 
 
+@pytest.mark.slow
 def test_pruned_orientations_keep_every_possible_candidate(walk_clip):
     """With no candidate cap binding, skipping the ruled-out orientations keeps exactly the candidates at the
     other orientations (so every pose the strict tree allows is still there)."""
-    from torchpose.stage1.stylised import stylised_orientations
     from torchpose.ops.templates import orientations
+    from torchpose.stage1.stylised import stylised_orientations
 
     clip, _ = walk_clip
     fr = to_float(torch.from_numpy(clip.frames[:3]).permute(0, 3, 1, 2), "cpu")
@@ -288,9 +317,17 @@ def test_pruned_orientations_keep_every_possible_candidate(walk_clip):
         det = StylisedDetector([Body.from_config(cfg.body)], fr.shape[-2:], cfg.build)
         assert (det.matcher.active is not None) == prune
         out = det(fr, None, torch.Generator().manual_seed(0))[0]
-        sets.append({t: {(f, *c.rects.center[f, j].tolist(), _orientation_index(c.rects.angle[f, j]))
-                         for f in range(3) for j in range(c.shape[1]) if c.valid[f, j]}
-                     for t, c in out.candidates.items()})
+        sets.append(
+            {
+                t: {
+                    (f, *c.rects.center[f, j].tolist(), _orientation_index(c.rects.angle[f, j]))
+                    for f in range(3)
+                    for j in range(c.shape[1])
+                    if c.valid[f, j]
+                }
+                for t, c in out.candidates.items()
+            }
+        )
     pruned, full = sets
     act = stylised_orientations(det.params, orientations(12, half_turn=True))
     for n, t in enumerate(full):
@@ -330,6 +367,7 @@ def _panning_clip(tmp_path, pan=2.0):
     return folder, Track(rects, wide.truth.score, wide.truth.present, wide.truth.index)
 
 
+@pytest.mark.slow
 def test_moving_camera_gets_a_local_foreground(tmp_path):
     """A panning camera: stage 1 weights its edges by the neighbour-registered foreground, finds the walking
     pose, and hands the foreground config on to stage 2; ``moving_camera=off`` keeps the thesis's unweighted
@@ -344,7 +382,7 @@ def test_moving_camera_gets_a_local_foreground(tmp_path):
     assert res.local_foreground is not None and list(res.local_foreground.local_offsets) == [-24, -16, -8, 8, 16, 24]
     t = res.best_frame
     pe, pp = sticks_from_track(Track.from_poses([res.pose]))
-    te, tv = sticks_from_track(truth[t:t + 1])
+    te, tv = sticks_from_track(truth[t : t + 1])
     assert pcp_one_arm(pe, pp, te, tv).overall >= 0.9
     # the weight itself: high on the walker, low on the (moving) background
     from torchpose.ops.raster import rect_masks
@@ -355,4 +393,3 @@ def test_moving_camera_gets_a_local_foreground(tmp_path):
     assert w.shape == (1, 240, 320) and float(w[0][mask].mean()) > 0.5 and float(w[0][~mask].mean()) < 0.15
     off = build_model(src, _cfg(max_frames=12, scale_factors=[1.0], **{"foreground.moving_camera": "off"}), 1.0)
     assert off.local_foreground is None
-

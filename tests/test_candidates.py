@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.ops.candidates import expand_directions, extract_candidates, local_maxima
 from torchpose.core.types import Candidates
+from torchpose.ops.candidates import expand_directions, extract_candidates, local_maxima
 
 
 def local_maxima_reference(score: np.ndarray, r: int) -> np.ndarray:
@@ -134,7 +134,9 @@ def test_sampling_is_seeded_unique_and_favours_high_scores():
     # many draws: frequency follows exp(score)
     hits = 0
     for seed in range(30):
-        r = extract_candidates(score[:1], angle[:1], 10.0, 4.0, -10.0, max_candidates=1, generator=torch.Generator().manual_seed(seed))
+        r = extract_candidates(
+            score[:1], angle[:1], 10.0, 4.0, -10.0, max_candidates=1, generator=torch.Generator().manual_seed(seed)
+        )
         hits += r.rects.center[0, 0].tolist() == [2.0, 2.0]
     p = math.exp(6.0) / (math.exp(6.0) + torch.exp(vals[0]).sum().item() - math.exp(float(vals[0, 0, 0])))
     assert abs(hits / 30 - p) < 0.3
@@ -142,8 +144,16 @@ def test_sampling_is_seeded_unique_and_favours_high_scores():
 
 def test_frames_with_few_maxima_keep_all_when_sampling():
     score, angle, peaks = peaked_scores(n_peaks=(6, 3))
-    c = extract_candidates(score, angle, 20.0, 8.0, threshold=-10.0, max_candidates=4, sample=True,
-                           generator=torch.Generator().manual_seed(0))
+    c = extract_candidates(
+        score,
+        angle,
+        20.0,
+        8.0,
+        threshold=-10.0,
+        max_candidates=4,
+        sample=True,
+        generator=torch.Generator().manual_seed(0),
+    )
     assert c.valid[1].sum() == 3  # 3 <= 4: no sampling, all kept
     assert c.logscore[1, :3].tolist() == [-0.5, -1.5, -2.5]
     assert 1 <= int(c.valid[0].sum()) <= 4
@@ -200,7 +210,9 @@ def _candidate_set(cands):
             for j in range(K):
                 if c.valid[f, j]:
                     x, y = c.rects.center[f, j].tolist()
-                    out.add((n, f, int(x), int(y), round(float(c.rects.angle[f, j]), 5), round(float(c.logscore[f, j]), 5)))
+                    out.add(
+                        (n, f, int(x), int(y), round(float(c.rects.angle[f, j]), 5), round(float(c.logscore[f, j]), 5))
+                    )
     return out
 
 
@@ -305,6 +317,6 @@ def test_sparse_candidates_blocks_equal_separate_calls():
             assert torch.equal(x[name].valid, y[name].valid) and torch.equal(x[name].rects.center, y[name].rects.center)
             assert torch.equal(x[name].logscore, y[name].logscore)
     full = sparse_candidates(a_in, angles, thr, lengths, widths, 10_000)
-    assert any(int(c.valid[:, :c.shape[1] // 2].sum(1).max()) > 4 for c in full.values())  # so sampling ran
+    assert any(int(c.valid[:, : c.shape[1] // 2].sum(1).max()) > 4 for c in full.values())  # so sampling ran
     with pytest.raises(ValueError, match="blocks"):
         sparse_candidates(both, angles, thr.repeat(2), lengths.repeat(2), widths.repeat(2), 4)

@@ -9,6 +9,7 @@ import pytest
 import torch
 from scipy import ndimage
 
+from torchpose.core.types import Rects
 from torchpose.ops.chamfer import (
     ChamferMatcher,
     ChamferResult,
@@ -28,7 +29,6 @@ from torchpose.ops.templates import (
     rect_outline,
     rotate_bank,
 )
-from torchpose.core.types import Rects
 
 
 # ----------------------------------------------------------------------------------------------- templates
@@ -329,7 +329,9 @@ def draw_rectangle_frame(angle_deg, cx, cy, length=60.0, width=20.0, H=120, W=16
     """A filled rectangle (cv2.fillConvexPoly, anti-aliased) on a textured background."""
     rng = np.random.default_rng(seed)
     img = cv2.GaussianBlur(rng.random((H, W, 3)).astype(np.float32), (0, 0), 2.0) * 0.6 + 0.2
-    r = Rects(torch.tensor([[cx, cy]]), torch.tensor([math.radians(angle_deg)]), torch.tensor([length]), torch.tensor([width]))
+    r = Rects(
+        torch.tensor([[cx, cy]]), torch.tensor([math.radians(angle_deg)]), torch.tensor([length]), torch.tensor([width])
+    )
     pts = np.round(r.corners()[0].numpy() * 16).astype(np.int32)
     cv2.fillConvexPoly(img, pts, (0.9, 0.3, 0.2), lineType=cv2.LINE_AA, shift=4)
     return torch.from_numpy(img).permute(2, 0, 1)[None].contiguous()
@@ -350,7 +352,16 @@ def _bin_error(index, angle_deg, num_orient=12):
     return min(d, 180 - d) / step
 
 
-CASES = [(30, 80, 60), (135, 90, 65), (0, 60, 50), (90, 75, 60), (37, 85, 62), (52, 75, 58), (100, 70, 55), (172, 80, 60)]
+CASES = [
+    (30, 80, 60),
+    (135, 90, 65),
+    (0, 60, 50),
+    (90, 75, 60),
+    (37, 85, 62),
+    (52, 75, 58),
+    (100, 70, 55),
+    (172, 80, 60),
+]
 
 
 @pytest.mark.parametrize("angle,cx,cy", CASES)
@@ -408,7 +419,7 @@ def test_active_pairs_and_orientation_stream_match_loop_reference(short_sides):
     # without a mask the stream covers every pair
     m2 = ChamferMatcher(lengths, widths, (60, 72), short_sides=short_sides)
     n = 0
-    for o, idx, cost in m2.orientation_costs(e):
+    for o, _idx, cost in m2.orientation_costs(e):
         np.testing.assert_allclose(cost.numpy(), ref[:, :, o], atol=2e-4)
         n += 1
     assert n == 12 and m2.active is None
@@ -429,7 +440,11 @@ def test_strided_matcher_is_the_loop_reference_at_every_other_pixel(short_sides)
         m = ChamferMatcher(lengths, widths, (61, 72), short_sides=short_sides, active=act, stride=2)
         assert m.out_size == (31, 36)
         full = m(e, reduce=False).cost.numpy()
-        a = np.ones(ref.shape, bool) if act is None else act.numpy()[None, :, :, None, None].repeat(2, 0).repeat(31, 3).repeat(36, 4)
+        a = (
+            np.ones(ref.shape, bool)
+            if act is None
+            else act.numpy()[None, :, :, None, None].repeat(2, 0).repeat(31, 3).repeat(36, 4)
+        )
         assert full.shape == ref.shape
         np.testing.assert_allclose(full[a], ref[a], atol=2e-4)
         best = m(e, reduce=True).cost.numpy()

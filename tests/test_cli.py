@@ -7,14 +7,18 @@ import sys
 
 import pytest
 
-from torchpose.io.poses import PosesFile, read_poses, write_poses
 from torchpose.core.types import Rects, Track
+from torchpose.io.poses import PosesFile, read_poses, write_poses
+
+pytestmark = pytest.mark.slow  # the command line in subprocesses: make test-fast skips these
 
 ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
 
 
 def run(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "torchpose.cli", *args], capture_output=True, text=True, cwd=cwd, env=ENV, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "torchpose.cli", *args], capture_output=True, text=True, cwd=cwd, env=ENV, timeout=300
+    )
 
 
 def _one_error_line(p):
@@ -84,7 +88,9 @@ def test_evaluate_self_shifted_swapped(tmp_path):
     truth_path, t = _truth(tmp_path)
     assert _evaluate(tmp_path, t, truth_path, "self")["strict"]["overall"] == 1.0
     shift = t.rects.length.max() * 1.0
-    moved = Track(Rects(t.rects.center + shift, t.rects.angle, t.rects.length, t.rects.width), t.score, t.present, t.index)
+    moved = Track(
+        Rects(t.rects.center + shift, t.rects.angle, t.rects.length, t.rects.width), t.score, t.present, t.index
+    )
     assert _evaluate(tmp_path, moved, truth_path, "shifted")["strict"]["overall"] == 0.0
     perm = [0, 1, 4, 5, 2, 3, 8, 9, 6, 7]
     swapped = Track(t.rects[:, perm], t.score[:, perm], t.present[:, perm], t.index)
@@ -104,7 +110,9 @@ def test_evaluate_mediapipe_reference(tmp_path, data_dir):
     perm = [0, 1, 4, 5, 2, 3, 8, 9, 6, 7]
     sw = Track(t.rects[:, perm], t.score[:, perm], t.present[:, perm], t.index)
     assert _evaluate(tmp_path, sw, ref_path, "mp_swapped")["strict"]["overall"] == 1.0
-    moved = Track(Rects(t.rects.center + 300.0, t.rects.angle, t.rects.length, t.rects.width), t.score, t.present, t.index)
+    moved = Track(
+        Rects(t.rects.center + 300.0, t.rects.angle, t.rects.length, t.rects.width), t.score, t.present, t.index
+    )
     assert _evaluate(tmp_path, moved, ref_path, "mp_shift")["strict"]["overall"] == 0.0
 
 
@@ -113,8 +121,9 @@ def test_build_writes_model_and_json(tmp_path):
 
     clip = write_clip(render_clip(SynthConfig(num_frames=6)), tmp_path / "walk.mp4")
     out = tmp_path / "b"
-    p = run("build", f"video={clip}", f"output_dir={out}", "processing.input_person_height=120",
-            "build.scale_factors=[1.0]")
+    p = run(
+        "build", f"video={clip}", f"output_dir={out}", "processing.input_person_height=120", "build.scale_factors=[1.0]"
+    )
     assert p.returncode == 0, p.stderr
     doc = json.loads((out / "model_building.json").read_text())
     assert set(doc) >= {"best_frame", "person_height", "frame_scores", "pose"}

@@ -28,8 +28,12 @@ CONF = Path(conf_dir())
 GROUPS = ("motion", "variant", "preset")
 OPTIONS = {g: sorted(p.stem for p in (CONF / g).glob("*.yaml")) for g in GROUPS}
 #: What each command's config leaves mandatory (``???``).
-REQUIRED = {"track": ["video=x.mp4"], "build": ["video=x.mp4"], "evaluate": ["prediction=p.json", "truth=t.json"],
-            "export": ["prediction=p.json", "format=coco"]}
+REQUIRED = {
+    "track": ["video=x.mp4"],
+    "build": ["video=x.mp4"],
+    "evaluate": ["prediction=p.json", "truth=t.json"],
+    "export": ["prediction=p.json", "format=coco"],
+}
 PIPELINE = ("track", "build", "demo", "bench")
 
 
@@ -111,8 +115,10 @@ def test_presets_change_what_they_say():
     assert thesis.detect.second_mode == hand.detect.second_mode  # thesis builds on hand_set
     assert thesis.detect.units == "thesis" and thesis.motion.limb_scale == 1.0
     # a group chosen on the command line wins over the preset's choice
-    assert load("track", [*REQUIRED["track"], "preset=hand_set", "motion=gaussian_von_mises"]).motion.model == \
-        "gaussian_von_mises"
+    assert (
+        load("track", [*REQUIRED["track"], "preset=hand_set", "motion=gaussian_von_mises"]).motion.model
+        == "gaussian_von_mises"
+    )
 
 
 # -- the defaults the code sees are the config's --------------------------------------------------------------
@@ -123,8 +129,15 @@ def _field_diff(a, b) -> list[str]:
     out = []
     for f in dataclasses.fields(a):
         x, y = getattr(a, f.name), getattr(b, f.name)
-        same = torch.equal(x, y) if isinstance(x, torch.Tensor) else (
-            math.isclose(x, y, rel_tol=0, abs_tol=1e-12) if isinstance(x, float) and isinstance(y, float) else x == y)
+        same = (
+            torch.equal(x, y)
+            if isinstance(x, torch.Tensor)
+            else (
+                math.isclose(x, y, rel_tol=0, abs_tol=1e-12)
+                if isinstance(x, float) and isinstance(y, float)
+                else x == y
+            )
+        )
         if not same:
             out.append(f"{f.name}: {x!r} != {y!r}")
     return out
@@ -168,8 +181,10 @@ def _signature_defaults():
     e, ch, fg, ap, d = C.EdgesConfig(), C.ChamferConfig(), C.ForegroundConfig(), C.AppearanceConfig(), C.DetectConfig()
     x = C.ExportConfig(prediction="p", format="coco")
     return [
-        (edges.oriented_edges, {"sigma": e.sigma, "elongation": e.elongation, "threshold": e.threshold,
-                                "num_bins": e.num_bins}),
+        (
+            edges.oriented_edges,
+            {"sigma": e.sigma, "elongation": e.elongation, "threshold": e.threshold, "num_bins": e.num_bins},
+        ),
         (edges.image_gradients, {"sigma": e.sigma, "elongation": e.elongation}),
         (edges.derivative_kernels, {"elongation": e.elongation}),
         (edges.orientation_bins, {"num_bins": e.num_bins}),
@@ -177,30 +192,44 @@ def _signature_defaults():
         (chamfer.orientation_masks, {"tolerance_bins": ch.tolerance_bins}),
         (chamfer.distance_transform, {"max_distance": ch.max_distance}),
         (chamfer.orientation_distance_maps, {"tolerance_bins": ch.tolerance_bins, "max_distance": ch.max_distance}),
-        (chamfer.chamfer_cost, {"num_orient": ch.num_orient, "tolerance_bins": ch.tolerance_bins,
-                                "max_distance": ch.max_distance}),
-        (chamfer.ChamferMatcher.__init__, {"num_orient": ch.num_orient, "tolerance_bins": ch.tolerance_bins,
-                                           "max_distance": ch.max_distance, "short_sides": ch.short_sides}),
+        (
+            chamfer.chamfer_cost,
+            {"num_orient": ch.num_orient, "tolerance_bins": ch.tolerance_bins, "max_distance": ch.max_distance},
+        ),
+        (
+            chamfer.ChamferMatcher.__init__,
+            {
+                "num_orient": ch.num_orient,
+                "tolerance_bins": ch.tolerance_bins,
+                "max_distance": ch.max_distance,
+                "short_sides": ch.short_sides,
+            },
+        ),
         (chamfer.ChamferMatcher.__call__, {"frame_chunk": ch.frame_chunk}),
         (baseline.select_bins, {"num_bins": e.num_bins, "tolerance_bins": ch.tolerance_bins}),
-        (baseline.chamfer_costs, {"num_bins": e.num_bins, "tolerance_bins": ch.tolerance_bins,
-                                  "max_distance": ch.max_distance}),
-        (foreground.background_model, {"moving_threshold": fg.moving_threshold, "align": fg.align,
-                                       "max_shift": fg.max_shift}),
+        (
+            baseline.chamfer_costs,
+            {"num_bins": e.num_bins, "tolerance_bins": ch.tolerance_bins, "max_distance": ch.max_distance},
+        ),
+        (
+            foreground.background_model,
+            {"moving_threshold": fg.moving_threshold, "align": fg.align, "max_shift": fg.max_shift},
+        ),
         (foreground.neighbour_homographies, {"min_inliers": fg.local_min_inliers}),
         (foreground.local_foreground, {"radius": fg.local_radius, "sigma": fg.local_sigma}),
         (appearance.fit_appearance, {"space": ap.space, "negatives": ap.negatives, "max_negatives": ap.max_negatives}),
         (appearance.colour_features, {"space": ap.space}),
         (appearance.frame_score, {"space": ap.space}),
-        (filters.PartFilters.__init__, {"num_orient": d.num_orient, "flank_weight": d.flank_weight,
-                                        "spread": d.spread, "binarize": d.binarize}),
+        (
+            filters.PartFilters.__init__,
+            {"num_orient": d.num_orient, "flank_weight": d.flank_weight, "spread": d.spread, "binarize": d.binarize},
+        ),
         (filters.part_filter_bank, {"num_orient": d.num_orient, "flank_weight": d.flank_weight, "spread": d.spread}),
         (detect.pick, {"scale_prior": d.scale_prior}),
         (learn.LearnedMotion.__init__, {"sigma": C.MotionConfig().sigma_x, "kappa": C.MotionConfig().kappa}),
         (metrics.evaluate, {"thresh": C.EvaluateConfig.pcp_threshold}),
         (metrics.pcp, {"thresh": C.EvaluateConfig.pcp_threshold}),
-        (export.write_export, {"image_id_offset": x.image_id_offset, "category_id": x.category_id,
-                               "scorer": x.scorer}),
+        (export.write_export, {"image_id_offset": x.image_id_offset, "category_id": x.category_id, "scorer": x.scorer}),
         (export.to_coco, {"image_id_offset": x.image_id_offset, "category_id": x.category_id}),
         (video.VideoSource.chunks, {"chunk_size": C.PipelineConfig().chunk_size}),
         (tracker.Tracker.write, {"overlay": C.TrackConfig(video="v").overlay}),
@@ -230,7 +259,8 @@ def test_the_signature_check_can_fail():
         return frames
 
     assert _signature_mismatches([(drifted, {"sigma": C.EdgesConfig().sigma})]) == [
-        "test_the_signature_check_can_fail.<locals>.drifted(sigma=2.0), config 1.0"]
+        "test_the_signature_check_can_fail.<locals>.drifted(sigma=2.0), config 1.0"
+    ]
 
 
 def test_python_and_the_command_line_build_the_same_tracker():
@@ -241,8 +271,12 @@ def test_python_and_the_command_line_build_the_same_tracker():
     cli = load("track", REQUIRED["track"])
     plain = C.PipelineConfig()
     pipeline = lambda c: {k: v for k, v in _plain(c).items() if k in C.PipelineConfig.__dataclass_fields__}
-    for t in (Tracker(), Tracker({"chunk_size": plain.chunk_size}), Tracker(compose("track", REQUIRED["track"])),
-              Tracker(cli)):
+    for t in (
+        Tracker(),
+        Tracker({"chunk_size": plain.chunk_size}),
+        Tracker(compose("track", REQUIRED["track"])),
+        Tracker(cli),
+    ):
         assert pipeline(t.cfg) == pipeline(cli) == _plain(plain)
     assert Tracker(overrides=["detect.k=0.3", "variant=single_frame"]).cfg.detect.k == 0.3
 
@@ -270,8 +304,14 @@ BAD = [
     (["body.proportions.upper_leg.length=0"], "body.proportions.upper_leg.length must be a finite number > 0"),
     (["+body.sizes.tail.length=3"], "body.sizes names unknown part type 'tail'"),
     # thresholds out of range
-    (["detect.thresholds.torso=-0.5"], "detect.thresholds.torso must be > 0 (a fraction of an empty part's cost), got -0.5"),
-    (["preset=thesis", "detect.thresholds.head=0.5"], "detect.thresholds.head must be <= 0 (log Phi, thesis units), got 0.5"),
+    (
+        ["detect.thresholds.torso=-0.5"],
+        "detect.thresholds.torso must be > 0 (a fraction of an empty part's cost), got -0.5",
+    ),
+    (
+        ["preset=thesis", "detect.thresholds.head=0.5"],
+        "detect.thresholds.head must be <= 0 (log Phi, thesis units), got 0.5",
+    ),
     (["detect.thresholds.lower_leg=nan"], "detect.thresholds.lower_leg must be > 0"),
     (["build.chamfer.thresholds.arm=0"], "build.chamfer.thresholds.arm must be > 0 (pixels), got 0.0"),
     (["detect.second_mode.leg=1.5"], "detect.second_mode.leg must be in [0, 1], got 1.5"),
@@ -301,12 +341,21 @@ BAD = [
     (["processing.person_height=nan"], "processing.person_height must be a finite number > 0 (or null), got nan"),
     (["processing.person_fraction=0"], "processing.person_fraction must be in (0, 1], got 0.0"),
     (["device=tpu"], "device must be auto, cpu, cuda or cuda:N, got 'tpu'"),
-    (["build.scale_by=median"], "build.scale_by must be one of frame_score, chamfer, consensus, rank_sum, got 'median'"),
-    (["build.chamfer.tolerance_bins=6"], "build.chamfer.tolerance_bins must be in [0, 5] (with build.edges.num_bins=24)"),
+    (
+        ["build.scale_by=median"],
+        "build.scale_by must be one of frame_score, chamfer, consensus, rank_sum, got 'median'",
+    ),
+    (
+        ["build.chamfer.tolerance_bins=6"],
+        "build.chamfer.tolerance_bins must be in [0, 5] (with build.edges.num_bins=24)",
+    ),
     (["build.edges.num_bins=23"], "build.edges.num_bins must be even and >= 2, got 23"),
     (["body.trees.single=[[head,torso],[arm,torso]]"], "body.trees.single: body tree names unknown part 'arm'"),
     (["build.foreground.moving_camera=yes"], "build.foreground.moving_camera must be one of local, off, got 'yes'"),
-    (["build.foreground.local_offsets=[-8,0]"], "build.foreground.local_offsets must be a list of non-zero frame offsets"),
+    (
+        ["build.foreground.local_offsets=[-8,0]"],
+        "build.foreground.local_offsets must be a list of non-zero frame offsets",
+    ),
     (["build.foreground.local_radius=-1"], "build.foreground.local_radius must be >= 0, got -1"),
     (["build.foreground.local_sigma=0"], "build.foreground.local_sigma must be a finite number > 0, got 0.0"),
     (["build.foreground.local_min_inliers=3"], "build.foreground.local_min_inliers must be >= 4, got 3"),
@@ -332,8 +381,12 @@ GOOD = [  # the edges of each allowed range, and values of the other types a key
     ["build.score_normalised=false", "detect.fuse_foreground=off", "build.appearance.space=lab", "device=cuda:1"],
     ["video=3", "seed=-1", "chunk_size=1", "detect.thresholds.torso=1.5", "retain_freed_memory=false"],
     ["preset=thesis", "detect.thresholds.torso=0"],
-    ["build.foreground.moving_camera=off", "build.foreground.local_offsets=[5]", "build.foreground.local_radius=0",
-     "detect.fuse_moving_foreground=true"],
+    [
+        "build.foreground.moving_camera=off",
+        "build.foreground.local_offsets=[5]",
+        "build.foreground.local_radius=0",
+        "detect.fuse_moving_foreground=true",
+    ],
     ["motion.per_part=null"],
 ]
 
@@ -358,8 +411,17 @@ def test_scale_by_choices_match_model_building():
     """Every ``build.scale_by`` value is one the frame choice implements."""
     from torchpose.stage1.frames import choose_frame
 
-    rows = [{"index": 0, "person_height": 120.0, "found": True, "fraction": 0.1, "misclassified": 3,
-             "part_mean": 0.1, "loglik": -1.0}]
+    rows = [
+        {
+            "index": 0,
+            "person_height": 120.0,
+            "found": True,
+            "fraction": 0.1,
+            "misclassified": 3,
+            "part_mean": 0.1,
+            "loglik": -1.0,
+        }
+    ]
     from torchpose.stage1.stylised import StylisedDetection
 
     det = StylisedDetection(None, torch.tensor([True]), torch.tensor([-1.0]), chamfer=torch.tensor([1.0]))
@@ -376,19 +438,45 @@ ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
 def run(tmp_path, command, *overrides):
     out = tmp_path / "out"
     args = [f"output_dir={out}"] if "output_dir" in COMMANDS[command].__dataclass_fields__ else []
-    p = subprocess.run([sys.executable, "-m", "torchpose.cli", command, *args, *overrides], capture_output=True,
-                       cwd=tmp_path, env=ENV, timeout=300)
-    return subprocess.CompletedProcess(p.args, p.returncode, p.stdout.decode("utf-8", "replace"),
-                                       p.stderr.decode("utf-8", "replace")), out
+    p = subprocess.run(
+        [sys.executable, "-m", "torchpose.cli", command, *args, *overrides],
+        capture_output=True,
+        cwd=tmp_path,
+        env=ENV,
+        timeout=300,
+    )
+    return subprocess.CompletedProcess(
+        p.args, p.returncode, p.stdout.decode("utf-8", "replace"), p.stderr.decode("utf-8", "replace")
+    ), out
 
 
 CLI_BAD = [
-    ("track", ["+body.sizes.upper_arm.length=-4"], "body.sizes.upper_arm.length must be a finite number > 0 (pixels), got -4"),
-    ("track", ["detect.thresholds.torso=-0.2"], "detect.thresholds.torso must be > 0 (a fraction of an empty part's cost), got -0.2"),
-    ("track", ["motion.model=teleport"], "motion.model must be one of none, bounded_velocity, gaussian_von_mises, got 'teleport'"),
-    ("track", ["variant.name=three_frame"], "variant.name must be one of single_frame, mode_parent, sample_marginal, got 'three_frame'"),
+    (
+        "track",
+        ["+body.sizes.upper_arm.length=-4"],
+        "body.sizes.upper_arm.length must be a finite number > 0 (pixels), got -4",
+    ),
+    (
+        "track",
+        ["detect.thresholds.torso=-0.2"],
+        "detect.thresholds.torso must be > 0 (a fraction of an empty part's cost), got -0.2",
+    ),
+    (
+        "track",
+        ["motion.model=teleport"],
+        "motion.model must be one of none, bounded_velocity, gaussian_von_mises, got 'teleport'",
+    ),
+    (
+        "track",
+        ["variant.name=three_frame"],
+        "variant.name must be one of single_frame, mode_parent, sample_marginal, got 'three_frame'",
+    ),
     ("track", ["body.person_height=tall"], "body.person_height must be a number, got 'tall'"),
-    ("track", ["motion=teleport"], "unknown motion 'teleport'; choose one of bounded_velocity, gaussian_von_mises, none"),
+    (
+        "track",
+        ["motion=teleport"],
+        "unknown motion 'teleport'; choose one of bounded_velocity, gaussian_von_mises, none",
+    ),
     ("build", ["build.chamfer.thresholds.torso=-1"], "build.chamfer.thresholds.torso must be > 0 (pixels), got -1.0"),
     ("demo", ["synth.num_frames=0"], "synth.num_frames must be >= 1, got 0"),
     ("bench", ["frames=2"], "frames must be >= 3, got 2"),
@@ -397,6 +485,7 @@ CLI_BAD = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command,overrides,message", CLI_BAD, ids=[f"{c}-{o[0]}" for c, o, _ in CLI_BAD])
 def test_cli_invalid_value_one_line_exit_2(tmp_path, command, overrides, message):
     video = [f"video={tmp_path / 'clip.mp4'}"] if command in ("track", "build") else []  # checked before the input
@@ -409,10 +498,17 @@ def test_cli_invalid_value_one_line_exit_2(tmp_path, command, overrides, message
     assert not out.exists() or not any(f.is_file() for f in out.rglob("*")), sorted(out.rglob("*"))
 
 
+@pytest.mark.slow
 def test_cli_help_still_shows_the_config(tmp_path):
     """``--help`` and ``--cfg job`` are Hydra's, even with mandatory values unset."""
-    p = subprocess.run([sys.executable, "-m", "torchpose.cli", "track", "--cfg", "job"], capture_output=True,
-                       cwd=tmp_path, env=ENV, timeout=300, text=True)
+    p = subprocess.run(
+        [sys.executable, "-m", "torchpose.cli", "track", "--cfg", "job"],
+        capture_output=True,
+        cwd=tmp_path,
+        env=ENV,
+        timeout=300,
+        text=True,
+    )
     assert p.returncode == 0, p.stderr
     assert "detect:" in p.stdout and "joint_tol: 0.4" in p.stdout
 

@@ -30,7 +30,9 @@ def filter2d_reference(images: torch.Tensor, kernels: torch.Tensor) -> np.ndarra
         for f in range(Fn):
             g = f // Fg
             for c in range(Cg):
-                out[t, f] += cv2.filter2D(imgs[t, g * Cg + c], -1, k[f, c], anchor=anchor, borderType=cv2.BORDER_CONSTANT)
+                out[t, f] += cv2.filter2D(
+                    imgs[t, g * Cg + c], -1, k[f, c], anchor=anchor, borderType=cv2.BORDER_CONSTANT
+                )
     return out
 
 
@@ -50,9 +52,13 @@ def test_full_and_grouped_layouts(method):
     g = torch.Generator().manual_seed(1)
     images = torch.rand(2, 4, 19, 17, generator=g)
     full = torch.randn(3, 4, 5, 7, generator=g)  # every filter reads all 4 channels
-    np.testing.assert_allclose(correlate(images, full, method=method).numpy(), filter2d_reference(images, full), atol=3e-5)
+    np.testing.assert_allclose(
+        correlate(images, full, method=method).numpy(), filter2d_reference(images, full), atol=3e-5
+    )
     grouped = torch.randn(6, 2, 5, 5, generator=g)  # 2 groups of 2 channels, 3 filters each
-    np.testing.assert_allclose(correlate(images, grouped, method=method).numpy(), filter2d_reference(images, grouped), atol=3e-5)
+    np.testing.assert_allclose(
+        correlate(images, grouped, method=method).numpy(), filter2d_reference(images, grouped), atol=3e-5
+    )
 
 
 def test_single_channel_many_filters_and_large_kernel():
@@ -124,7 +130,9 @@ def test_auto_method_and_fft_size():
 def test_filter_bank_default_channels():
     full = torch.rand(2, 3, 5, 5)
     images = torch.rand(1, 3, 12, 12)
-    np.testing.assert_allclose(FilterBank(full, (12, 12), method="fft")(images).numpy(), filter2d_reference(images, full), atol=2e-5)
+    np.testing.assert_allclose(
+        FilterBank(full, (12, 12), method="fft")(images).numpy(), filter2d_reference(images, full), atol=2e-5
+    )
     assert FilterBank(torch.rand(2, 5, 5), (12, 12)).channels == 1
 
 
@@ -197,8 +205,9 @@ def test_strided_bank_keeps_used_fill_out_and_checks_stride():
     images = torch.rand(3, 3, 20, 23, generator=g)
     kernels = torch.rand(3 * 4, 15, 15, generator=g)
     full = FilterBank(kernels, (20, 23), channels=3, method="fft")(images)
-    bank = FilterBank(kernels, (20, 23), channels=3, method="fft", used=[4, 1, 0], fill=-math.inf, stride=2,
-                      max_elements=1 << 10)  # a small budget: several chunks of frames and filters
+    bank = FilterBank(
+        kernels, (20, 23), channels=3, method="fft", used=[4, 1, 0], fill=-math.inf, stride=2, max_elements=1 << 10
+    )  # a small budget: several chunks of frames and filters
     out = torch.empty(3, 12, 10, 12)
     assert bank(images, out=out) is out
     assert torch.allclose(out[:, :5], full[:, :5, ::2, ::2], atol=1e-5)
@@ -219,7 +228,7 @@ def test_pad_value_is_a_constant_border(method, stride):
     kernels = torch.rand(6, 15, 13, generator=g)
     m = 9  # frame width > kernel half-size
     framed = torch.nn.functional.pad(images, (m, m, m, m), value=v)
-    ref = filter2d_reference(framed, kernels)[..., m:m + H, m:m + W][..., ::stride, ::stride]
+    ref = filter2d_reference(framed, kernels)[..., m : m + H, m : m + W][..., ::stride, ::stride]
     out = FilterBank(kernels, (H, W), channels=2, method=method, stride=stride, pad_value=v)(images)
     np.testing.assert_allclose(out.numpy(), ref, atol=2e-3, rtol=1e-5)
     zero = FilterBank(kernels, (H, W), channels=2, method=method, stride=stride)(images)
@@ -230,8 +239,11 @@ def _bank_case(layout: str, T: int, H: int, W: int, used: list[int], g: torch.Ge
     """``(images (T, 3, H, W), kernels, FilterBank kwargs)``: 4 kernels per channel with ``used`` (depthwise),
     or 5 full 3-channel kernels."""
     if layout == "depthwise":
-        return (torch.rand(T, 3, H, W, generator=g), torch.rand(3 * 4, 15, 15, generator=g),
-                dict(channels=3, used=used, fill=-math.inf))
+        return (
+            torch.rand(T, 3, H, W, generator=g),
+            torch.rand(3 * 4, 15, 15, generator=g),
+            dict(channels=3, used=used, fill=-math.inf),
+        )
     return torch.rand(T, 3, H, W, generator=g), torch.randn(5, 3, 13, 13, generator=g), dict(channels=3)
 
 
@@ -267,7 +279,7 @@ def test_uncropped_output_is_a_view_of_the_same_values(stride, layout):
 def test_fold_reads_the_aliases_of_the_full_spectrum(P, Q, s):
     """Alias (a, b) of the folded half spectrum's entry (u, v) is the full complex spectrum's entry
     (u + a P/s, v + b Q/s) (fft2, no Hermitian mirror needed there), for even and odd sizes."""
-    from torchpose.ops.conv import fold_spectrum, fold_plan
+    from torchpose.ops.conv import fold_plan, fold_spectrum
 
     g = torch.Generator().manual_seed(9)
     x = torch.randn(2, 3, P, Q, generator=g, dtype=torch.float64)
@@ -278,7 +290,7 @@ def test_fold_reads_the_aliases_of_the_full_spectrum(P, Q, s):
     assert folded.shape == (2, 3, s * s, Ps, n)
     for a in range(s):
         for b in range(s):
-            ref = full[..., a * Ps:(a + 1) * Ps, b * Qs:b * Qs + n]
+            ref = full[..., a * Ps : (a + 1) * Ps, b * Qs : b * Qs + n]
             assert torch.allclose(folded[:, :, a * s + b], ref, atol=1e-9), (a, b)
 
 
@@ -292,8 +304,16 @@ def test_shift_and_divide_equal_the_output_shifted_and_divided(method, stride):
     kernels = torch.rand(3 * 4, 15, 15, generator=g)
     shift, divide = torch.randn(12, generator=g), torch.rand(12, generator=g) + 0.5
     for budget in (1 << 19, 1 << 9):
-        bank = FilterBank(kernels, (20, 23), channels=3, method=method, used=[4, 2, 0], fill=-math.inf,
-                          stride=stride, max_elements=budget)
+        bank = FilterBank(
+            kernels,
+            (20, 23),
+            channels=3,
+            method=method,
+            used=[4, 2, 0],
+            fill=-math.inf,
+            stride=stride,
+            max_elements=budget,
+        )
         plain = bank(images)
         got = bank(images, shift=shift, divide=divide)
         want = (plain - shift[None, :, None, None]) / divide[None, :, None, None]
@@ -311,7 +331,7 @@ def test_shift_and_divide_equal_the_output_shifted_and_divided(method, stride):
 def test_kernel_spectra_are_those_of_the_rolled_kernel(kh, kw, stride):
     """The kernels are written straight to their wrapped places on the FFT canvas: the spectra are bit for bit
     conj(rfft2(roll(zero-padded kernel, (-ch, -cw)))), folded with a stride."""
-    from torchpose.ops.conv import fold_spectrum, fft_size, fold_plan
+    from torchpose.ops.conv import fft_size, fold_plan, fold_spectrum
 
     g = torch.Generator().manual_seed(kh * 100 + kw)
     k = torch.rand(3, 2, kh, kw, generator=g)
@@ -319,9 +339,13 @@ def test_kernel_spectra_are_those_of_the_rolled_kernel(kh, kw, stride):
     P, Q = fft_size((31, 40), (kh, kw), stride)
     padded = k.new_zeros(3, 2, P, Q)
     padded[..., :kh, :kw] = k
-    want = torch.fft.rfft2(torch.roll(padded, shifts=(-((kh - 1) // 2), -((kw - 1) // 2)), dims=(-2, -1))).conj_physical()
+    want = torch.fft.rfft2(
+        torch.roll(padded, shifts=(-((kh - 1) // 2), -((kw - 1) // 2)), dims=(-2, -1))
+    ).conj_physical()
     if stride > 1:
-        want = fold_spectrum(want, fold_plan(P, Q, stride, want.device)).reshape(3, -1, P // stride, (Q // stride) // 2 + 1) / float(stride ** 2)
+        want = fold_spectrum(want, fold_plan(P, Q, stride, want.device)).reshape(
+            3, -1, P // stride, (Q // stride) // 2 + 1
+        ) / float(stride**2)
     assert torch.equal(bank.spectra, want)
 
 
@@ -364,8 +388,9 @@ def test_column_major_spectra_give_the_row_major_results(stride, layout, size, m
         new = outputs(bank)
         with monkeypatch.context() as m:
             m.setattr(conv, "_spectral_layout", lambda z: z.contiguous())
-            m.setattr(conv, "_empty_spectral",
-                      lambda shape, dtype, device: torch.empty(shape, dtype=dtype, device=device))
+            m.setattr(
+                conv, "_empty_spectral", lambda shape, dtype, device: torch.empty(shape, dtype=dtype, device=device)
+            )
             row = FilterBank(kernels, (H, W), method="fft", stride=stride, pad_value=1.5, max_elements=budget, **kw)
             assert row.spectra.is_contiguous() and torch.equal(row.spectra, bank.spectra)
             old = outputs(row)
@@ -379,7 +404,9 @@ def test_column_major_spectra_give_the_row_major_results(stride, layout, size, m
                 torch.testing.assert_close(a[fin], b[fin], atol=1e-5, rtol=1e-5)
 
 
-@pytest.mark.parametrize("P,Q,rows,n", [(33, 45, 21, 3), (40, 28, 40, 2), (27, 17, 1, 1), (64, 90, 50, 5), (15, 9, 8, 4)])
+@pytest.mark.parametrize(
+    "P,Q,rows,n", [(33, 45, 21, 3), (40, 28, 40, 2), (27, 17, 1, 1), (64, 90, 50, 5), (15, 9, 8, 4)]
+)
 def test_inverse_rows_is_irfft2_on_the_kept_rows(P, Q, rows, n):
     """``irfft(_inverse_rows(y, rows), n=Q)`` is ``irfft2(y, s=(P, Q))[..., :rows, :]`` bit for bit for
     column-major half spectra (the layout the FFT banks use on the CPU), odd and even sizes."""
@@ -397,7 +424,9 @@ def test_inverse_rows_is_irfft2_on_the_kept_rows(P, Q, rows, n):
     assert torch.equal(out, ref)
 
 
-@pytest.mark.parametrize("image,kernel", [((33, 45), (15, 15)), ((20, 23), (13, 8)), ((4, 5), (9, 11)), ((30, 31), (1, 6))])
+@pytest.mark.parametrize(
+    "image,kernel", [((33, 45), (15, 15)), ((20, 23), (13, 8)), ((4, 5), (9, 11)), ((30, 31), (1, 6))]
+)
 def test_kernel_spectra_are_the_conjugate_rfft2_of_the_rolled_canvas(image, kernel):
     """The bank's kernel spectra (built by two 1-D passes over the canvas's non-zero rows only) are bit for
     bit ``conj(rfft2)`` of the kernel rolled so its anchor ``((kh - 1) // 2, (kw - 1) // 2)`` is at the origin

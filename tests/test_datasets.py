@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from torchpose.core.body import PARTS, TRUTH_PARTS
+from torchpose.core.errors import InputError
 from torchpose.eval.datasets import (
     MEDIAPIPE_SPEC,
     Reference,
@@ -26,9 +27,13 @@ from torchpose.eval.datasets import (
     natural_key,
     sticks_from_keypoints,
 )
-from torchpose.core.errors import InputError
-from torchpose.io.poses import read_poses, write_poses
 from torchpose.eval.metrics import evaluate
+from torchpose.io.poses import read_poses, write_poses
+
+
+def _resolved(p):
+    """``p`` with symbolic links resolved (``../shared`` may be a link to the data)."""
+    return None if p is None else Path(p).resolve()
 
 
 def _data_root() -> Path:
@@ -153,8 +158,10 @@ def test_bad_files_raise_input_error(tmp_path):
 
 
 def test_voc_boxes_small_folder(tmp_path):
-    xml = ("<annotation><object><name>{n}</name><bndbox><xmin>1</xmin><ymin>2</ymin><xmax>30</xmax>"
-           "<ymax>40</ymax></bndbox></object></annotation>")
+    xml = (
+        "<annotation><object><name>{n}</name><bndbox><xmin>1</xmin><ymin>2</ymin><xmax>30</xmax>"
+        "<ymax>40</ymax></bndbox></object></annotation>"
+    )
     for k, n in ((1, "jugador"), (2, "other"), (10, "jugador")):
         (tmp_path / f"output_image-{k}.xml").write_text(xml.format(n=n))
     b = load_voc_boxes(tmp_path)
@@ -186,7 +193,7 @@ def test_every_mediapipe_reference_loads(path):
     assert ref.width > 0 and ref.height > 0
     clip = Path(ref.source)
     assert clip.exists() and _num_frames(clip) == T  # one reference frame per clip frame
-    assert find_reference(clip) == path
+    assert _resolved(find_reference(clip)) == path.resolve()
     nulls = torch.tensor([f["landmarks"] is None for f in raw["frames"]])
     assert not ref.visible[nulls].any()
     assert ref.visible[:, 0].float().mean() > 0.5  # the torso is seen most of the time
@@ -205,13 +212,26 @@ def test_mediapipe_sticks_follow_the_readme_by_hand():
     neck, pelvis, ear = mid(11, 12), mid(23, 24), mid(7, 8)
     assert np.allclose(ref.ends[f, 0].numpy(), [neck, pelvis], atol=1e-3)
     assert np.allclose(ref.ends[f, 1].numpy(), [neck, ear + 0.6 * (ear - neck)], atol=1e-3)
-    for part, (a, b) in {"upper_arm_1": (11, 13), "lower_arm_2": (14, 16), "upper_leg_2": (24, 26),
-                         "lower_leg_1": (25, 27)}.items():
+    for part, (a, b) in {
+        "upper_arm_1": (11, 13),
+        "lower_arm_2": (14, 16),
+        "upper_leg_2": (24, 26),
+        "lower_leg_1": (25, 27),
+    }.items():
         assert np.allclose(ref.ends[f, PARTS.index(part)].numpy(), [lm[a, :2], lm[b, :2]], atol=1e-3)
     # visibility: a stick is visible exactly when all its landmarks have visibility >= 0.5
-    uses = {"torso": (11, 12, 23, 24), "head": (11, 12, 7, 8), "upper_arm_1": (11, 13), "lower_arm_1": (13, 15),
-            "upper_arm_2": (12, 14), "lower_arm_2": (14, 16), "upper_leg_1": (23, 25), "lower_leg_1": (25, 27),
-            "upper_leg_2": (24, 26), "lower_leg_2": (26, 28)}
+    uses = {
+        "torso": (11, 12, 23, 24),
+        "head": (11, 12, 7, 8),
+        "upper_arm_1": (11, 13),
+        "lower_arm_1": (13, 15),
+        "upper_arm_2": (12, 14),
+        "lower_arm_2": (14, 16),
+        "upper_leg_1": (23, 25),
+        "lower_leg_1": (25, 27),
+        "upper_leg_2": (24, 26),
+        "lower_leg_2": (26, 28),
+    }
     seen_hidden = 0
     for t, fr in enumerate(raw["frames"]):
         if fr["landmarks"] is None:
@@ -239,11 +259,17 @@ def test_mediapipe_null_frames_are_invisible():
 def test_find_reference_maps_clip_paths():
     ref_dir = DATA / "reference" / "mediapipe"
     clips = DATA / "clips"
-    assert find_reference(clips / "haggui_walk1") == ref_dir / "haggui_walk1.json"
-    assert find_reference(clips / "haggui_walk1" / "output_image-5.jpg") == ref_dir / "haggui_walk1.json"
-    assert find_reference(clips / "sports2d_run.mp4") == ref_dir / "sports2d_run.json"
-    assert find_reference(clips / "davis_parkour" / "frames") == ref_dir / "davis_parkour.json"
-    assert find_reference(clips / "jhmdb_goalkeeper" / "frames" / "00001.png") == ref_dir / "jhmdb_goalkeeper.json"
+    assert _resolved(find_reference(clips / "haggui_walk1")) == (ref_dir / "haggui_walk1.json").resolve()
+    assert (
+        _resolved(find_reference(clips / "haggui_walk1" / "output_image-5.jpg"))
+        == (ref_dir / "haggui_walk1.json").resolve()
+    )
+    assert _resolved(find_reference(clips / "sports2d_run.mp4")) == (ref_dir / "sports2d_run.json").resolve()
+    assert _resolved(find_reference(clips / "davis_parkour" / "frames")) == (ref_dir / "davis_parkour.json").resolve()
+    assert (
+        _resolved(find_reference(clips / "jhmdb_goalkeeper" / "frames" / "00001.png"))
+        == (ref_dir / "jhmdb_goalkeeper.json").resolve()
+    )
     assert find_reference(DATA / "frames" / "mmpose" / "coco") is None
     assert load_reference(clips / "sports2d_run.mp4").frames == load_mediapipe(ref_dir / "sports2d_run.json").frames
 

@@ -7,18 +7,17 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from torchpose.model.appearance import fit_appearance
 from torchpose.core.body import PARTS, Body
-from torchpose.io.video import to_float
 from torchpose.core.config import DetectConfig, load, typed
-from torchpose.stage2.detect import Detector, detect_unary
-from torchpose.temporal.sequential import SequentialDetector, TemporalState, make_detector, predicted
 from torchpose.core.errors import ConfigError
-from torchpose.stage2.filters import PartFilters
+from torchpose.core.types import Candidates, Rects
 from torchpose.eval.metrics import pcp, sticks_from_track
 from torchpose.eval.synth import SynthConfig, render_clip
-from torchpose.core.types import Candidates, Rects
-
+from torchpose.io.video import to_float
+from torchpose.model.appearance import fit_appearance
+from torchpose.stage2.detect import Detector, detect_unary
+from torchpose.stage2.filters import PartFilters
+from torchpose.temporal.sequential import SequentialDetector, TemporalState, make_detector, predicted
 
 #: The hand-set values these tests were written against (preset=hand_set): its detect section and motion models.
 HAND = load("track", ["video=x", "preset=hand_set"])
@@ -52,8 +51,9 @@ def oracle(clip):
     frames = to_float(torch.from_numpy(clip.frames).permute(0, 3, 1, 2), "cpu")
     body = Body.from_height(80.0)
     pose = clip.truth[0]
-    model = fit_appearance(frames[0], pose.rects, pose.present, negatives="background+parts",
-                           generator=torch.Generator().manual_seed(0))
+    model = fit_appearance(
+        frames[0], pose.rects, pose.present, negatives="background+parts", generator=torch.Generator().manual_seed(0)
+    )
     return frames, body, model
 
 
@@ -121,19 +121,33 @@ def test_relative_units_are_potentials_over_interior_weight(oracle):
             torch.testing.assert_close(rel[0, t, o], ref[0, t, o] / (c[t, o] * 0.25), rtol=1e-4, atol=1e-4)
     # an empty part (I = 0 everywhere) scores -1 / k in relative units
     zero = det.potentials(torch.zeros_like(prob))
-    torch.testing.assert_close(zero[0, 0, 0, 80 // cfg.stride, 100 // cfg.stride], torch.tensor(-1.0 / 0.25),
-                               rtol=1e-3, atol=1e-3)
+    torch.testing.assert_close(
+        zero[0, 0, 0, 80 // cfg.stride, 100 // cfg.stride], torch.tensor(-1.0 / 0.25), rtol=1e-3, atol=1e-3
+    )
 
 
 def test_thesis_units_and_threshold_signs(oracle):
     frames, body, model = oracle
-    cfg = _detect_cfg(units="thesis", k=100.0, binarize=0.5, flank_weight="thesis", **{
-        "thresholds.torso": -3.0, "thresholds.head": -1.5, "thresholds.upper_arm": -2.0,
-        "thresholds.lower_arm": -1.7, "thresholds.upper_leg": -2.5, "thresholds.lower_leg": -2.0})
+    cfg = _detect_cfg(
+        units="thesis",
+        k=100.0,
+        binarize=0.5,
+        flank_weight="thesis",
+        **{
+            "thresholds.torso": -3.0,
+            "thresholds.head": -1.5,
+            "thresholds.upper_arm": -2.0,
+            "thresholds.lower_arm": -1.7,
+            "thresholds.upper_leg": -2.5,
+            "thresholds.lower_leg": -2.0,
+        },
+    )
     det = Detector(body, model, frames.shape[-2:], cfg)
     prob = det.probability_maps(frames[:1])
     pot = det.potentials(prob)
-    ref = PartFilters(body, frames.shape[-2:], flank_weight="thesis", k=100.0, binarize=0.5, stride=int(cfg.stride))(prob)
+    ref = PartFilters(body, frames.shape[-2:], flank_weight="thesis", k=100.0, binarize=0.5, stride=int(cfg.stride))(
+        prob
+    )
     torch.testing.assert_close(pot, ref)
     with pytest.raises(ConfigError, match="thresholds.torso"):
         check_detect_config(_detect_cfg(units="thesis"))  # relative (positive) thresholds in thesis units
@@ -147,15 +161,24 @@ def test_detect_unary_is_normalised_softmax():
     torch.testing.assert_close(u[0, :2].exp(), torch.softmax(torch.tensor([-2.0, -4.0]), 0))
 
 
-@pytest.mark.parametrize("key,value,match", [
-    ("units", "metric", "units"), ("k", 0.0, "k must"), ("num_samples", 0, "num_samples"),
-    ("flank_weight", "heavy", "flank_weight"), ("thresholds.torso", -0.5, "thresholds.torso"),
-    ("second_mode.arm", 1.5, "second_mode.arm"), ("bandwidth_unit", "pixel", "bandwidth_unit"),
-    ("scale_factors", [0.0], "scale_factors"), ("fuse_foreground", "add", "fuse_foreground"),
-    ("scale_prior", -0.1, "scale_prior"),
-    ("scale_search_below", "low", "scale_search_below"),
-    ("stride", 0, "stride"), ("stride", 1.5, "stride"),
-])
+@pytest.mark.parametrize(
+    "key,value,match",
+    [
+        ("units", "metric", "units"),
+        ("k", 0.0, "k must"),
+        ("num_samples", 0, "num_samples"),
+        ("flank_weight", "heavy", "flank_weight"),
+        ("thresholds.torso", -0.5, "thresholds.torso"),
+        ("second_mode.arm", 1.5, "second_mode.arm"),
+        ("bandwidth_unit", "pixel", "bandwidth_unit"),
+        ("scale_factors", [0.0], "scale_factors"),
+        ("fuse_foreground", "add", "fuse_foreground"),
+        ("scale_prior", -0.1, "scale_prior"),
+        ("scale_search_below", "low", "scale_search_below"),
+        ("stride", 0, "stride"),
+        ("stride", 1.5, "stride"),
+    ],
+)
 def test_bad_detect_config(key, value, match):
     with pytest.raises(ConfigError, match=match):
         check_detect_config(_detect_cfg(**{key: value}))
@@ -174,15 +197,19 @@ def test_scale_search_picks_the_true_size(clip, oracle):
 
 def test_scale_prior_favours_the_learned_scale(clip, oracle):
     """detect.scale_prior: a frame keeps the factor with the best evidence less prior * |ln factor|; with
-    prior 0 the evidence alone (the same pick as before), with a large one factor 1 wherever it finds a pose."""
+    prior 0 the evidence alone, with a large one factor 1 wherever it finds a pose."""
     frames, _, model = oracle
     small = Body.from_height(60.0)
     outs = {}
     for prior in (0.0, 0.05, 100.0):
         cfg = _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], scale_prior=prior, scale_search_below=None)
         outs[prior] = Detector(small, model, frames.shape[-2:], cfg)(frames[:6], None, torch.Generator().manual_seed(0))
-    singles = {f: Detector(small, model, frames.shape[-2:], _detect_cfg(scale_factors=[f]))(
-        frames[:6], None, torch.Generator().manual_seed(0)) for f in (1.0, 4.0 / 3.0)}
+    singles = {
+        f: Detector(small, model, frames.shape[-2:], _detect_cfg(scale_factors=[f]))(
+            frames[:6], None, torch.Generator().manual_seed(0)
+        )
+        for f in (1.0, 4.0 / 3.0)
+    }
     e1, e2 = singles[1.0].evidence, singles[4.0 / 3.0].evidence
     assert torch.isfinite(e1).any() and (outs[100.0].scale[torch.isfinite(e1)] == 1.0).all()  # where 1 finds one
     for prior, out in outs.items():
@@ -207,8 +234,12 @@ class _CountingDetector(Detector):
 
 
 def _gated(body, model, size, below, variant="single_frame", **over):
-    det = _CountingDetector(body, model, size, _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], scale_search_below=below,
-                                                           max_candidates=100000, **over))
+    det = _CountingDetector(
+        body,
+        model,
+        size,
+        _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], scale_search_below=below, max_candidates=100000, **over),
+    )
     det.calls = []
     if variant == "single_frame":
         return det
@@ -217,6 +248,7 @@ def _gated(body, model, size, below, variant="single_frame", **over):
     return seq
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["single_frame", "mode_parent"])
 def test_gated_scale_search_tries_other_factors_only_where_evidence_is_low(clip, oracle, variant):
     """detect.scale_search_below: factor 1.0 on every frame; the others only on frames whose evidence at 1.0 is
@@ -227,10 +259,22 @@ def test_gated_scale_search_tries_other_factors_only_where_evidence_is_low(clip,
     size, T = frames.shape[-2:], frames.shape[0]
     run = lambda det: det(frames, None, torch.Generator().manual_seed(0))
     motion = _motion("bounded_velocity")
-    full = run(make_detector(small, model, size, _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], max_candidates=100000,
-                                                             scale_search_below=None), "cpu", motion, variant))
-    one = run(make_detector(small, model, size, _detect_cfg(scale_factors=[1.0], max_candidates=100000), "cpu", motion,
-                            variant))  # factor 1.0 alone: the gate's reference
+    full = run(
+        make_detector(
+            small,
+            model,
+            size,
+            _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], max_candidates=100000, scale_search_below=None),
+            "cpu",
+            motion,
+            variant,
+        )
+    )
+    one = run(
+        make_detector(
+            small, model, size, _detect_cfg(scale_factors=[1.0], max_candidates=100000), "cpu", motion, variant
+        )
+    )  # factor 1.0 alone: the gate's reference
     never = _gated(small, model, size, -1e9, variant)  # below every finite evidence
     out = run(never)
     nothing = torch.isneginf(one.evidence)  # frames where factor 1.0 finds no pose are always searched
@@ -269,9 +313,15 @@ def test_gated_search_without_motion_model_is_the_same_in_every_variant(clip, or
     none = _motion("none")
     out = {}
     for v in ("single_frame", "mode_parent"):
-        det = make_detector(small, model, frames.shape[-2:], _detect_cfg(scale_factors=[1.0, 4.0 / 3.0],
-                                                                         scale_search_below=1e9, max_candidates=100000,
-                                                                         num_samples=200), "cpu", none, v)
+        det = make_detector(
+            small,
+            model,
+            frames.shape[-2:],
+            _detect_cfg(scale_factors=[1.0, 4.0 / 3.0], scale_search_below=1e9, max_candidates=100000, num_samples=200),
+            "cpu",
+            none,
+            v,
+        )
         out[v] = det(frames, None, torch.Generator().manual_seed(3))
     a, b = out["single_frame"], out["mode_parent"]
     assert (a.scale != 1.0).any()  # the search changed the size somewhere
@@ -281,8 +331,9 @@ def test_gated_search_without_motion_model_is_the_same_in_every_variant(clip, or
     torch.testing.assert_close(a.evidence, b.evidence, rtol=0, atol=1e-5)
 
 
-@pytest.mark.parametrize("variant,motion", [("mode_parent", "bounded_velocity"),
-                                            ("sample_marginal", "gaussian_von_mises")])
+@pytest.mark.parametrize(
+    "variant,motion", [("mode_parent", "bounded_velocity"), ("sample_marginal", "gaussian_von_mises")]
+)
 def test_temporal_variants_run_in_order_and_carry_state(clip, oracle, variant, motion):
     frames, body, model = oracle
     det = make_detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=300), "cpu", _motion(motion), variant)
@@ -327,8 +378,9 @@ def test_mode_parent_prior_changes_the_posterior(oracle):
 
     mcfg = OmegaConf.create({"model": "bounded_velocity", "v_max": 0.5, "epsilon": 1e-6, "per_part": {}})
     # every pixel (stride 1): this clip's torso map then has distinct placements farther apart than v_max
-    det = make_detector(body, model, frames.shape[-2:], _detect_cfg(num_samples=200, stride=1), "cpu", mcfg,
-                        "mode_parent")
+    det = make_detector(
+        body, model, frames.shape[-2:], _detect_cfg(num_samples=200, stride=1), "cpu", mcfg, "mode_parent"
+    )
     gen = torch.Generator().manual_seed(0)
     free = det(frames[:1], None, gen)
     prep = det.detector.prepare(det.detector.probability_maps(frames[:1]), det.detector.base)
@@ -350,17 +402,20 @@ def test_mode_parent_prior_changes_the_posterior(oracle):
     assert p_far_prior > p_far_free + 0.1
 
 
+@pytest.mark.slow
 def test_tracker_end_to_end_on_synthetic_walk(tmp_path):
     """Model building + detection with the default config on a 16-frame synthetic walk: the person is tracked
     (the demo's clip, shortened), the samples are returned, and poses.json is written in input pixels."""
     from torchpose.core.config import compose
-    from torchpose.io.poses import read_poses
     from torchpose.eval.synth import write_clip
+    from torchpose.io.poses import read_poses
     from torchpose.tracker import Tracker
 
     clip = render_clip(SynthConfig(num_frames=16, min_visible=0.5))
     path = write_clip(clip, tmp_path / "walk.mp4")
-    cfg = compose("track", [f"video={path}", f"output_dir={tmp_path}", "chunk_size=8", "processing.input_person_height=120"])
+    cfg = compose(
+        "track", [f"video={path}", f"output_dir={tmp_path}", "chunk_size=8", "processing.input_person_height=120"]
+    )
     res = Tracker(cfg).track(path, keep_samples=True)
     assert len(res.track) == 16
     dets = res.stages["detect"]
@@ -372,8 +427,9 @@ def test_tracker_end_to_end_on_synthetic_walk(tmp_path):
     res.track.rects.center.add_(0.0)  # in place, outside inference mode: refused on inference tensors
     Tracker(cfg).write(res, tmp_path / "out", overlay=False)
     back = read_poses(tmp_path / "out" / "poses.json")
-    torch.testing.assert_close(back.track.rects.center[back.track.present], res.track.rects.center[res.track.present],
-                               atol=0.01, rtol=0)
+    torch.testing.assert_close(
+        back.track.rects.center[back.track.present], res.track.rects.center[res.track.present], atol=0.01, rtol=0
+    )
 
 
 def test_torso_velocity_prediction_shifts_the_previous_frame(clip, oracle):
@@ -424,9 +480,9 @@ def test_plain_tensors_copies_inference_tensors_out():
     """plain_tensors: every inference tensor of a nested result (dataclasses, named tuples, dicts, lists)
     becomes an ordinary tensor with the same values; shared tensors stay shared; ordinary tensors and
     objects without inference tensors are returned as they are."""
+    from torchpose.core.types import Track
     from torchpose.model.inference import RootPosterior
     from torchpose.tracker import plain_tensors
-    from torchpose.core.types import Track
 
     keep = torch.arange(3.0)
     with torch.inference_mode():

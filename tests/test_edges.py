@@ -27,7 +27,7 @@ def step_image(angle_deg: float, size: int = 81, contrast: float = 0.5, offset: 
     a = math.radians(angle_deg)
     for dy in o:
         for dx in o:
-            acc += ((xx + dx - c) * math.cos(a) + (yy + dy - c) * math.sin(a) > offset)
+            acc += (xx + dx - c) * math.cos(a) + (yy + dy - c) * math.sin(a) > offset
     return torch.from_numpy(0.2 + contrast * acc / samples**2).float()[None, None]
 
 
@@ -102,7 +102,7 @@ def test_derivative_kernels_normalisation():
     d, s = derivative_kernels(1.0, 3.0, dtype=torch.float64)
     assert d.numel() == s.numel() == 19  # R = ceil(3 * 3 * 1)
     n = d.numel() // 2
-    assert float(d[n + 1:].sum()) == pytest.approx(1.0)
+    assert float(d[n + 1 :].sum()) == pytest.approx(1.0)
     assert torch.allclose(d, -d.flip(0))
     assert float(s.sum()) == pytest.approx(1.0)
     assert int(s.argmax()) == n
@@ -140,8 +140,12 @@ def test_gradients_filtered_a_few_planes_at_a_time_are_the_same(monkeypatch):
     for t in range(3):
         for c in range(3):
             img = frames[t, c].numpy()
-            np.testing.assert_allclose(results[0][0][t, c].numpy(), cv2.filter2D(img, -1, kx, borderType=cv2.BORDER_REPLICATE), atol=1e-5)
-            np.testing.assert_allclose(results[0][1][t, c].numpy(), cv2.filter2D(img, -1, kx.T, borderType=cv2.BORDER_REPLICATE), atol=1e-5)
+            np.testing.assert_allclose(
+                results[0][0][t, c].numpy(), cv2.filter2D(img, -1, kx, borderType=cv2.BORDER_REPLICATE), atol=1e-5
+            )
+            np.testing.assert_allclose(
+                results[0][1][t, c].numpy(), cv2.filter2D(img, -1, kx.T, borderType=cv2.BORDER_REPLICATE), atol=1e-5
+            )
 
 
 @pytest.mark.parametrize("angle", [0, 10, 20, 30, 45, 60, 75, 90, 120, 160, 200, 250, 300, 340])
@@ -193,8 +197,12 @@ def test_nms_matches_per_pixel_loop(interpolate):
 )
 def test_step_edge_is_one_pixel_with_its_bin(region, row_or_col, expected_bin):
     img = torch.full((1, 3, 32, 32), 0.2)
-    sl = {"lower": (slice(16, None), slice(None)), "upper": (slice(None, 16), slice(None)),
-          "right": (slice(None), slice(16, None)), "left": (slice(None), slice(None, 16))}[region]
+    sl = {
+        "lower": (slice(16, None), slice(None)),
+        "upper": (slice(None, 16), slice(None)),
+        "right": (slice(None), slice(16, None)),
+        "left": (slice(None), slice(None, 16)),
+    }[region]
     img[0, :, sl[0], sl[1]] = 0.7
     e = oriented_edges(img)
     if region in ("lower", "upper"):
@@ -249,7 +257,7 @@ def test_edges_and_foreground_in_frame_blocks_are_the_same(monkeypatch):
     scene = torch.rand(1, 3, 30, 40, generator=g)  # a still background, a little noise, a moving square
     frames = (scene + 0.01 * torch.randn(5, 3, 30, 40, generator=g)).clamp(0, 1)
     for t in range(5):
-        frames[t, :, 8:20, 4 + 6 * t:14 + 6 * t] = torch.tensor([1.0, 0.2, 0.1])[:, None, None]
+        frames[t, :, 8:20, 4 + 6 * t : 14 + 6 * t] = torch.tensor([1.0, 0.2, 0.1])[:, None, None]
     weight = torch.rand(5, 30, 40, generator=g)
     bg = background_model(frames)
     results = []

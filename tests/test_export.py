@@ -12,20 +12,26 @@ import torch
 
 from torchpose.core.body import PARTS
 from torchpose.core.errors import ConfigError, InputError
+from torchpose.core.types import Rects, Track
 from torchpose.io.export import COCO_KEYPOINTS, PUPPET_KEYPOINTS, to_coco, to_dlc_csv, write_export
 from torchpose.io.poses import PosesFile, read_poses, write_poses
-from torchpose.core.types import Rects, Track
 
 ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
 
 #: the reference mapping, written out by hand: keypoint -> (part, end) sources (0 = proximal, 1 = distal)
 REF_SOURCES = {
-    "left_shoulder": [("upper_arm_1", 0)], "right_shoulder": [("upper_arm_2", 0)],
-    "left_elbow": [("upper_arm_1", 1), ("lower_arm_1", 0)], "right_elbow": [("upper_arm_2", 1), ("lower_arm_2", 0)],
-    "left_wrist": [("lower_arm_1", 1)], "right_wrist": [("lower_arm_2", 1)],
-    "left_hip": [("upper_leg_1", 0)], "right_hip": [("upper_leg_2", 0)],
-    "left_knee": [("upper_leg_1", 1), ("lower_leg_1", 0)], "right_knee": [("upper_leg_2", 1), ("lower_leg_2", 0)],
-    "left_ankle": [("lower_leg_1", 1)], "right_ankle": [("lower_leg_2", 1)],
+    "left_shoulder": [("upper_arm_1", 0)],
+    "right_shoulder": [("upper_arm_2", 0)],
+    "left_elbow": [("upper_arm_1", 1), ("lower_arm_1", 0)],
+    "right_elbow": [("upper_arm_2", 1), ("lower_arm_2", 0)],
+    "left_wrist": [("lower_arm_1", 1)],
+    "right_wrist": [("lower_arm_2", 1)],
+    "left_hip": [("upper_leg_1", 0)],
+    "right_hip": [("upper_leg_2", 0)],
+    "left_knee": [("upper_leg_1", 1), ("lower_leg_1", 0)],
+    "right_knee": [("upper_leg_2", 1), ("lower_leg_2", 0)],
+    "left_ankle": [("lower_leg_1", 1)],
+    "right_ankle": [("lower_leg_2", 1)],
 }
 
 
@@ -75,11 +81,13 @@ def test_coco_keypoints_are_the_sticks_ends():
         assert r["category_id"] == 7 and len(r["keypoints"]) == 51
         ref = reference_keypoints(t, f)
         for k, name in enumerate(COCO_KEYPOINTS):
-            x, y, v = r["keypoints"][3 * k: 3 * k + 3]
+            x, y, v = r["keypoints"][3 * k : 3 * k + 3]
             if ref[name] is None:
                 assert (x, y, v) == (0, 0, 0), name
             else:
-                assert v == 2 and x == pytest.approx(ref[name][0], abs=2e-3) and y == pytest.approx(ref[name][1], abs=2e-3), name
+                assert (
+                    v == 2 and x == pytest.approx(ref[name][0], abs=2e-3) and y == pytest.approx(ref[name][1], abs=2e-3)
+                ), name
         s = t.score[f][t.present[f]]
         assert r["score"] == pytest.approx(float(s.mean()), abs=1e-5)
     kp1 = res[1]["keypoints"]
@@ -87,7 +95,9 @@ def test_coco_keypoints_are_the_sticks_ends():
         assert kp1[3 * COCO_KEYPOINTS.index(name) + 2] == 0
     # right elbow of frame 6: lower_arm_2 is absent, so it is upper_arm_2's distal end alone
     e = t.rects.ends()[1, PARTS.index("upper_arm_2"), 1]
-    assert kp1[3 * COCO_KEYPOINTS.index("right_elbow"): 3 * COCO_KEYPOINTS.index("right_elbow") + 2] == pytest.approx(e.tolist(), abs=2e-3)
+    assert kp1[3 * COCO_KEYPOINTS.index("right_elbow") : 3 * COCO_KEYPOINTS.index("right_elbow") + 2] == pytest.approx(
+        e.tolist(), abs=2e-3
+    )
 
 
 def test_log_scores_give_confidence_one_and_truth_sides():
@@ -115,12 +125,25 @@ def _coco_gt(track: Track, image_ids) -> dict:
         pts = xy[f][vis[f]]
         x0, y0 = pts.min(0).values.tolist()
         x1, y1 = pts.max(0).values.tolist()
-        anns.append({"id": len(anns) + 1, "image_id": iid, "category_id": 1, "iscrowd": 0, "keypoints": kp,
-                     "num_keypoints": int(vis[f].sum()), "bbox": [x0, y0, x1 - x0, y1 - y0],
-                     "area": max((x1 - x0) * (y1 - y0), 1.0)})
-    return {"images": images, "annotations": anns,
-            "categories": [{"id": 1, "name": "person", "supercategory": "person", "keypoints": list(COCO_KEYPOINTS),
-                            "skeleton": []}]}
+        anns.append(
+            {
+                "id": len(anns) + 1,
+                "image_id": iid,
+                "category_id": 1,
+                "iscrowd": 0,
+                "keypoints": kp,
+                "num_keypoints": int(vis[f].sum()),
+                "bbox": [x0, y0, x1 - x0, y1 - y0],
+                "area": max((x1 - x0) * (y1 - y0), 1.0),
+            }
+        )
+    return {
+        "images": images,
+        "annotations": anns,
+        "categories": [
+            {"id": 1, "name": "person", "supercategory": "person", "keypoints": list(COCO_KEYPOINTS), "skeleton": []}
+        ],
+    }
 
 
 def _evaluate_coco(gt: dict, res_path) -> float:
@@ -159,8 +182,12 @@ def test_coco_round_trip_pycocotools(tmp_path):
     assert a["keypoints"] == json.loads(out.read_text())[2]["keypoints"]
     assert ap == pytest.approx(1.0)
     # the same poses moved by a torso length score nothing
-    far = Track(Rects(truth.rects.center + 40.0, truth.rects.angle, truth.rects.length, truth.rects.width),
-                truth.score, truth.present, truth.index)
+    far = Track(
+        Rects(truth.rects.center + 40.0, truth.rects.angle, truth.rects.length, truth.rects.width),
+        truth.score,
+        truth.present,
+        truth.index,
+    )
     write_poses(tmp_path / "far.json", PosesFile(far, "synthetic", 320, 240, 25.0))
     _, ap_far = _evaluate_coco(gt, write_export(tmp_path / "far.json", "coco"))
     assert ap_far == pytest.approx(0.0)
@@ -199,7 +226,9 @@ def test_dlc_csv_movement_loader(tmp_path):
     assert list(ds.keypoints.values) == list(PUPPET_KEYPOINTS)
     pos = ds.position.sel(individuals=ds.individuals.values[0])
     ref = reference_keypoints(t, 0)["left_elbow"]
-    assert [float(pos.sel(time=0.0, keypoints="left_elbow", space=s)) for s in ("x", "y")] == pytest.approx(ref, abs=2e-3)
+    assert [float(pos.sel(time=0.0, keypoints="left_elbow", space=s)) for s in ("x", "y")] == pytest.approx(
+        ref, abs=2e-3
+    )
 
 
 def test_write_export_errors(tmp_path):
@@ -212,8 +241,9 @@ def test_write_export_errors(tmp_path):
 
 
 def run(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "torchpose.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          env=ENV, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "torchpose.cli", *args], capture_output=True, text=True, cwd=cwd, env=ENV, timeout=300
+    )
 
 
 def _one_error_line(p, *words):
@@ -224,6 +254,7 @@ def _one_error_line(p, *words):
         assert w in lines[0], (w, lines[0])
 
 
+@pytest.mark.slow
 def test_cli_export(tmp_path):
     pd = pytest.importorskip("pandas", reason="pandas not installed (pip install pandas)")
     pred = tmp_path / "res" / "poses.json"

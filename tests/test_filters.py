@@ -8,6 +8,9 @@ import pytest
 import torch
 
 from torchpose.core.body import PART_TYPES, Body
+from torchpose.core.types import Rects
+from torchpose.ops.raster import flank_rects, rect_masks
+from torchpose.ops.templates import orientations
 from torchpose.stage2.filters import (
     HEAD_ANGLE,
     PartFilters,
@@ -18,9 +21,6 @@ from torchpose.stage2.filters import (
     part_potentials,
     type_sizes,
 )
-from torchpose.ops.raster import flank_rects, rect_masks
-from torchpose.ops.templates import orientations
-from torchpose.core.types import Rects
 
 HEAD = PART_TYPES.index("head")
 LIMBS = [n for n in range(6) if n != HEAD]
@@ -114,7 +114,7 @@ def test_bank_shapes_symmetry_and_sums(body, banks):
             torch.testing.assert_close(f.sum((-2, -1)), base.sum().expand(O), rtol=0.02, atol=0)  # mass kept
     f1, f2 = head_filters(float(widths[HEAD]))
     p = (k - f1.shape[-1]) // 2
-    torch.testing.assert_close(bank.interior[HEAD, 0, p:k - p, p:k - p], f1)
+    torch.testing.assert_close(bank.interior[HEAD, 0, p : k - p, p : k - p], f1)
     torch.testing.assert_close(bank.exterior[HEAD], bank.exterior[HEAD, :1].expand(O, k, k))
     # constant = interior total / k; combined = (interior - exterior) / k
     bank2 = part_filter_bank(body, flank_weight="thesis", k=2.5)
@@ -187,7 +187,7 @@ def two_filter_reference(I: torch.Tensor, bank) -> np.ndarray:
             pad = np.pad(x[t, p], r)
             for o in range(O if p != HEAD else 1):
                 cost = _filter2d(1.0 - pad, h1[p, o]) + _filter2d(pad, h2[p, o])
-                out[t, p, o] = -cost[r:r + H, r:r + W] / bank.k
+                out[t, p, o] = -cost[r : r + H, r : r + W] / bank.k
     return out
 
 
@@ -273,7 +273,7 @@ def test_part_potentials_gradient_is_the_kernel(method):
     K = pf.bank.combined[0, 3].double()
     c = (K.shape[-1] - 1) // 2
     ref = torch.zeros(20, 24, dtype=torch.float64)
-    ref[max(0, 10 - c):10 + c + 1, max(0, 12 - c):12 + c + 1] = K[max(0, c - 10):c + 10, max(0, c - 12):c + 12]
+    ref[max(0, 10 - c) : 10 + c + 1, max(0, 12 - c) : 12 + c + 1] = K[max(0, c - 10) : c + 10, max(0, c - 12) : c + 12]
     torch.testing.assert_close(I.grad[0, 0], ref)
     assert float(I.grad[0, 1:].abs().max()) == 0
 
@@ -298,8 +298,12 @@ def test_bright_rectangle_peaks_at_its_pose(body, flank_weight):
     H, W = 96, 120
     pf = PartFilters(body, (H, W), flank_weight=flank_weight)
     lengths, widths = type_sizes(body)
-    cases = {"torso": ((58.0, 47.0), 1.75), "upper_arm": ((61.0, 45.0), 0.64), "lower_leg": ((55.0, 50.0), 2.6),
-             "upper_leg": ((63.0, 49.0), 0.0)}
+    cases = {
+        "torso": ((58.0, 47.0), 1.75),
+        "upper_arm": ((61.0, 45.0), 0.64),
+        "lower_leg": ((55.0, 50.0), 2.6),
+        "upper_leg": ((63.0, 49.0), 0.0),
+    }
     I = torch.zeros(len(cases), 6, H, W)
     for t, (name, (centre, angle)) in enumerate(cases.items()):
         n = PART_TYPES.index(name)
@@ -349,7 +353,9 @@ def test_candidates_from_potentials(body):
     lengths, widths = type_sizes(body)
     n = PART_TYPES.index("upper_leg")
     I = torch.zeros(1, 6, H, W)
-    I[0, n] = torch.from_numpy(_draw((H, W), Rects(torch.tensor([50.0, 40.0]), torch.tensor(math.pi / 2), lengths[n], widths[n])))
+    I[0, n] = torch.from_numpy(
+        _draw((H, W), Rects(torch.tensor([50.0, 40.0]), torch.tensor(math.pi / 2), lengths[n], widths[n]))
+    )
     cv2.circle(img := np.zeros((H, W), np.float32), (30, 30), int(round(float(widths[HEAD]) / 2)), 1.0, -1)
     I[0, HEAD] = torch.from_numpy(img)
     pot = pf(I)
@@ -417,7 +423,9 @@ def test_strided_candidates_are_in_image_pixels(body):
     lengths, widths = type_sizes(body)
     n = PART_TYPES.index("upper_leg")
     I = torch.zeros(1, 6, H, W)
-    I[0, n] = torch.from_numpy(_draw((H, W), Rects(torch.tensor([50.0, 40.0]), torch.tensor(math.pi / 2), lengths[n], widths[n])))
+    I[0, n] = torch.from_numpy(
+        _draw((H, W), Rects(torch.tensor([50.0, 40.0]), torch.tensor(math.pi / 2), lengths[n], widths[n]))
+    )
     pf = PartFilters(body, (H, W), flank_weight="balanced", stride=2)
     pot = pf(I)
     thr = torch.full((6,), -5.0)

@@ -18,7 +18,9 @@ def data_root() -> Path:
 
 def texture(seed=0, h=H, w=W):
     rng = np.random.default_rng(seed)
-    img = cv2.resize(rng.uniform(0.1, 0.9, (h // 6, w // 6, 3)).astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
+    img = cv2.resize(
+        rng.uniform(0.1, 0.9, (h // 6, w // 6, 3)).astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC
+    )
     return np.clip(img, 0, 1)
 
 
@@ -49,7 +51,7 @@ def test_static_background_and_foreground():
     assert p.shape == (12, H, W) and p.min() >= 0 and p.max() <= 1
     inside = torch.zeros(12, H, W, dtype=torch.bool)
     for t, (x0, y0, x1, y1) in enumerate(boxes):
-        inside[t, y0:y1 + 1, x0:x1 + 1] = True
+        inside[t, y0 : y1 + 1, x0 : x1 + 1] = True
     assert p[inside].mean() > 0.9
     assert p[~inside].mean() < 0.1
     assert (p[~inside] > 0.5).float().mean() < 0.01
@@ -125,6 +127,7 @@ def _to_tensor(ims):
     return torch.from_numpy(np.stack([im[:, :, ::-1] for im in ims]).copy()).permute(0, 3, 1, 2).float() / 255
 
 
+@pytest.mark.slow
 def test_real_clips_static_and_moving():
     root = data_root() / "clips"
     wall, parkour = root / "sports2d_walk_wall.mp4", root / "davis_parkour" / "frames"
@@ -159,7 +162,7 @@ def test_frame_shifts_and_aligned_background():
     # a moving square on the drifting texture: aligned background finds it, the plain one calls the camera moving
     frames = frames.clone()
     for t in range(len(true)):
-        frames[t, :, 30:45, 10 + 12 * t:25 + 12 * t] = torch.tensor([1.0, 0.0, 0.0])[:, None, None]
+        frames[t, :, 30:45, 10 + 12 * t : 25 + 12 * t] = torch.tensor([1.0, 0.0, 0.0])[:, None, None]
     plain = background_model(frames)
     aligned = background_model(frames, align=True, max_shift=0.2)
     assert plain.camera_moving and not aligned.camera_moving and 10 <= aligned.max_shift <= 14
@@ -193,8 +196,9 @@ def _homography_sequence(n=7, h=120, w=160, seed=5):
     Returns uint8 frames (n, 3, h, w), the true homographies H[t] mapping frame-0 coordinates to frame t, and
     the square's box per frame."""
     rng = np.random.default_rng(seed)
-    big = cv2.resize(rng.uniform(0, 255, (h // 4, w // 4, 3)).astype(np.float32), (2 * w, 2 * h),
-                     interpolation=cv2.INTER_CUBIC)
+    big = cv2.resize(
+        rng.uniform(0, 255, (h // 4, w // 4, 3)).astype(np.float32), (2 * w, 2 * h), interpolation=cv2.INTER_CUBIC
+    )
     big = np.clip(big + rng.uniform(-40, 40, big.shape), 0, 255).astype(np.uint8)  # fine texture for features
     frames, homs, boxes = [], [], []
     for t in range(n):
@@ -202,7 +206,7 @@ def _homography_sequence(n=7, h=120, w=160, seed=5):
         hmat = np.array([[1.0 + 0.005 * t, a, 40.0 + 6 * t], [-a, 1.0, 30.0 - 2 * t], [1e-5 * t, 0.0, 1.0]])
         img = cv2.warpPerspective(big, np.linalg.inv(hmat), (w, h), flags=cv2.INTER_LINEAR)
         x0 = 10 + 16 * t
-        img[40:75, x0:x0 + 14] = (230, 20, 20)
+        img[40:75, x0 : x0 + 14] = (230, 20, 20)
         frames.append(img)
         homs.append(hmat)
         boxes.append((x0, 40, x0 + 14, 75))
@@ -215,7 +219,7 @@ def test_neighbour_homographies_recover_the_camera():
 
     frames, homs, _ = _homography_sequence()
     t, nbs = 3, [0, 1, 5, 6]
-    est, ok = neighbour_homographies(frames[t:t + 1], frames[nbs][None])
+    est, ok = neighbour_homographies(frames[t : t + 1], frames[nbs][None])
     assert est.shape == (1, 4, 3, 3) and ok.shape == (1, 4) and bool(ok.all())
     pts = np.array([[20, 20, 1], [140, 20, 1], [20, 100, 1], [140, 100, 1.0]]).T
     for k, n in enumerate(nbs):
@@ -225,10 +229,10 @@ def test_neighbour_homographies_recover_the_camera():
         assert err < 2.5 and np.abs(a[:2] / a[2] - pts[:2]).max() > 5, (n, err)  # the camera moved more
     # a blank neighbour has no features: not used, identity returned
     blank = torch.full_like(frames[:1], 128)
-    est, ok = neighbour_homographies(frames[t:t + 1], blank[None])
+    est, ok = neighbour_homographies(frames[t : t + 1], blank[None])
     assert not bool(ok.any()) and torch.equal(est[0, 0], torch.eye(3))
     with pytest.raises(ValueError, match="uint8"):
-        neighbour_homographies(frames[t:t + 1].float(), frames[nbs][None])
+        neighbour_homographies(frames[t : t + 1].float(), frames[nbs][None])
 
 
 def _local_foreground_loop(frame, neighbours, homs, ok, radius, sigma):
@@ -249,8 +253,9 @@ def _local_foreground_loop(frame, neighbours, homs, ok, radius, sigma):
                 if 0 <= sx <= w - 1 and 0 <= sy <= h - 1:
                     x0, y0 = min(int(sx), w - 2), min(int(sy), h - 2)
                     ax, ay = sx - x0, sy - y0
-                    wp[y, x] = ((1 - ay) * ((1 - ax) * src[y0, x0] + ax * src[y0, x0 + 1])
-                                + ay * ((1 - ax) * src[y0 + 1, x0] + ax * src[y0 + 1, x0 + 1]))
+                    wp[y, x] = (1 - ay) * ((1 - ax) * src[y0, x0] + ax * src[y0, x0 + 1]) + ay * (
+                        (1 - ax) * src[y0 + 1, x0] + ax * src[y0 + 1, x0 + 1]
+                    )
                     cv[y, x] = True
         warped.append(wp)
         cover.append(cv)
@@ -269,8 +274,11 @@ def _local_foreground_loop(frame, neighbours, homs, ok, radius, sigma):
         for x in range(w):
             if not known[y, x]:
                 continue
-            best = min(((f[y, x] - med[min(max(y + dy, 0), h - 1), min(max(x + dx, 0), w - 1)]) ** 2).sum()
-                       for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1))
+            best = min(
+                ((f[y, x] - med[min(max(y + dy, 0), h - 1), min(max(x + dx, 0), w - 1)]) ** 2).sum()
+                for dy in range(-radius, radius + 1)
+                for dx in range(-radius, radius + 1)
+            )
             p[y, x] = 1 - np.exp(-best / (2 * sigma**2))
     return p, known
 
@@ -283,10 +291,15 @@ def test_local_foreground_against_pixel_loop(radius):
     h, w = 14, 18
     frame = torch.rand(3, h, w, generator=g, dtype=torch.float64)
     nb = torch.rand(4, 3, h, w, generator=g, dtype=torch.float64)
-    homs = torch.tensor([[[1, 0, 1.5], [0, 1, -0.5], [0, 0, 1]],
-                         [[0.98, 0.03, 0.2], [-0.02, 1.01, 0.7], [0.001, 0, 1]],
-                         [[1, 0, -2.0], [0, 1, 1.0], [0, 0, 1]],
-                         [[1, 0, 0.0], [0, 1, 0.0], [0, 0, 1]]], dtype=torch.float64)
+    homs = torch.tensor(
+        [
+            [[1, 0, 1.5], [0, 1, -0.5], [0, 0, 1]],
+            [[0.98, 0.03, 0.2], [-0.02, 1.01, 0.7], [0.001, 0, 1]],
+            [[1, 0, -2.0], [0, 1, 1.0], [0, 0, 1]],
+            [[1, 0, 0.0], [0, 1, 0.0], [0, 0, 1]],
+        ],
+        dtype=torch.float64,
+    )
     ok = torch.tensor([True, True, True, False])
     p = local_foreground(frame[None], nb[None], homs[None], ok[None], radius=radius, sigma=0.2)
     ref, known = _local_foreground_loop(frame, nb, homs, ok, radius, 0.2)
@@ -298,30 +311,38 @@ def test_local_foreground_against_pixel_loop(radius):
     assert np.abs(p[0].numpy()[inner] - ref[inner]).max() < 1e-6
 
 
+@pytest.mark.slow
 def test_local_foreground_finds_the_walker_on_a_panning_camera():
     from torchpose.model.foreground import local_foreground, neighbour_homographies
 
     frames, homs, boxes = _homography_sequence()
     t, nbs = 3, [0, 1, 5, 6]
-    hom, ok = neighbour_homographies(frames[t:t + 1], frames[nbs][None])
+    hom, ok = neighbour_homographies(frames[t : t + 1], frames[nbs][None])
     f = frames.float() / 255
-    p = local_foreground(f[t:t + 1], f[nbs][None], hom, ok, radius=2, sigma=0.15)[0]
+    p = local_foreground(f[t : t + 1], f[nbs][None], hom, ok, radius=2, sigma=0.15)[0]
     x0, y0, x1, y1 = boxes[t]
     inside = torch.zeros_like(p, dtype=torch.bool)
     inside[y0:y1, x0:x1] = True
     assert p[inside].mean() > 0.9
     assert p[~inside].mean() < 0.1
     # uint8 neighbours (converted a block at a time) give the same result as floats
-    as_u8 = local_foreground(f[t:t + 1], frames[nbs][None], hom, ok, radius=2, sigma=0.15)[0]
+    as_u8 = local_foreground(f[t : t + 1], frames[nbs][None], hom, ok, radius=2, sigma=0.15)[0]
     assert torch.allclose(as_u8, p, atol=1e-6)
     # frames are warped in blocks for memory: the result does not depend on the block size
-    many = local_foreground(f[[t, t, t]], f[nbs][None].expand(3, -1, -1, -1, -1), hom.expand(3, -1, -1, -1),
-                            ok.expand(3, -1), radius=2, sigma=0.15, block=2)
+    many = local_foreground(
+        f[[t, t, t]],
+        f[nbs][None].expand(3, -1, -1, -1, -1),
+        hom.expand(3, -1, -1, -1),
+        ok.expand(3, -1),
+        radius=2,
+        sigma=0.15,
+        block=2,
+    )
     assert torch.equal(many, p[None].expand(3, -1, -1))
     # without registration the pan itself reads as foreground
-    plain = local_foreground(f[t:t + 1], f[nbs][None], torch.eye(3).repeat(1, 4, 1, 1), ok, radius=2, sigma=0.15)[0]
+    plain = local_foreground(f[t : t + 1], f[nbs][None], torch.eye(3).repeat(1, 4, 1, 1), ok, radius=2, sigma=0.15)[0]
     assert plain[~inside].mean() > 0.5
     with pytest.raises(ValueError, match="radius"):
-        local_foreground(f[t:t + 1], f[nbs][None], hom, ok, radius=-1)
+        local_foreground(f[t : t + 1], f[nbs][None], hom, ok, radius=-1)
     with pytest.raises(ValueError, match="neighbours"):
-        local_foreground(f[t:t + 1], f[nbs], hom, ok)
+        local_foreground(f[t : t + 1], f[nbs], hom, ok)

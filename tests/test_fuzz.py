@@ -50,15 +50,24 @@ from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from torchpose import cli  # noqa: E402
-from torchpose.io.poses import read_poses  # noqa: E402
 from torchpose.eval.synth import SynthConfig, render_clip, write_clip  # noqa: E402
+from torchpose.io.poses import read_poses  # noqa: E402
+
+pytestmark = pytest.mark.slow  # the command line in subprocesses: make test-fast skips these
 
 EXAMPLES = int(os.environ.get("TORCHPOSE_FUZZ_EXAMPLES", "30"))
 LONG = "TORCHPOSE_FUZZ_EXAMPLES" in os.environ
 PER_INPUT_S = int(os.environ.get("TORCHPOSE_FUZZ_TIMEOUT", "20"))
-#: small search, so that one input takes well under a second; measured: the pose is found in the clip below
-FAST = ["processing.person_height=null", "body.person_height=48", "build.scale_factors=[1.0]",
-        "build.num_samples=200", "build.max_frames=3", "detect.num_samples=50", "build.foreground.enabled=false"]
+#: small search, so that one input takes well under a second; the pose is found in the clip below
+FAST = [
+    "processing.person_height=null",
+    "body.person_height=48",
+    "build.scale_factors=[1.0]",
+    "build.num_samples=200",
+    "build.max_frames=3",
+    "detect.num_samples=50",
+    "build.foreground.enabled=false",
+]
 H, W, T = 72, 96, 3
 
 
@@ -89,9 +98,17 @@ flips = st.lists(st.tuples(st.floats(0, 1, exclude_max=True), st.integers(1, 255
 def mangled(draw):
     """Truncation and/or flipped bytes of the valid mp4, avi or one PNG frame; or frames dropped / added."""
     container = draw(st.sampled_from(["mp4", "avi", "png"]))
-    op = draw(st.sampled_from(["truncate", "flip", "truncate+flip"] + (["drop", "junk_frame"] if container == "png" else [])))
-    return "mangled", {"container": container, "op": op, "cut": draw(st.floats(0, 1)), "flips": draw(flips),
-                       "frame": draw(st.integers(0, T - 1)), "junk": draw(st.binary(max_size=64))}
+    op = draw(
+        st.sampled_from(["truncate", "flip", "truncate+flip"] + (["drop", "junk_frame"] if container == "png" else []))
+    )
+    return "mangled", {
+        "container": container,
+        "op": op,
+        "cut": draw(st.floats(0, 1)),
+        "flips": draw(flips),
+        "frame": draw(st.integers(0, T - 1)),
+        "junk": draw(st.binary(max_size=64)),
+    }
 
 
 def _png_ihdr(w: int, h: int, depth: int, colour: int) -> bytes:
@@ -101,11 +118,14 @@ def _png_ihdr(w: int, h: int, depth: int, colour: int) -> bytes:
 
 MAGICS = {
     "riff_avi": lambda r: b"RIFF" + struct.pack("<I", r[0]) + b"AVI LIST" + struct.pack("<I", r[1]) + b"hdrlavih",
-    "ftyp_mp4": lambda r: struct.pack(">I", 24) + b"ftypisom" + b"\x00\x00\x02\x00isomiso2mp41"
-                          + struct.pack(">I", r[0] % 4096) + b"moov",
+    "ftyp_mp4": lambda r: (
+        struct.pack(">I", 24) + b"ftypisom" + b"\x00\x00\x02\x00isomiso2mp41" + struct.pack(">I", r[0] % 4096) + b"moov"
+    ),
     "ebml_mkv": lambda r: b"\x1a\x45\xdf\xa3\x9f\x42\x86\x81\x01\x42\xf7\x81\x01\x42\x82\x84webm",
-    "png": lambda r: b"\x89PNG\r\n\x1a\n" + _png_ihdr(1 + r[0] % 4096, 1 + r[1] % 4096, [1, 2, 4, 8, 16][r[2] % 5],
-                                                         [0, 2, 3, 4, 6][r[3] % 5]),
+    "png": lambda r: (
+        b"\x89PNG\r\n\x1a\n"
+        + _png_ihdr(1 + r[0] % 4096, 1 + r[1] % 4096, [1, 2, 4, 8, 16][r[2] % 5], [0, 2, 3, 4, 6][r[3] % 5])
+    ),
     "jpeg": lambda r: b"\xff\xd8\xff\xe0\x00\x10JFIF\x00\x01\x01\x00\x00\x01\x00\x01\x00\x00\xff\xdb",
 }
 EXT = {"riff_avi": ".avi", "ftyp_mp4": ".mp4", "ebml_mkv": ".mkv", "png": ".png", "jpeg": ".jpg"}
@@ -115,9 +135,13 @@ EXT = {"riff_avi": ".avi", "ftyp_mp4": ".mp4", "ebml_mkv": ".mkv", "png": ".png"
 def headers(draw):
     """A real container's magic (and a plausible first header) followed by garbage."""
     magic = draw(st.sampled_from(sorted(MAGICS)))
-    return "header", {"magic": magic, "r": draw(st.lists(st.integers(0, 2**32 - 1), min_size=4, max_size=4)),
-                      "garbage": draw(st.binary(max_size=3000)), "ext": draw(st.sampled_from([EXT[magic], ".mp4", ".png"])),
-                      "in_folder": draw(st.booleans())}
+    return "header", {
+        "magic": magic,
+        "r": draw(st.lists(st.integers(0, 2**32 - 1), min_size=4, max_size=4)),
+        "garbage": draw(st.binary(max_size=3000)),
+        "ext": draw(st.sampled_from([EXT[magic], ".mp4", ".png"])),
+        "in_folder": draw(st.booleans()),
+    }
 
 
 ODD_SIZES = [(1, 1), (3, 1000), (1000, 3), (2, 2), (1, 7), (7, 1), (5, 17), (16, 16), (31, 9)]
@@ -127,8 +151,13 @@ ODD_SIZES = [(1, 1), (3, 1000), (1000, 3), (2, 2), (1, 7), (7, 1), (5, 17), (16,
 def odd_sizes(draw):
     """Frames of odd sizes (height, width), random or flat, as PNGs, an avi (MJPG; mp4v below 16 px) or mp4v mp4."""
     size = draw(st.sampled_from(ODD_SIZES) | st.tuples(st.integers(1, 48), st.integers(1, 48)))
-    return "odd_size", {"size": size, "container": draw(st.sampled_from(["png", "avi", "mp4"])),
-                        "frames": draw(st.integers(1, 3)), "flat": draw(st.booleans()), "seed": draw(st.integers(0, 2**16))}
+    return "odd_size", {
+        "size": size,
+        "container": draw(st.sampled_from(["png", "avi", "mp4"])),
+        "frames": draw(st.integers(1, 3)),
+        "flat": draw(st.booleans()),
+        "seed": draw(st.integers(0, 2**16)),
+    }
 
 
 ODD_VALUES = {
@@ -222,11 +251,15 @@ def materialise(case, base: dict, d: Path) -> tuple[Path, list[str]]:
     if kind == "odd_size":
         h, w = a["size"]
         rng = np.random.default_rng(a["seed"])
-        frames = [np.full((h, w, 3), rng.integers(0, 256, 3), np.uint8) if a["flat"]
-                  else rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for _ in range(a["frames"])]
+        frames = [
+            np.full((h, w, 3), rng.integers(0, 256, 3), np.uint8)
+            if a["flat"]
+            else rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+            for _ in range(a["frames"])
+        ]
         if a["container"] != "png":
             p = d / f"odd.{a['container']}"
-            # OpenCV's own MJPEG encoder corrupts the heap on some tiny frames (measured: 5x5, 8x2, 9x3; fine
+            # OpenCV's own MJPEG encoder corrupts the heap on some tiny frames (5x5, 8x2, 9x3; fine
             # from 16x16, the smallest synth.write_clip renders): mp4v in the avi below that
             mjpg = a["container"] == "avi" and min(h, w) >= 16
             fourcc = cv2.VideoWriter_fourcc(*("MJPG" if mjpg else "mp4v"))
@@ -268,8 +301,17 @@ def run_track(video: Path, out: Path, overrides: list[str], capfd) -> tuple[int,
     signal.alarm(PER_INPUT_S)
     code = 0
     try:
-        cli.main(["track", f"video={video}", f"output_dir={out}", f"hydra.run.dir={out.parent / 'run'}",
-                  "hydra.output_subdir=null", *FAST, *overrides])
+        cli.main(
+            [
+                "track",
+                f"video={video}",
+                f"output_dir={out}",
+                f"hydra.run.dir={out.parent / 'run'}",
+                "hydra.output_subdir=null",
+                *FAST,
+                *overrides,
+            ]
+        )
     except SystemExit as e:
         code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
     finally:
@@ -316,18 +358,48 @@ def _fuzz(base, capfd, tmp_path, verbose: bool):
     stats: Counter = Counter()
     t0 = time.monotonic()
 
-    @settings(max_examples=EXAMPLES, deadline=None, database=None, derandomize=not LONG, print_blob=True,
-              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.large_base_example])
+    @settings(
+        max_examples=EXAMPLES,
+        deadline=None,
+        database=None,
+        derandomize=not LONG,
+        print_blob=True,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large, HealthCheck.large_base_example],
+    )
     @given(case=CASES)
     @example(case=("odd_config", {"container": "mp4", "overrides": ["chunk_size=1000000000"]}))
-    @example(case=("odd_config", {"container": "png", "overrides": ["detect.thresholds.torso=inf", "motion=gaussian_von_mises"]}))
-    @example(case=("mangled", {"container": "avi", "op": "flip", "cut": 1.0, "flips": [(0.6, 255), (0.7, 1)], "frame": 0,
-                               "junk": b""}))
-    @example(case=("mangled", {"container": "png", "op": "junk_frame", "cut": 1.0, "flips": [(0.0, 1)], "frame": 0,
-                               "junk": b"\x89PNG\r\n\x1a\n"}))
+    @example(
+        case=(
+            "odd_config",
+            {"container": "png", "overrides": ["detect.thresholds.torso=inf", "motion=gaussian_von_mises"]},
+        )
+    )
+    @example(
+        case=(
+            "mangled",
+            {"container": "avi", "op": "flip", "cut": 1.0, "flips": [(0.6, 255), (0.7, 1)], "frame": 0, "junk": b""},
+        )
+    )
+    @example(
+        case=(
+            "mangled",
+            {
+                "container": "png",
+                "op": "junk_frame",
+                "cut": 1.0,
+                "flips": [(0.0, 1)],
+                "frame": 0,
+                "junk": b"\x89PNG\r\n\x1a\n",
+            },
+        )
+    )
     @example(case=("odd_size", {"size": (3, 1000), "container": "avi", "frames": 2, "flat": False, "seed": 1}))
-    @example(case=("header", {"magic": "png", "r": [4095, 4095, 3, 1], "garbage": b"\0" * 64, "ext": ".png",
-                              "in_folder": True}))
+    @example(
+        case=(
+            "header",
+            {"magic": "png", "r": [4095, 4095, 3, 1], "garbage": b"\0" * 64, "ext": ".png", "in_folder": True},
+        )
+    )
     def one(case):
         with tempfile.TemporaryDirectory(dir=tmp_path) as d:
             d = Path(d)
@@ -347,8 +419,10 @@ def _fuzz(base, capfd, tmp_path, verbose: bool):
     by = ", ".join(f"{k[0]}/{k[1]} {v}" for k, v in sorted((k, v) for k, v in stats.items() if isinstance(k, tuple)))
     if verbose:
         with capfd.disabled():
-            print(f"\nfuzz: tried {stats['tried']} inputs in {time.monotonic() - t0:.0f} s "
-                  f"(slowest {stats['max_s']:.1f} s): {by}")
+            print(
+                f"\nfuzz: tried {stats['tried']} inputs in {time.monotonic() - t0:.0f} s "
+                f"(slowest {stats['max_s']:.1f} s): {by}"
+            )
     assert stats["tried"] >= min(EXAMPLES, 10)
     assert math.isfinite(stats["max_s"])
     # the explicit examples above include valid inputs: the whole path down to poses.json was exercised
@@ -366,27 +440,89 @@ FOUND = [
     # (cli._check_track_config; the other NaN values tried are rejected by the stages themselves)
     (("odd_config", {"container": "mp4", "overrides": ["body.person_height=nan"]}), 2, "body.person_height must be"),
     (("odd_config", {"container": "avi", "overrides": ["body.person_height=inf"]}), 2, "body.person_height must be"),
-    (("odd_config", {"container": "png", "overrides": ["processing.person_height=nan"]}), 2,
-     "processing.person_height must be"),
-    (("odd_config", {"container": "png", "overrides": ["processing.person_height=60", "processing.input_person_height=nan"]}), 2,
-     "processing.input_person_height must be"),
+    (
+        ("odd_config", {"container": "png", "overrides": ["processing.person_height=nan"]}),
+        2,
+        "processing.person_height must be",
+    ),
+    (
+        (
+            "odd_config",
+            {"container": "png", "overrides": ["processing.person_height=60", "processing.input_person_height=nan"]},
+        ),
+        2,
+        "processing.input_person_height must be",
+    ),
     # a seed beyond 64 bits: ValueError in torch.Generator.manual_seed (cli._check_track_config)
     (("odd_config", {"container": "mp4", "overrides": ["seed=18446744073709551617"]}), 2, "seed must be"),
     # native messages on stderr besides torchpose's line (io/video.native_stderr_to_log):
     # libpng "bad adaptive filter value" (now: that frame is skipped with a notice, the others tracked)
-    (("mangled", {"container": "png", "op": "flip", "cut": 0.0, "frame": 0, "junk": b"",
-                  "flips": [(0.026702628471787285, 75), (0.7609166490219167, 254), (0.10010620233213331, 247),
-                            (0.5085169045983609, 116)]}), 0, "torchpose: notice: cannot read image"),
+    (
+        (
+            "mangled",
+            {
+                "container": "png",
+                "op": "flip",
+                "cut": 0.0,
+                "frame": 0,
+                "junk": b"",
+                "flips": [
+                    (0.026702628471787285, 75),
+                    (0.7609166490219167, 254),
+                    (0.10010620233213331, 247),
+                    (0.5085169045983609, 116),
+                ],
+            },
+        ),
+        0,
+        "torchpose: notice: cannot read image",
+    ),
     # libjpeg "Premature end of JPEG file"
-    (("header", {"magic": "jpeg", "r": [113, 10393, 81983762, 137661], "garbage": b"\xb4", "ext": ".jpg",
-                 "in_folder": True}), 2, "cannot read image"),
+    (
+        (
+            "header",
+            {
+                "magic": "jpeg",
+                "r": [113, 10393, 81983762, 137661],
+                "garbage": b"\xb4",
+                "ext": ".jpg",
+                "in_folder": True,
+            },
+        ),
+        2,
+        "cannot read image",
+    ),
     # OpenCV "[ WARN:0@...] ... backend is generally available but can't be used to capture by name"
-    (("header", {"magic": "ebml_mkv", "r": [7162, 480340612, 3422112537, 348], "garbage": b"+", "ext": ".mkv",
-                 "in_folder": False}), 2, "cannot decode video"),
+    (
+        (
+            "header",
+            {
+                "magic": "ebml_mkv",
+                "r": [7162, 480340612, 3422112537, 348],
+                "garbage": b"+",
+                "ext": ".mkv",
+                "in_folder": False,
+            },
+        ),
+        2,
+        "cannot decode video",
+    ),
     # OpenCV/FFmpeg "[ERROR:0@...] ... Could not find decoder for codec_id=0"
-    (("mangled", {"container": "mp4", "op": "flip", "cut": 0.0, "frame": 0, "junk": b"",
-                  "flips": [(0.9729597180546002, 99), (0.771761364094416, 41), (0.9999999999999998, 231),
-                            (0.99999, 127)]}), 2, "cannot decode video"),
+    (
+        (
+            "mangled",
+            {
+                "container": "mp4",
+                "op": "flip",
+                "cut": 0.0,
+                "frame": 0,
+                "junk": b"",
+                "flips": [(0.9729597180546002, 99), (0.771761364094416, 41), (0.9999999999999998, 231), (0.99999, 127)],
+            },
+        ),
+        2,
+        "cannot decode video",
+    ),
 ]
 
 

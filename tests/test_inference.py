@@ -387,8 +387,8 @@ def test_per_frame_generators_make_a_frame_independent_of_its_batch(device):
 
     both, _, _ = sample_posterior(TREE, unary, pairwise, 300, mixture=comps, generator=gens(11, 12))
     for b, seed in ((0, 11), (1, 12)):
-        one = {n: t[b:b + 1] for n, t in unary.items()}
-        pw = {n: t[b:b + 1] for n, t in pairwise.items()}
+        one = {n: t[b : b + 1] for n, t in unary.items()}
+        pw = {n: t[b : b + 1] for n, t in pairwise.items()}
         alone, _, _ = sample_posterior(TREE, one, pw, 300, mixture=comps, generator=gens(seed))
         assert torch.equal(alone[0], both[b])
     swapped, _, _ = sample_posterior(TREE, unary, pairwise, 300, mixture=comps, generator=gens(12, 11))
@@ -419,6 +419,7 @@ def test_samples_with_mixture_match_brute_force(device):
         assert 0.05 < float(emp[2][-1]) < 0.95  # both components are actually drawn
 
 
+@pytest.mark.slow
 def test_samples_with_sibling_coupling_match_sequential_distribution(device):
     unary, pairwise = random_model(LEGS, LEG_SIZES, device=device, seed=2)
     gs = torch.Generator().manual_seed(9)

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from torchpose.core.body import PARTS, Body, Tree
+from torchpose.core.types import Rects
 from torchpose.model.learn import (
     LearnedKinematics,
     LearnedMotion,
@@ -25,7 +26,6 @@ from torchpose.model.learn import (
     tree_log_likelihood,
 )
 from torchpose.model.motion import MotionParams
-from torchpose.core.types import Rects
 
 BODY = Body.from_height(120.0)
 TORSO, UA, LA = PARTS.index("torso"), PARTS.index("upper_arm_1"), PARTS.index("lower_arm_1")
@@ -96,7 +96,11 @@ def test_correct_candidates_is_pcp_with_direction():
     r = Rects(c, ang, torch.full((1, 5), 20.0), torch.full((1, 5), 5.0))
     ok, err = correct_candidates(r, ends, torch.tensor([[True, True]]))
     assert ok.tolist() == [[True, False, True, True, False]]  # reversed direction and midway fail
-    assert err[0, 0] == pytest.approx(0.0, abs=1e-6) and err[0, 2] == pytest.approx(0.2) and err[0, 3] == pytest.approx(0.2)
+    assert (
+        err[0, 0] == pytest.approx(0.0, abs=1e-6)
+        and err[0, 2] == pytest.approx(0.2)
+        and err[0, 3] == pytest.approx(0.2)
+    )
     ok2, err2 = correct_candidates(r, ends, torch.tensor([[True, False]]))  # right side not visible
     assert ok2.tolist() == [[True, False, True, False, False]]
     assert correct_candidates(r, ends, torch.tensor([[False, False]]))[1].isinf().all()
@@ -121,8 +125,12 @@ def test_nll_gradient_matches_finite_differences():
         return -tree_log_likelihood(tree, unary, pw, x).sum()
 
     g = torch.Generator().manual_seed(2)
-    inputs = (torch.randn(2, generator=g, dtype=torch.float64) * 0.1, torch.randn(2, 2, generator=g, dtype=torch.float64) * 0.3 - 1.0,
-              torch.randn(2, generator=g, dtype=torch.float64) * 0.5, torch.randn(2, generator=g, dtype=torch.float64) * 0.3)
+    inputs = (
+        torch.randn(2, generator=g, dtype=torch.float64) * 0.1,
+        torch.randn(2, 2, generator=g, dtype=torch.float64) * 0.3 - 1.0,
+        torch.randn(2, generator=g, dtype=torch.float64) * 0.5,
+        torch.randn(2, generator=g, dtype=torch.float64) * 0.3,
+    )
     inputs = tuple(t.requires_grad_() for t in inputs)
     assert torch.autograd.gradcheck(nll, inputs, eps=1e-6, atol=1e-5)
 
@@ -153,7 +161,9 @@ def test_learned_potential_is_mirror_symmetric_and_finite():
     either (x -> -x, angle -> pi - angle)."""
     g = torch.Generator().manual_seed(4)
     child, parent = rand_rects(2, 6, g), rand_rects(2, 5, g)
-    mirror = lambda r: Rects(r.center * torch.tensor([-1.0, 1.0], dtype=r.center.dtype), math.pi - r.angle, r.length, r.width)
+    mirror = lambda r: Rects(
+        r.center * torch.tensor([-1.0, 1.0], dtype=r.center.dtype), math.pi - r.angle, r.length, r.width
+    )
     m = LearnedKinematics(Tree((TORSO, UA), (-1, TORSO)), dtype=torch.float64)
     with torch.no_grad():
         m.along_mean.fill_(0.2)
@@ -164,14 +174,20 @@ def test_learned_potential_is_mirror_symmetric_and_finite():
     assert a.shape == (2, 6, 5) and torch.isfinite(a).all()
     assert torch.allclose(a, b, atol=1e-9)
     # a child attached at its hinge with the mean angle beats one far away
-    torso = Rects(torch.tensor([[[0.0, 15.0]]], dtype=torch.float64), torch.tensor([[math.pi / 2]], dtype=torch.float64),
-                  torch.tensor([[30.0]], dtype=torch.float64), torch.tensor([[15.0]], dtype=torch.float64))
+    torso = Rects(
+        torch.tensor([[[0.0, 15.0]]], dtype=torch.float64),
+        torch.tensor([[math.pi / 2]], dtype=torch.float64),
+        torch.tensor([[30.0]], dtype=torch.float64),
+        torch.tensor([[15.0]], dtype=torch.float64),
+    )
     hip = torch.tensor([0.0, 30.0], dtype=torch.float64)
     ang = torch.tensor([[math.pi / 2 + 0.7, math.pi / 2 + 0.7]], dtype=torch.float64)
     d = torch.stack([torch.cos(ang), torch.sin(ang)], -1)
     centres = hip + 0.2 * 20.0 * torch.tensor([0.0, 1.0], dtype=torch.float64) + 10.0 * d
     centres[0, 1] += torch.tensor([25.0, 0.0], dtype=torch.float64)
-    leg = Rects(centres, ang, torch.full((1, 2), 20.0, dtype=torch.float64), torch.full((1, 2), 6.0, dtype=torch.float64))
+    leg = Rects(
+        centres, ang, torch.full((1, 2), 20.0, dtype=torch.float64), torch.full((1, 2), 6.0, dtype=torch.float64)
+    )
     m2 = LearnedKinematics(Tree((TORSO, UL), (-1, TORSO)), dtype=torch.float64)
     with torch.no_grad():
         m2.along_mean.fill_(0.2)
@@ -226,8 +242,12 @@ def test_fit_recovers_motion_parameters():
     g = torch.Generator().manual_seed(6)
     B, K = 400, 60
     prev = Rects(torch.zeros(B, 1, 2), torch.zeros(B, 1), torch.full((B, 1), 20.0), torch.full((B, 1), 6.0))
-    cur = Rects((torch.rand(B, K, 2, generator=g) - 0.5) * 80.0, (torch.rand(B, K, generator=g) - 0.5) * 2 * math.pi,
-                torch.full((B, K), 20.0), torch.full((B, K), 6.0))
+    cur = Rects(
+        (torch.rand(B, K, 2, generator=g) - 0.5) * 80.0,
+        (torch.rand(B, K, generator=g) - 0.5) * 2 * math.pi,
+        torch.full((B, K), 20.0),
+        torch.full((B, K), 6.0),
+    )
     logw = torch.zeros(B, K)
     true = MotionParams("gaussian_von_mises", sigma_x=6.0, sigma_y=12.0, kappa=3.0)
     from torchpose.model.motion import motion_log_potential
@@ -236,8 +256,11 @@ def test_fit_recovers_motion_parameters():
         lp = motion_log_potential(prev, cur, true, "upper_leg")[..., 0]
         target = torch.multinomial(lp.softmax(1), 1, generator=g).squeeze(1)
     m = LearnedMotion()
-    hist = fit(lambda: -motion_log_likelihood(prev, cur, logw, target, m.params("upper_leg"), "upper_leg").mean(),
-               list(m.parameters()), steps=100)
+    hist = fit(
+        lambda: -motion_log_likelihood(prev, cur, logw, target, m.params("upper_leg"), "upper_leg").mean(),
+        list(m.parameters()),
+        steps=100,
+    )
     assert hist[-1] < hist[0]
     i = 4  # upper_leg
     s = m.log_sigma[i].detach().exp()
@@ -263,7 +286,11 @@ def test_reference_rects_and_potential_at():
     angles = torch.arange(4) * math.pi / 4
     pot[0, 2, 2, 30, 10] = 7.0  # upper arm, orientation pi/2
     pot[0, 1, 0, 30, 10] = 5.0  # head, orientation 0
-    rr = Rects(torch.tensor([[[10.2, 29.8], [10.0, 30.0]]]), torch.tensor([[-math.pi / 2 + 0.1, 0.0]]),
-               torch.ones(1, 2), torch.ones(1, 2))
+    rr = Rects(
+        torch.tensor([[[10.2, 29.8], [10.0, 30.0]]]),
+        torch.tensor([[-math.pi / 2 + 0.1, 0.0]]),
+        torch.ones(1, 2),
+        torch.ones(1, 2),
+    )
     assert potential_at(pot, 2, rr, angles).tolist() == [[7.0, 0.0]]  # -pi/2 is pi/2 modulo pi
     assert potential_at(pot, 1, rr, angles).tolist() == [[5.0, 5.0]]  # the head has one orientation

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.core.body import PARTNER
+from torchpose.core.body import JOINT_NAMES, PARTNER, joints_from_sticks
 from torchpose.core.errors import InputError
-from torchpose.io.poses import PosesFile, from_dict, to_dict
+from torchpose.core.types import Rects, Track
 from torchpose.eval.metrics import (
     ARMS,
     LEGS,
@@ -32,24 +32,26 @@ from torchpose.eval.metrics import (
     sticks_from_track,
     torso_scale,
 )
-from torchpose.core.body import JOINT_NAMES, joints_from_sticks
-from torchpose.core.types import Rects, Track
+from torchpose.io.poses import PosesFile, from_dict, to_dict
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
 # a stick person (x right, y down) with limbs far enough apart that one side never matches the other
-FIGURE = torch.tensor([
-    [[100, 100], [100, 160]],  # torso: neck -> pelvis
-    [[100, 100], [100, 70]],   # head
-    [[90, 105], [80, 135]],    # upper_arm_1
-    [[80, 135], [75, 165]],    # lower_arm_1
-    [[110, 105], [120, 135]],  # upper_arm_2
-    [[120, 135], [125, 165]],  # lower_arm_2
-    [[85, 160], [75, 200]],    # upper_leg_1
-    [[75, 200], [70, 240]],    # lower_leg_1
-    [[115, 160], [125, 200]],  # upper_leg_2
-    [[125, 200], [130, 240]],  # lower_leg_2
-], dtype=torch.float32)
+FIGURE = torch.tensor(
+    [
+        [[100, 100], [100, 160]],  # torso: neck -> pelvis
+        [[100, 100], [100, 70]],  # head
+        [[90, 105], [80, 135]],  # upper_arm_1
+        [[80, 135], [75, 165]],  # lower_arm_1
+        [[110, 105], [120, 135]],  # upper_arm_2
+        [[120, 135], [125, 165]],  # lower_arm_2
+        [[85, 160], [75, 200]],  # upper_leg_1
+        [[75, 200], [70, 240]],  # lower_leg_1
+        [[115, 160], [125, 200]],  # upper_leg_2
+        [[125, 200], [130, 240]],  # lower_leg_2
+    ],
+    dtype=torch.float32,
+)
 
 
 def figure(T: int = 3, device: str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
@@ -212,8 +214,13 @@ def _slow_pcp(pred, present, ref, visible, strict, thresh):
     T = pred.shape[0]
     correct = np.zeros((T, 10), dtype=bool)
     for f in range(T):
+
         def ok(pi, ri):
-            return bool(present[f, pi]) and bool(visible[f, ri]) and _slow_match(pred[f, pi].tolist(), ref[f, ri].tolist(), strict, thresh)
+            return (
+                bool(present[f, pi])
+                and bool(visible[f, ri])
+                and _slow_match(pred[f, pi].tolist(), ref[f, ri].tolist(), strict, thresh)
+            )
 
         for p in (0, 1):
             correct[f, p] = ok(p, p)
@@ -236,8 +243,16 @@ def test_side_agnostic_matches_bruteforce_loop(strict):
     swap_arms = torch.rand(T, generator=g) < 0.5
     swap_legs = torch.rand(T, generator=g) < 0.5
     perm = torch.tensor(PARTNER)
-    pred = torch.where(swap_arms[:, None, None, None] & torch.isin(torch.arange(10), torch.tensor(ARMS))[None, :, None, None], pred[:, perm], pred)
-    pred = torch.where(swap_legs[:, None, None, None] & torch.isin(torch.arange(10), torch.tensor(LEGS))[None, :, None, None], pred[:, perm], pred)
+    pred = torch.where(
+        swap_arms[:, None, None, None] & torch.isin(torch.arange(10), torch.tensor(ARMS))[None, :, None, None],
+        pred[:, perm],
+        pred,
+    )
+    pred = torch.where(
+        swap_legs[:, None, None, None] & torch.isin(torch.arange(10), torch.tensor(LEGS))[None, :, None, None],
+        pred[:, perm],
+        pred,
+    )
     flip = torch.rand(T, 10, generator=g) < 0.3
     pred = torch.where(flip[..., None, None], pred.flip(-2), pred)
     present = torch.rand(T, 10, generator=g) > 0.15
@@ -252,8 +267,17 @@ def test_side_agnostic_matches_bruteforce_loop(strict):
         assert r.rates[t] == pytest.approx(slow[:, list(idx)].sum() / n)
     plain = pcp(pred, present, ref, visible, strict=strict, side_agnostic=False)
     assert plain.overall <= r.overall
-    expected_plain = np.array([[bool(present[f, p]) and bool(visible[f, p]) and _slow_match(pred[f, p].tolist(), ref[f, p].tolist(), strict, 0.5)
-                                for p in range(10)] for f in range(T)])
+    expected_plain = np.array(
+        [
+            [
+                bool(present[f, p])
+                and bool(visible[f, p])
+                and _slow_match(pred[f, p].tolist(), ref[f, p].tolist(), strict, 0.5)
+                for p in range(10)
+            ]
+            for f in range(T)
+        ]
+    )
     assert np.array_equal(plain.correct.numpy(), expected_plain)
 
 
@@ -317,8 +341,12 @@ def test_pck_on_sticks_and_torso_scale():
 
 
 def _rects(center, angle, length, width):
-    return Rects(torch.as_tensor(center, dtype=torch.float32), torch.as_tensor(angle, dtype=torch.float32),
-                 torch.as_tensor(length, dtype=torch.float32), torch.as_tensor(width, dtype=torch.float32))
+    return Rects(
+        torch.as_tensor(center, dtype=torch.float32),
+        torch.as_tensor(angle, dtype=torch.float32),
+        torch.as_tensor(length, dtype=torch.float32),
+        torch.as_tensor(width, dtype=torch.float32),
+    )
 
 
 def test_candidate_precision_known_values():
@@ -339,8 +367,12 @@ def test_candidate_precision_known_values():
 def test_candidate_precision_matches_loop():
     g = torch.Generator().manual_seed(1)
     T, K = 5, 40
-    true = _rects(torch.rand(T, 2, generator=g) * 100, torch.rand(T, generator=g) * 6, 20 + torch.rand(T, generator=g) * 20,
-                  5 + torch.rand(T, generator=g) * 10)
+    true = _rects(
+        torch.rand(T, 2, generator=g) * 100,
+        torch.rand(T, generator=g) * 6,
+        20 + torch.rand(T, generator=g) * 20,
+        5 + torch.rand(T, generator=g) * 10,
+    )
     cand = _rects(true.center[:, None] + torch.randn(T, K, 2, generator=g) * 12, torch.zeros(T, K), 1.0, 1.0)
     valid = torch.rand(T, K, generator=g) > 0.2
     r = candidate_precision(cand, valid, true, fraction=0.4)
@@ -372,7 +404,9 @@ def test_box_hit_rate_known_and_loop():
     xy0 = torch.rand(T, 2, generator=g) * 60
     b = torch.cat([xy0, xy0 + 20 + torch.rand(T, 2, generator=g) * 40], 1)
     v = torch.rand(T, generator=g) > 0.1
-    hits = sum(bool(v[t]) and bool(p[t]) and b[t, 0] <= c[t, 0] <= b[t, 2] and b[t, 1] <= c[t, 1] <= b[t, 3] for t in range(T))
+    hits = sum(
+        bool(v[t]) and bool(p[t]) and b[t, 0] <= c[t, 0] <= b[t, 2] and b[t, 1] <= c[t, 1] <= b[t, 3] for t in range(T)
+    )
     assert box_hit_rate(c, p, b, v).rate == pytest.approx(hits / int(v.sum()))
     with pytest.raises(ValueError):
         box_hit_rate(c, p, b[:, :3], v)
@@ -402,8 +436,12 @@ def _slow_raster(rects: Rects, present, H, W):
 def test_rasterize_matches_polygon_loop():
     g = torch.Generator().manual_seed(3)
     T, P, H, W = 3, 4, 30, 40
-    rects = _rects(torch.rand(T, P, 2, generator=g) * torch.tensor([W, H]), torch.rand(T, P, generator=g) * 6.3,
-                   4 + torch.rand(T, P, generator=g) * 20, 2 + torch.rand(T, P, generator=g) * 8)
+    rects = _rects(
+        torch.rand(T, P, 2, generator=g) * torch.tensor([W, H]),
+        torch.rand(T, P, generator=g) * 6.3,
+        4 + torch.rand(T, P, generator=g) * 20,
+        2 + torch.rand(T, P, generator=g) * 8,
+    )
     present = torch.rand(T, P, generator=g) > 0.2
     fast = rasterize_rects(rects, present, H, W)
     slow = _slow_raster(rects, present, H, W)
@@ -422,8 +460,12 @@ def test_mask_coverage_known_and_loop():
 
     g = torch.Generator().manual_seed(4)
     T, P, H, W = 6, 10, 24, 32
-    rects = _rects(torch.rand(T, P, 2, generator=g) * torch.tensor([W, H]), torch.rand(T, P, generator=g) * 6.3,
-                   3 + torch.rand(T, P, generator=g) * 15, 2 + torch.rand(T, P, generator=g) * 6)
+    rects = _rects(
+        torch.rand(T, P, 2, generator=g) * torch.tensor([W, H]),
+        torch.rand(T, P, generator=g) * 6.3,
+        3 + torch.rand(T, P, generator=g) * 15,
+        2 + torch.rand(T, P, generator=g) * 6,
+    )
     present = torch.rand(T, P, generator=g) > 0.3
     present[2] = False  # a frame without puppet: NaN, left out of the mean
     masks = torch.rand(T, H, W, generator=g) > 0.5

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from torchpose.core.body import PARTS, Body
+from torchpose.core.types import Rects, Track
 from torchpose.model.modes import (
     find_modes,
     mean_shift,
@@ -15,7 +16,6 @@ from torchpose.model.modes import (
     pool_samples,
     rect_features,
 )
-from torchpose.core.types import Rects, Track
 
 I = {n: i for i, n in enumerate(PARTS)}
 
@@ -91,7 +91,10 @@ def test_mean_shift_matches_loop(D, weighted):
     assert got.shape == (B, M, D)
     torch.testing.assert_close(got, want, atol=1e-4, rtol=0)
     # explicit start points, some far from all data
-    start = torch.cat([100 * torch.rand(B, 5, D, generator=g, dtype=torch.float64), torch.full((B, 1, D), 1e4, dtype=torch.float64)], 1)
+    start = torch.cat(
+        [100 * torch.rand(B, 5, D, generator=g, dtype=torch.float64), torch.full((B, 1, D), 1e4, dtype=torch.float64)],
+        1,
+    )
     got = mean_shift(pts, w, h, start=start)
     torch.testing.assert_close(got, ref_mean_shift(pts, w, h, start=start), atol=1e-4, rtol=0)
     torch.testing.assert_close(got[:, -1], start[:, -1])
@@ -222,7 +225,9 @@ def test_find_modes_direction_matters():
     both = Rects.cat([r, flip[:, :400]], 1)
     m = find_modes(both, torch.ones(both.shape, dtype=torch.bool), H, 0.2)
     assert m.present[0].tolist() == [True, True]
-    d = torch.atan2(torch.sin(m.rects.angle[0, 1] - m.rects.angle[0, 0]), torch.cos(m.rects.angle[0, 1] - m.rects.angle[0, 0]))
+    d = torch.atan2(
+        torch.sin(m.rects.angle[0, 1] - m.rects.angle[0, 0]), torch.cos(m.rects.angle[0, 1] - m.rects.angle[0, 0])
+    )
     assert abs(abs(d.item()) - math.pi) < 0.1
     torch.testing.assert_close(m.rects.center[0, 0], m.rects.center[0, 1], atol=1.0, rtol=0)
 
@@ -337,7 +342,8 @@ def test_pool_neighbours_equals_pool_samples():
     assert out.num_samples.tolist() == [12.0, 18.0, 18.0, 12.0]
     for t in (1, 2):
         ref = pool_samples(
-            (r[t - 1 : t], p[t - 1 : t], ids[t - 1 : t]), (r[t : t + 1], p[t : t + 1], ids[t : t + 1]),
+            (r[t - 1 : t], p[t - 1 : t], ids[t - 1 : t]),
+            (r[t : t + 1], p[t : t + 1], ids[t : t + 1]),
             (r[t + 1 : t + 2], p[t + 1 : t + 2], ids[t + 1 : t + 2]),
         )
         torch.testing.assert_close(out.rects.center[t], ref.rects.center[0])
@@ -367,7 +373,14 @@ def _chain_candidates(g):
     la = [lower_of(ua[0], 2.6, 17.4), lower_of(ua[1], 0.3, 17.4)]
     ul = [placement(135.0, 130.0, 2.0, 26.4, 10.0), placement(170.0, 130.0, 1.1, 26.4, 10.0)]
     ll = [lower_of(ul[0], 1.6, 26.4), lower_of(ul[1], 1.9, 26.4)]
-    bases = {"torso": [torso], "head": [head], "upper_arm_1": ua, "lower_arm_1": la, "upper_leg_1": ul, "lower_leg_1": ll}
+    bases = {
+        "torso": [torso],
+        "head": [head],
+        "upper_arm_1": ua,
+        "lower_arm_1": la,
+        "upper_leg_1": ul,
+        "lower_leg_1": ll,
+    }
     return {k: candidate_set(v, 8, g) for k, v in bases.items()}, bases
 
 
@@ -375,8 +388,14 @@ def test_modes_from_samples_second_modes_and_pairing():
     g = torch.Generator().manual_seed(5)
     Bf, S = 2, 1000
     cand, bases = _chain_candidates(g)
-    fractions = {"torso": (1.0,), "head": (1.0,), "upper_arm_1": (0.65, 0.35), "lower_arm_1": (0.4, 0.6),
-                 "upper_leg_1": (0.7, 0.3), "lower_leg_1": (0.7, 0.3)}
+    fractions = {
+        "torso": (1.0,),
+        "head": (1.0,),
+        "upper_arm_1": (0.65, 0.35),
+        "lower_arm_1": (0.4, 0.6),
+        "upper_leg_1": (0.7, 0.3),
+        "lower_leg_1": (0.7, 0.3),
+    }
     samples = torch.stack(
         [torch.stack([draw(cand[PARTS[n]][1], fractions[PARTS[n]], S, g) for n in TREE.nodes], -1) for _ in range(Bf)]
     )  # (B, S, 6)
@@ -384,13 +403,24 @@ def test_modes_from_samples_second_modes_and_pairing():
     gone = torch.rand(Bf, S, generator=g) < 0.1
     for name in ("upper_arm_1", "lower_arm_1"):
         samples[:, :, TREE.nodes.index(I[name])][gone] = -1
-    cand_rects = {name: Rects(*(t[None].expand(Bf, *t.shape) for t in (c.center, c.angle, c.length, c.width)))
-                  for name, (c, _) in cand.items()}
+    cand_rects = {
+        name: Rects(*(t[None].expand(Bf, *t.shape) for t in (c.center, c.angle, c.length, c.width)))
+        for name, (c, _) in cand.items()
+    }
     track = modes_from_samples(TREE, samples, cand_rects, 36.0, {"arm": 0.2, "leg": 0.4})
     assert isinstance(track, Track) and track.rects.shape == (Bf, 10)
-    want_present = {"torso": True, "head": True, "upper_arm_1": True, "lower_arm_1": True, "upper_arm_2": True,
-                    "lower_arm_2": True, "upper_leg_1": True, "lower_leg_1": True, "upper_leg_2": False,
-                    "lower_leg_2": False}
+    want_present = {
+        "torso": True,
+        "head": True,
+        "upper_arm_1": True,
+        "lower_arm_1": True,
+        "upper_arm_2": True,
+        "lower_arm_2": True,
+        "upper_leg_1": True,
+        "lower_leg_1": True,
+        "upper_leg_2": False,
+        "lower_leg_2": False,
+    }
     assert track.present.tolist() == [[want_present[n] for n in PARTS]] * Bf
 
     def near(part, base, tol=3.0):
@@ -419,7 +449,9 @@ def test_modes_from_samples_second_modes_and_pairing():
     c = track2.rects.center[:, I["lower_leg_2"]]
     assert (c - torch.tensor(bases["lower_leg_1"][1][:2])).norm(dim=-1).max() < 3.0
     # the same per frame
-    one = modes_from_samples(TREE, samples[1:], {k: v[1:] for k, v in cand_rects.items()}, 36.0, {"arm": 0.2, "leg": 0.4})
+    one = modes_from_samples(
+        TREE, samples[1:], {k: v[1:] for k, v in cand_rects.items()}, 36.0, {"arm": 0.2, "leg": 0.4}
+    )
     torch.testing.assert_close(one.rects.center[0], track.rects.center[1], atol=1e-4, rtol=0)
     assert one.present[0].tolist() == track.present[1].tolist()
     with pytest.raises(ValueError):
@@ -436,14 +468,24 @@ def test_modes_from_samples_pool_smooths_outlier_frame():
     far = placement(300.0, 100.0, math.pi / 2, 36.0, 18.0)
     tc, tcl = candidate_set([bases["torso"][0], far], 8, g)
     cand["torso"] = (tc, tcl)
-    samples = torch.stack([
-        torch.stack([draw(cand[PARTS[n]][1], (1.0, 0.0) if cand[PARTS[n]][1].max() > 0 else (1.0,), S, g)
-                     for n in TREE.nodes], -1) for _ in range(T)
-    ])
+    samples = torch.stack(
+        [
+            torch.stack(
+                [
+                    draw(cand[PARTS[n]][1], (1.0, 0.0) if cand[PARTS[n]][1].max() > 0 else (1.0,), S, g)
+                    for n in TREE.nodes
+                ],
+                -1,
+            )
+            for _ in range(T)
+        ]
+    )
     # frame 2's torso samples all sit on the far cluster (a one-frame outlier)
     samples[2, :, 0] = draw(tcl, (0.0, 1.0), S, g)
-    cand_rects = {name: Rects(*(t[None].expand(T, *t.shape) for t in (c.center, c.angle, c.length, c.width)))
-                  for name, (c, _) in cand.items()}
+    cand_rects = {
+        name: Rects(*(t[None].expand(T, *t.shape) for t in (c.center, c.angle, c.length, c.width)))
+        for name, (c, _) in cand.items()
+    }
     plain = modes_from_samples(TREE, samples, cand_rects, 36.0, {"arm": 0.2, "leg": 0.2})
     pooled = modes_from_samples(TREE, samples, cand_rects, 36.0, {"arm": 0.2, "leg": 0.2}, pool=True)
     assert plain.rects.center[2, 0, 0] > 290
@@ -454,7 +496,9 @@ def test_modes_from_samples_pool_smooths_outlier_frame():
 def test_find_modes_chunked_rows_equal(monkeypatch):
     import torchpose.model.modes as modes
 
-    rows = [sample_rects(*synthetic(fractions=f, seed=s)[::2]) for s, f in enumerate([(0.7, 0.3), (0.4, 0.6), (0.8, 0.2)])]
+    rows = [
+        sample_rects(*synthetic(fractions=f, seed=s)[::2]) for s, f in enumerate([(0.7, 0.3), (0.4, 0.6), (0.8, 0.2)])
+    ]
     R, P = Rects.cat([r for r, _ in rows], 0), torch.cat([p for _, p in rows], 0)
     whole = find_modes(R, P, H, 0.2)
     monkeypatch.setattr(modes, "CHUNK_ELEMENTS", 1)  # one row per chunk

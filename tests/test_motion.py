@@ -9,8 +9,8 @@ from omegaconf import OmegaConf
 from scipy import special, stats
 
 from torchpose.core.errors import ConfigError
-from torchpose.model.motion import MOTION_MODELS, MotionParams, motion_log_potential, motion_params
 from torchpose.core.types import Rects
+from torchpose.model.motion import MOTION_MODELS, MotionParams, motion_log_potential, motion_params
 
 CONF = Path(__file__).resolve().parents[1] / "conf" / "motion"
 
@@ -97,7 +97,12 @@ def test_von_mises_large_kappa_is_finite_and_correct():
 def test_von_mises_uses_direction_not_axis():
     """A part turned by pi (proximal and distal swapped) is the least likely orientation, not the same."""
     prev = Rects(torch.zeros(1, 1, 2), torch.zeros(1, 1), torch.full((1, 1), 10.0), torch.full((1, 1), 4.0))
-    cur = Rects(torch.zeros(1, 3, 2), torch.tensor([[0.0, math.pi / 2, math.pi]]), torch.full((1, 3), 10.0), torch.full((1, 3), 4.0))
+    cur = Rects(
+        torch.zeros(1, 3, 2),
+        torch.tensor([[0.0, math.pi / 2, math.pi]]),
+        torch.full((1, 3), 10.0),
+        torch.full((1, 3), 4.0),
+    )
     got = motion_log_potential(prev, cur, MotionParams("gaussian_von_mises", kappa=2.0), "upper_arm")[0, :, 0]
     assert got[0] > got[1] > got[2]
     torch.testing.assert_close(got[0] - got[2], torch.tensor(4.0))  # kappa (cos 0 - cos pi)
@@ -107,8 +112,12 @@ def test_float32_and_batch_shapes():
     prev, cur = rand_rects(2, 7, seed=5, dtype=torch.float32), rand_rects(2, 3, seed=6, dtype=torch.float32)
     got = motion_log_potential(prev, cur, MotionParams("gaussian_von_mises"), "torso")
     assert got.dtype == torch.float32 and got.shape == (2, 3, 7)
-    torch.testing.assert_close(got.double(), loop_potential(prev.to(dtype=torch.float64), cur.to(dtype=torch.float64),
-                                                           MotionParams("gaussian_von_mises")), atol=1e-4, rtol=1e-5)
+    torch.testing.assert_close(
+        got.double(),
+        loop_potential(prev.to(dtype=torch.float64), cur.to(dtype=torch.float64), MotionParams("gaussian_von_mises")),
+        atol=1e-4,
+        rtol=1e-5,
+    )
     empty = motion_log_potential(prev, cur[:, :0], MotionParams("bounded_velocity"), "torso")
     assert empty.shape == (2, 0, 7)
     with pytest.raises(ValueError):
@@ -121,7 +130,9 @@ def test_gradient_wrt_tensor_parameters():
     prev, cur = rand_rects(2, 3, seed=7), rand_rects(2, 4, seed=8)
 
     def f(sx, sy, k):
-        return motion_log_potential(prev, cur, MotionParams("gaussian_von_mises", sigma_x=sx, sigma_y=sy, kappa=k), "torso")
+        return motion_log_potential(
+            prev, cur, MotionParams("gaussian_von_mises", sigma_x=sx, sigma_y=sy, kappa=k), "torso"
+        )
 
     args = tuple(torch.tensor(v, dtype=torch.float64, requires_grad=True) for v in (9.0, 12.0, 2.5))
     assert torch.autograd.gradcheck(f, args)
@@ -142,11 +153,16 @@ def test_gradient_wrt_tensor_parameters():
 def test_per_part_override_takes_effect():
     prev, cur = rand_rects(2, 4, seed=9), rand_rects(2, 5, seed=10)
     p = MotionParams(
-        "bounded_velocity", v_max=5.0, epsilon=0.01, limb_scale=1.0,
+        "bounded_velocity",
+        v_max=5.0,
+        epsilon=0.01,
+        limb_scale=1.0,
         per_part={"arm": {"v_max": 1000.0}, "lower_arm": {"model": "gaussian_von_mises", "sigma_x": 3.0}},
     )
     base = motion_log_potential(prev, cur, p, "torso")
-    torch.testing.assert_close(base, loop_potential(prev, cur, MotionParams("bounded_velocity", v_max=5.0, epsilon=0.01)))
+    torch.testing.assert_close(
+        base, loop_potential(prev, cur, MotionParams("bounded_velocity", v_max=5.0, epsilon=0.01))
+    )
     assert (base < 0).any()
     # class override: every arm pair is inside v_max = 1000
     ua = motion_log_potential(prev, cur, p, "upper_arm_1")
@@ -164,7 +180,14 @@ def test_per_part_override_takes_effect():
 def test_limb_scale_widens_the_limbs_only_and_per_part_stays_absolute():
     prev, cur = rand_rects(2, 6, seed=11), rand_rects(2, 7, seed=12)
     for model in ("bounded_velocity", "gaussian_von_mises"):
-        p = MotionParams(model, v_max=9.0, sigma_x=6.0, sigma_y=4.0, limb_scale=2.5, per_part={"lower_leg": {"v_max": 3.0, "sigma_x": 2.0}})
+        p = MotionParams(
+            model,
+            v_max=9.0,
+            sigma_x=6.0,
+            sigma_y=4.0,
+            limb_scale=2.5,
+            per_part={"lower_leg": {"v_max": 3.0, "sigma_x": 2.0}},
+        )
         shared = MotionParams(model, v_max=9.0, sigma_x=6.0, sigma_y=4.0)
         wide = MotionParams(model, v_max=22.5, sigma_x=15.0, sigma_y=10.0)
         for part in ("torso", "head"):

@@ -1,18 +1,12 @@
 """experiments/oracle_build.py: stage 1's pose replaced by the reference's (an oracle model building)."""
 
-import sys
-from pathlib import Path
-
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-from cache import clip_input, compose  # noqa: E402
-from oracle_build import oracle_build, oracle_frame, spread_rows  # noqa: E402
-from detection import scores  # noqa: E402
-
-from torchpose.eval.datasets import Reference  # noqa: E402
-from torchpose.io.video import VideoSource  # noqa: E402
-from torchpose.tracker import Tracker  # noqa: E402
+from experiments.common import clip_input, scores, track_config
+from experiments.oracle_build import oracle_build, oracle_frame, spread_rows
+from torchpose.eval.datasets import Reference
+from torchpose.io.video import VideoSource
+from torchpose.tracker import Tracker
 
 
 def _reference(torso_seen):
@@ -40,7 +34,7 @@ def test_spread_rows_cover_the_frames_that_see_the_torso_evenly():
 
 def test_oracle_build_learns_from_the_reference_pose_and_tracks_the_synthetic_walker(tmp_path):
     path, ref, ph = clip_input("synthetic:walk", tmp_path, num_frames=12)
-    cfg = compose(["build.scale_factors=[1.0]", "build.max_frames=6"])
+    cfg = track_config(["build.scale_factors=[1.0]", "build.max_frames=6"])
     cfg.processing.input_person_height = ph
     tracker = Tracker(cfg)
     source, build = tracker.build(path)

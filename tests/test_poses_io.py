@@ -5,8 +5,8 @@ import torch
 
 from torchpose.core.body import PARTS, TRUTH_PARTS
 from torchpose.core.errors import InputError
-from torchpose.io.poses import FORMAT, PosesFile, read_poses, write_poses
 from torchpose.core.types import Rects, Track
+from torchpose.io.poses import FORMAT, PosesFile, read_poses, write_poses
 
 
 def _track(T=3):
@@ -53,7 +53,9 @@ def test_non_finite_refused_and_nothing_left(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("text", ["", "{", json.dumps({"format": "other"}), json.dumps({"format": FORMAT, "parts": ["a"], "frames": []})])
+@pytest.mark.parametrize(
+    "text", ["", "{", json.dumps({"format": "other"}), json.dumps({"format": FORMAT, "parts": ["a"], "frames": []})]
+)
 def test_bad_files(tmp_path, text):
     p = tmp_path / "bad.json"
     p.write_text(text)

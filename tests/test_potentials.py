@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from torchpose.core.body import PARTS, Body, Tree, part_type
+from torchpose.core.types import Rects
 from torchpose.model.inference import sample_posterior
 from torchpose.model.potentials import (
     GeneralParams,
@@ -20,7 +21,6 @@ from torchpose.model.potentials import (
     torso_upright,
     wrist_shoulder_penalty,
 )
-from torchpose.core.types import Rects
 
 NEG = float("-inf")
 IDX = {n: i for i, n in enumerate(PARTS)}

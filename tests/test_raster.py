@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.ops.raster import flank_rects, rect_masks
 from torchpose.core.types import Rects
+from torchpose.ops.raster import flank_rects, rect_masks
 
 
 def _loop_mask(cx, cy, angle, length, width, H, W):
@@ -45,8 +45,15 @@ def test_against_pixel_loop():
     m = rect_masks(rects, H, W)
     assert m.shape == (12, H, W)
     for k in range(12):
-        ref = _loop_mask(float(rects.center[k, 0]), float(rects.center[k, 1]), float(rects.angle[k]),
-                         float(rects.length[k]), float(rects.width[k]), H, W)
+        ref = _loop_mask(
+            float(rects.center[k, 0]),
+            float(rects.center[k, 1]),
+            float(rects.angle[k]),
+            float(rects.length[k]),
+            float(rects.width[k]),
+            H,
+            W,
+        )
         np.testing.assert_array_equal(m[k].numpy(), ref, err_msg=f"rect {k}")
     assert m.any()
 
@@ -54,7 +61,9 @@ def test_against_pixel_loop():
 def test_agrees_with_rects_contains_batched_shape():
     H, W = 16, 18
     rects = _random_rects(6, H, W, seed=3)
-    rects = Rects(rects.center.reshape(2, 3, 2), rects.angle.reshape(2, 3), rects.length.reshape(2, 3), rects.width.reshape(2, 3))
+    rects = Rects(
+        rects.center.reshape(2, 3, 2), rects.angle.reshape(2, 3), rects.length.reshape(2, 3), rects.width.reshape(2, 3)
+    )
     m = rect_masks(rects, H, W)
     assert m.shape == (2, 3, H, W)
     yy, xx = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
@@ -64,8 +73,12 @@ def test_agrees_with_rects_contains_batched_shape():
 
 
 def test_outside_image_and_empty():
-    r = Rects(torch.tensor([[-50.0, -50.0], [5.0, 5.0]]), torch.tensor([0.3, 0.0]), torch.tensor([6.0, 200.0]),
-              torch.tensor([3.0, 200.0]))
+    r = Rects(
+        torch.tensor([[-50.0, -50.0], [5.0, 5.0]]),
+        torch.tensor([0.3, 0.0]),
+        torch.tensor([6.0, 200.0]),
+        torch.tensor([3.0, 200.0]),
+    )
     m = rect_masks(r, 10, 12)
     assert not m[0].any()
     assert m[1].all()  # covers the whole image: clipped, no out-of-range writes

@@ -12,7 +12,10 @@ import pytest
 
 from torchpose import runtime
 
-pytestmark = pytest.mark.skipif(runtime._glibc() is None, reason="glibc's mallopt only (Linux)")
+pytestmark = [
+    pytest.mark.skipif(runtime._glibc() is None, reason="glibc's mallopt only (Linux)"),
+    pytest.mark.slow,
+]  # subprocesses of 128 MiB fills: make test-fast skips them
 
 # Allocates, fills and frees a 128 MiB array 12 times after `setup`; prints the minor page faults of each fill
 # after the first (a fresh mmap'd block faults on every 4 KiB page: 32768 per fill; a retained one none, once
@@ -48,14 +51,22 @@ def _fresh(r: dict) -> bool:
 
 
 def _run(setup: str, cwd=None) -> dict:
-    out = subprocess.run([sys.executable, "-c", SCRIPT.format(setup=setup)], capture_output=True, text=True,
-                         timeout=120, check=True, cwd=cwd)
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT.format(setup=setup)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+        cwd=cwd,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def _tracker(on: bool) -> str:
-    return (f"from torchpose.bench.run import compose\nfrom torchpose.tracker import Tracker\n"
-            f"Tracker(compose(['retain_freed_memory={str(on).lower()}', 'device=cpu']))")
+    return (
+        f"from torchpose.bench.run import compose\nfrom torchpose.tracker import Tracker\n"
+        f"Tracker(compose(['retain_freed_memory={str(on).lower()}', 'device=cpu']))"
+    )
 
 
 def test_without_it_every_new_large_array_faults_its_pages():
@@ -79,10 +90,12 @@ def test_tracker_applies_it_as_configured(on):
 
 def test_cli_applies_it_before_the_command(tmp_path):
     """``torchpose build`` on a missing video fails in the command, after the guard applied the setting."""
-    setup = ("from torchpose import cli\n"
-             "try:\n"
-             f"    cli.main(['build', 'video={tmp_path / 'none.mp4'}', 'output_dir={tmp_path / 'out'}'])\n"
-             "except SystemExit as e:\n"
-             "    assert e.code != 0\n")
+    setup = (
+        "from torchpose import cli\n"
+        "try:\n"
+        f"    cli.main(['build', 'video={tmp_path / 'none.mp4'}', 'output_dir={tmp_path / 'out'}'])\n"
+        "except SystemExit as e:\n"
+        "    assert e.code != 0\n"
+    )
     r = _run(setup, cwd=tmp_path)
     assert r["applied"]

@@ -1,6 +1,7 @@
 """experiments/study.py (thesis Tables 6.1 and 6.2 as Hydra sweeps): the precision rule on a hand-built example,
 the reference-driven frame and height choices, and the sweep plumbing on a tiny synthetic clip (a two-job
-joblib multirun writes two job results and one aggregate; a chamfer job run in-process)."""
+joblib multirun of `python -m experiments.study` writes two job results and one aggregate; a chamfer job run
+in-process)."""
 
 from __future__ import annotations
 
@@ -15,14 +16,20 @@ from pathlib import Path
 import pytest
 import torch
 
+from experiments import study
 from torchpose.core.types import Rects
 
 REPO = Path(__file__).resolve().parents[1]
 EXPERIMENTS = REPO / "experiments"
-sys.path.insert(0, str(EXPERIMENTS))
-import study  # noqa: E402
 
-PROPORTIONS = {"torso": 0.30, "head": 0.18, "upper_arm": 0.165, "lower_arm": 0.145, "upper_leg": 0.22, "lower_leg": 0.22}
+PROPORTIONS = {
+    "torso": 0.30,
+    "head": 0.18,
+    "upper_arm": 0.165,
+    "lower_arm": 0.145,
+    "upper_leg": 0.22,
+    "lower_leg": 0.22,
+}
 
 
 def _rects(xy, length, width):
@@ -34,10 +41,16 @@ def _rects(xy, length, width):
 def test_part_precision_hand_built():
     # Frame 0: one reference torso at (50, 50), 30 x 10 (diagonal sqrt(1000) = 31.6; 0.4 x = 12.65 px).
     # Frame 1: the torso is not visible, so its candidates are not counted.
-    cands = _rects([[[55, 50], [50, 63], [62, 50], [50, 50]],   # 5 px: yes, 13: no, 12: yes, invalid
-                    [[50, 50], [51, 50], [0, 0], [0, 0]]], 30, 10)
+    cands = _rects(
+        [
+            [[55, 50], [50, 63], [62, 50], [50, 50]],  # 5 px: yes, 13: no, 12: yes, invalid
+            [[50, 50], [51, 50], [0, 0], [0, 0]],
+        ],
+        30,
+        10,
+    )
     valid = torch.tensor([[True, True, True, False], [True, True, False, False]])
-    truth = _rects([[[50, 50]], [[50, 50]]], 30, 10)                 # (T=2, S=1)
+    truth = _rects([[[50, 50]], [[50, 50]]], 30, 10)  # (T=2, S=1)
     present = torch.tensor([[True], [False]])
     correct, counted = study.part_precision(cands, valid, truth, present, 0.4)
     assert counted.tolist() == [[True, True, True, False], [False, False, False, False]]
@@ -50,8 +63,7 @@ def test_part_precision_hand_built():
 def test_part_precision_either_side():
     # Two reference limbs (left at (10, 10), right at (100, 100), 20 x 6: 0.4 x diagonal = 8.35 px); the right
     # one is hidden in frame 1. A candidate is correct near either visible side.
-    cands = _rects([[[12, 10], [100, 105], [55, 55]],
-                    [[12, 10], [100, 105], [55, 55]]], 20, 6)
+    cands = _rects([[[12, 10], [100, 105], [55, 55]], [[12, 10], [100, 105], [55, 55]]], 20, 6)
     valid = torch.ones(2, 3, dtype=torch.bool)
     truth = _rects([[[10, 10], [100, 100]], [[10, 10], [100, 100]]], 20, 6)
     present = torch.tensor([[True, True], [True, False]])
@@ -62,8 +74,10 @@ def test_part_precision_either_side():
     diag = math.hypot(20, 6)
     for t in range(2):
         for k in range(3):
-            want = any(bool(present[t, s]) and float(torch.dist(cands.center[t, k], truth.center[t, s])) < 0.4 * diag
-                       for s in range(2))
+            want = any(
+                bool(present[t, s]) and float(torch.dist(cands.center[t, k], truth.center[t, s])) < 0.4 * diag
+                for s in range(2)
+            )
             assert bool(correct[t, k]) == want
 
 
@@ -94,15 +108,28 @@ def test_reference_heights_and_walking_frames(tiny_clip):
     assert len(test) == 2 and study.training_frame(ref) not in test
 
 
+@pytest.mark.slow
 def test_two_job_multirun_writes_two_results_and_one_aggregate(tiny_clip, tmp_path):
     """Table 6.1 on the tiny clip, two thresholds = two joblib jobs (stage 1 built once, cached under tmp)."""
     path, truth, height = tiny_clip
     sweep, results = tmp_path / "sweep", tmp_path / "results"
     env = dict(os.environ, TORCHPOSE_CACHE=str(tmp_path / "cache"), PYTHONWARNINGS="ignore")
-    args = [sys.executable, str(EXPERIMENTS / "study.py"), "--multirun", "study=table6_1", f"clip={path}",
-            f"reference={truth}", f"processing.input_person_height={height}", "study.appearance=build",
-            "study.threshold=0.5,0.9", "study.parts=[torso]", "study.frames=2",
-            f"hydra.sweep.dir={sweep}", f"results_dir={results}"]
+    args = [
+        sys.executable,
+        "-m",
+        "experiments.study",
+        "--multirun",
+        "study=table6_1",
+        f"clip={path}",
+        f"reference={truth}",
+        f"processing.input_person_height={height}",
+        "study.appearance=build",
+        "study.threshold=0.5,0.9",
+        "study.parts=[torso]",
+        "study.frames=2",
+        f"hydra.sweep.dir={sweep}",
+        f"results_dir={results}",
+    ]
     p = subprocess.run(args, cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
     jobs = sorted(sweep.glob("*/rows.json"))
@@ -133,9 +160,19 @@ def test_chamfer_job_in_process(tiny_clip, tmp_path):
     totals = []
     for num, thr in enumerate((2.0, 5.0)):
         with initialize_config_dir(str(EXPERIMENTS / "conf"), version_base="1.3"):
-            cfg = compose("study", overrides=["study=table6_2", f"clip={path}", f"reference={truth}",
-                                              f"processing.input_person_height={height}", f"study.threshold={thr}",
-                                              "study.frames=2", "study.min_gap=2", "study.threads=null"])
+            cfg = compose(
+                "study",
+                overrides=[
+                    "study=table6_2",
+                    f"clip={path}",
+                    f"reference={truth}",
+                    f"processing.input_person_height={height}",
+                    f"study.threshold={thr}",
+                    "study.frames=2",
+                    "study.min_gap=2",
+                    "study.threads=null",
+                ],
+            )
         rows = study.run_job(cfg, tmp_path / "sweep" / str(num))
         assert len(rows) == 6 and all("error" not in r for r in rows), rows
         for r in rows:

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from torchpose.eval import synth
 from torchpose.core.body import PARTS, Body, part_type
 from torchpose.core.errors import ConfigError, InputError
-from torchpose.io.poses import read_poses
+from torchpose.core.types import Rects
+from torchpose.eval import synth
 from torchpose.eval.synth import (
     DEFAULT_COLOURS,
     SynthClip,
@@ -21,7 +21,7 @@ from torchpose.eval.synth import (
     walking_pose,
     write_clip,
 )
-from torchpose.core.types import Rects
+from torchpose.io.poses import read_poses
 
 # (child, parent) pairs of the puppet: every child's proximal end is at its hinge on the parent
 CHAIN = [(1, 0), (2, 0), (3, 2), (4, 0), (5, 4), (6, 0), (7, 6), (8, 0), (9, 8)]
@@ -76,7 +76,7 @@ def test_default_clip_renders_fast_enough_and_person_inside():
     clip = render_clip()
     dt = time.perf_counter() - t0
     assert clip.frames.shape == (48, 240, 320, 3)
-    assert dt < 10.0, f"default clip took {dt:.2f} s"  # ~0.3 s measured; generous against CI noise
+    assert dt < 10.0, f"default clip took {dt:.2f} s"  # a generous bound for a loaded CI machine
     c = clip.truth.rects.corners()
     assert bool(clip.truth.present.all())
     assert float(c[..., 0].min()) >= 0 and float(c[..., 0].max()) <= 319
@@ -180,10 +180,12 @@ def test_person_moves_in_walk_direction(direction):
     assert bool((dx * direction > 0).all())
     expected = 0.8 * cfg.person_height / cfg.fps * (T - 1)  # 2 strides per 1-s gait cycle
     assert abs(float(x[-1] - x[0]) * direction - expected) < 0.05 * expected
+
     # in the pixels: the centroid of torso-coloured pixels moves the same way
     def centroid(f):
         m = np.abs(f.astype(np.float64) - DEFAULT_COLOURS["torso"]).max(-1) < 25
         return np.nonzero(m)[1].mean()
+
     assert (centroid(clip.frames[-1]) - centroid(clip.frames[0])) * direction > 0.8 * expected
     # twice the speed, twice the distance (no border reached in 20 frames)
     fast = render_clip(SynthConfig(direction=direction, num_frames=T, speed=2.0, **CLEAN))
@@ -244,7 +246,7 @@ def test_truth_rectangles_cover_the_part_colours():
         if p == 1:
             continue  # head: skin and hair
         inside = core[p].clone()
-        for q in order[k + 1:]:
+        for q in order[k + 1 :]:
             inside &= ~grown[q]
         if int(inside.sum()) < 8:
             continue  # hidden behind later parts
@@ -274,7 +276,7 @@ def test_near_arm_is_drawn_over_the_torso(direction):
     assert int(on_near.sum()) > 10 and int(on_far.sum()) > 10
     sleeve, shirt = DEFAULT_COLOURS["upper_arm"], DEFAULT_COLOURS["torso"]
     assert np.abs(img[on_near.numpy()].mean(0) - sleeve).max() < 30  # near sleeve in front of the shirt
-    assert np.abs(img[on_far.numpy()].mean(0) - shirt).max() < 30    # far sleeve hidden behind it
+    assert np.abs(img[on_far.numpy()].mean(0) - shirt).max() < 30  # far sleeve hidden behind it
 
 
 def test_colour_override_and_torso_arms():
@@ -339,8 +341,16 @@ def test_parts_outside_the_image_are_not_present():
 def test_inside_matches_a_polygon_intersection_reference():
     rng = np.random.default_rng(3)
     H, W, N = 50, 70, 400
-    rows = np.stack([rng.uniform(-40, 110, N), rng.uniform(-40, 90, N), rng.uniform(-np.pi, np.pi, N),
-                     rng.uniform(2, 40, N), rng.uniform(2, 15, N)], 1)
+    rows = np.stack(
+        [
+            rng.uniform(-40, 110, N),
+            rng.uniform(-40, 90, N),
+            rng.uniform(-np.pi, np.pi, N),
+            rng.uniform(2, 40, N),
+            rng.uniform(2, 15, N),
+        ],
+        1,
+    )
     got = synth._inside(rows, H, W)
     image = np.array([[-0.5, -0.5], [W - 0.5, -0.5], [W - 0.5, H - 0.5], [-0.5, H - 0.5]], np.float32)
     corners = synth._corners(rows).astype(np.float32)
@@ -356,11 +366,23 @@ def test_inside_matches_a_polygon_intersection_reference():
 # --- bad input ------------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("bad", [
-    {"motion": "moonwalk"}, {"distractor": "ghost"}, {"direction": 0}, {"num_frames": 0},
-    {"person_height": -5.0}, {"fps": 0.0}, {"speed": 0.0}, {"noise_std": -1.0}, {"clutter": -1},
-    {"height": 8}, {"colours": {"hat": (1, 2, 3)}}, {"colours": {"torso": (300, 0, 0)}},
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"motion": "moonwalk"},
+        {"distractor": "ghost"},
+        {"direction": 0},
+        {"num_frames": 0},
+        {"person_height": -5.0},
+        {"fps": 0.0},
+        {"speed": 0.0},
+        {"noise_std": -1.0},
+        {"clutter": -1},
+        {"height": 8},
+        {"colours": {"hat": (1, 2, 3)}},
+        {"colours": {"torso": (300, 0, 0)}},
+    ],
+)
 def test_bad_config_raises_value_error(bad):
     with pytest.raises(ValueError) as info:
         render_clip(SynthConfig(**dict(SMALL, **bad)))

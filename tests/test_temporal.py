@@ -3,20 +3,20 @@ inference against brute-force enumeration of the joint."""
 
 import itertools
 import math
+from pathlib import Path
 
 import pytest
 import torch
 from omegaconf import OmegaConf
-from pathlib import Path
 from scipy import stats
 
 import torchpose.temporal.priors as temporal
 from torchpose.core.body import PARTS, Tree
 from torchpose.core.errors import ConfigError
+from torchpose.core.types import Rects, Track
 from torchpose.model.inference import root_log_posterior, sample_tree, upward_messages
 from torchpose.model.motion import MotionParams
 from torchpose.temporal.priors import VARIANTS, check_variant, mode_parent_prior, sample_marginal_prior
-from torchpose.core.types import Rects, Track
 
 P = {n: i for i, n in enumerate(PARTS)}
 # one parameter set for every part (limb_scale 1), as the loops below compute
@@ -27,7 +27,9 @@ BV = MotionParams("bounded_velocity", v_max=15.0, epsilon=0.05, limb_scale=1.0)
 def rects(center, angle=None):
     c = torch.as_tensor(center, dtype=torch.float64)
     a = torch.zeros(c.shape[:-1], dtype=torch.float64) if angle is None else torch.as_tensor(angle, dtype=torch.float64)
-    return Rects(c, a, torch.full(c.shape[:-1], 20.0, dtype=torch.float64), torch.full(c.shape[:-1], 8.0, dtype=torch.float64))
+    return Rects(
+        c, a, torch.full(c.shape[:-1], 20.0, dtype=torch.float64), torch.full(c.shape[:-1], 8.0, dtype=torch.float64)
+    )
 
 
 def rand_rects(B, K, seed, spread=15.0):
@@ -53,7 +55,11 @@ def formula(prev_c, prev_a, cur_c, cur_a, p: MotionParams):
 
 def pair(r_prev, b, j, r_cur, i, p):
     return formula(
-        r_prev.center[b, j].tolist(), float(r_prev.angle[b, j]), r_cur.center[b, i].tolist(), float(r_cur.angle[b, i]), p
+        r_prev.center[b, j].tolist(),
+        float(r_prev.angle[b, j]),
+        r_cur.center[b, i].tolist(),
+        float(r_cur.angle[b, i]),
+        p,
     )
 
 
@@ -79,7 +85,9 @@ def test_mode_parent_left_right_rules_explicit():
     arm2 = rects([[80.0, 80.0]] * B, [2.0] * B)
     pres1 = [False, True, False, True]
     pres2 = [False, False, True, True]
-    track = make_track({P["upper_arm_1"]: arm1, P["upper_arm_2"]: arm2}, {P["upper_arm_1"]: pres1, P["upper_arm_2"]: pres2}, B)
+    track = make_track(
+        {P["upper_arm_1"]: arm1, P["upper_arm_2"]: arm2}, {P["upper_arm_1"]: pres1, P["upper_arm_2"]: pres2}, B
+    )
     # candidate 0 near arm 1, candidate 1 near arm 2, candidate 2 in between
     cand = rects([[[22.0, 18.0], [78.0, 83.0], [50.0, 50.0]]] * B, [[0.2, 2.1, 1.0]] * B)
     tree = Tree((P["torso"], P["upper_arm_1"]), (-1, P["torso"]))
@@ -87,8 +95,12 @@ def test_mode_parent_left_right_rules_explicit():
     out = mode_parent_prior(track, cand_all, GVM, tree)
     got = out[P["upper_arm_1"]]
     assert got.shape == (B, 3)
-    to1 = torch.tensor([formula([20.0, 20.0], 0.3, cand.center[0, i].tolist(), float(cand.angle[0, i]), GVM) for i in range(3)])
-    to2 = torch.tensor([formula([80.0, 80.0], 2.0, cand.center[0, i].tolist(), float(cand.angle[0, i]), GVM) for i in range(3)])
+    to1 = torch.tensor(
+        [formula([20.0, 20.0], 0.3, cand.center[0, i].tolist(), float(cand.angle[0, i]), GVM) for i in range(3)]
+    )
+    to2 = torch.tensor(
+        [formula([80.0, 80.0], 2.0, cand.center[0, i].tolist(), float(cand.angle[0, i]), GVM) for i in range(3)]
+    )
     torch.testing.assert_close(got[0], torch.zeros(3, dtype=torch.float64))  # rule 1: potential 1
     torch.testing.assert_close(got[1], to1)  # rule 2: the one present
     torch.testing.assert_close(got[2], to2)  # rule 2: the other arm's mode, although the node is upper_arm_1
@@ -165,7 +177,9 @@ def test_sample_marginal_matches_loop(params):
     if params.model != "none":
         assert (out[0] != 0).any()
     # invariant to a per-row constant in the weights (they are normalised)
-    out2 = sample_marginal_prior(prev_r, prev_p, logw + torch.tensor([[3.0], [-7.0], [100.0]], dtype=torch.float64), cand, params, tree)
+    out2 = sample_marginal_prior(
+        prev_r, prev_p, logw + torch.tensor([[3.0], [-7.0], [100.0]], dtype=torch.float64), cand, params, tree
+    )
     for n in tree.nodes:
         torch.testing.assert_close(out2[n], out[n])
 
@@ -177,7 +191,10 @@ def test_sample_marginal_pools_both_limbs_and_per_part_weights():
     prev_r = {ul1: rand_rects(B, S, seed=1), ul2: rand_rects(B, S, seed=2)}
     prev_p = {ul1: torch.rand(B, S, generator=g) < 0.8, ul2: torch.rand(B, S, generator=g) < 0.8}
     prev_p[ul1][1] = False  # row 1: only the other leg's samples
-    lw = {ul1: torch.randn(B, S, generator=g, dtype=torch.float64), ul2: torch.randn(B, S, generator=g, dtype=torch.float64)}
+    lw = {
+        ul1: torch.randn(B, S, generator=g, dtype=torch.float64),
+        ul2: torch.randn(B, S, generator=g, dtype=torch.float64),
+    }
     tree = Tree((0, ul1, ul2), (-1, 0, 0))
     cand = {n: rand_rects(B, K, seed=30 + n) for n in tree.nodes}
     out = sample_marginal_prior(prev_r, prev_p, lw, cand, GVM, tree)
@@ -203,7 +220,9 @@ def test_sample_marginal_repeats_equal_counts_and_chunking(monkeypatch):
     lw_d = torch.tensor([0.5, -1.0, 2.0], dtype=torch.float64).expand(B, 3)
     lw_r = torch.tensor([0.5] * 3 + [-1.0] + [2.0] * 2, dtype=torch.float64).expand(B, 6)
     a = sample_marginal_prior({0: rep}, {0: torch.ones(B, 6, dtype=torch.bool)}, lw_r, cand, GVM, tree)[0]
-    b = sample_marginal_prior({0: distinct}, {0: torch.ones(B, 3, dtype=torch.bool)}, lw_d + counts.log(), cand, GVM, tree)[0]
+    b = sample_marginal_prior(
+        {0: distinct}, {0: torch.ones(B, 3, dtype=torch.bool)}, lw_d + counts.log(), cand, GVM, tree
+    )[0]
     torch.testing.assert_close(a, b)
     monkeypatch.setattr(temporal, "CHUNK_ELEMENTS", 7)  # one row per chunk
     c = sample_marginal_prior({0: rep}, {0: torch.ones(B, 6, dtype=torch.bool)}, lw_r, cand, GVM, tree)[0]
@@ -217,8 +236,14 @@ def test_sample_marginal_gradient_wrt_kappa_and_weights():
     lw = torch.randn(B, S, dtype=torch.float64, requires_grad=True)
     pres = torch.ones(B, S, dtype=torch.bool)
     pres[1, 0] = False
-    out = sample_marginal_prior({0: rand_rects(B, S, seed=1)}, {0: pres}, lw, {0: rand_rects(B, K, seed=2)},
-                                MotionParams("gaussian_von_mises", kappa=k), tree)[0]
+    out = sample_marginal_prior(
+        {0: rand_rects(B, S, seed=1)},
+        {0: pres},
+        lw,
+        {0: rand_rects(B, K, seed=2)},
+        MotionParams("gaussian_von_mises", kappa=k),
+        tree,
+    )[0]
     out.sum().backward()
     assert torch.isfinite(k.grad) and k.grad != 0 and torch.isfinite(lw.grad).all()
     assert lw.grad[1, 0] == 0  # an absent sample has no influence
@@ -310,7 +335,14 @@ def test_variant_on_tiny_tree_matches_brute_force(variant, params):
     # the prior matters: without it the brute-force root marginal is clearly different
     zero = {n: torch.zeros_like(prior[n]) for n in TINY.nodes}
     gap = max(
-        (marginal(brute_joint(unary, pairwise, prior, b), k, SIZES[n]) - marginal(brute_joint(unary, pairwise, zero, b), k, SIZES[n])).abs().max().item()
-        for b in range(B) for k, n in enumerate(TINY.nodes)
+        (
+            marginal(brute_joint(unary, pairwise, prior, b), k, SIZES[n])
+            - marginal(brute_joint(unary, pairwise, zero, b), k, SIZES[n])
+        )
+        .abs()
+        .max()
+        .item()
+        for b in range(B)
+        for k, n in enumerate(TINY.nodes)
     )
     assert gap > 0.05, gap

@@ -1,15 +1,12 @@
 """The leave-one-clip-out selection of experiments/tune.py on hand-made per-clip score tables, and the frame
-choice of experiments/clipset.py."""
+choice of experiments/common.py."""
 
 import math
-import sys
-from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-from clipset import choose_frames  # noqa: E402
-from tune import best_trial, loco_select, main, majority_choice, report  # noqa: E402
+from experiments.common import choose_frames
+from experiments.tune import best_trial, loco_select, main, majority_choice, report
 
 # trial -> clip -> PCP. Over all clips, B is best (mean 0.5); without x, C wins (0.6 on y, z); without y or z,
 # B still wins; A is good on x only.
@@ -78,17 +75,22 @@ def test_choose_frames_runs():
     assert choose_frames(_Ref([False] * 5), 5) == []
 
 
-def test_report_only_rewrites_from_the_trials_table(tmp_path):
-    out = tmp_path / "tune"
-    (tmp_path / "tune.csv").write_text("clip,default,tuned,left_out,left_out_trial,error\nx,0.25,,,,\ny,0.3,,,,\n"
-                                       "bad,,,,,no pose\nmean,,,,,\n")
-    (tmp_path / "tune.md").write_text("old\n\nRun time: 12 s for 3 trials\n")
-    (tmp_path / "tune_trials.csv").write_text("trial,mean,x,y,overrides\n0,0.3,0.2,0.4,a=1\n1,0.35,0.5,0.2,a=2 b=3\n"
-                                              "2,0.1,0.1,0.1,a=3\n")
-    main(["--report-only", "--out", str(out)])
-    md = (tmp_path / "tune.md").read_text()
+def test_report_only_rewrites_from_the_trials_table(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCHPOSE_DOCS", str(tmp_path))
+    res = tmp_path / "results"
+    res.mkdir()
+    (res / "tune.csv").write_text(
+        "clip,default,tuned,left_out,left_out_trial,error\nx,0.25,,,,\ny,0.3,,,,\nbad,,,,,no pose\nmean,,,,,\n"
+    )
+    (res / "tune.md").write_text("old\n\nRun time: 12 s for 3 trials\n")
+    (res / "tune_trials.csv").write_text(
+        "trial,mean,x,y,overrides\n0,0.3,0.2,0.4,a=1\n1,0.35,0.5,0.2,a=2 b=3\n2,0.1,0.1,0.1,a=3\n"
+    )
+    main(["--report-only"])
+    md = (res / "tune.md").read_text()
+    assert md.startswith("Written by `python -m experiments.tune --report-only` at commit ")
     assert "| x | 0.25 | 0.5 | 0.2 | 0 | 0.5 | 1 |" in md  # fold x picks trial 0 (best on y)
     assert "| y | 0.3 | 0.2 | 0.2 | 1 | 0.4 | 0 |" in md  # fold y picks trial 1 (best on x)
     assert "does not beat" in md and "a=2 b=3" in md  # tie of the folds -> the better all-clip mean (trial 1)
     assert "| bad |" in md and "no pose" in md and "Run time: 12 s for 3 trials" in md
-    assert (tmp_path / "tune.png").stat().st_size > 0
+    assert (tmp_path / "figures" / "tune.png").stat().st_size > 0

@@ -45,8 +45,12 @@ def test_bad_shapes():
     with pytest.raises(ValueError):
         Rects.from_ends(torch.zeros(3, 2), 1.0)
     with pytest.raises(ValueError):
-        Track(Rects(torch.zeros(2, 10, 2), torch.zeros(2, 10), torch.zeros(2, 10), torch.zeros(2, 10)),
-              torch.zeros(2, 10), torch.zeros(3, 10, dtype=torch.bool), torch.arange(2))
+        Track(
+            Rects(torch.zeros(2, 10, 2), torch.zeros(2, 10), torch.zeros(2, 10), torch.zeros(2, 10)),
+            torch.zeros(2, 10),
+            torch.zeros(3, 10, dtype=torch.bool),
+            torch.arange(2),
+        )
 
 
 def test_to_dtype_keeps_bool_and_index(device):
@@ -79,12 +83,26 @@ def test_rects_direct_indexing_matches_the_general_path():
     from torchpose.core.types import _leading_index
 
     g = torch.Generator().manual_seed(0)
-    r = Rects(torch.rand(4, 5, 6, 2, generator=g), torch.rand(4, 5, 6, generator=g), torch.rand(4, 5, 6, generator=g),
-              torch.rand(4, 5, 6, generator=g))
+    r = Rects(
+        torch.rand(4, 5, 6, 2, generator=g),
+        torch.rand(4, 5, 6, generator=g),
+        torch.rand(4, 5, 6, generator=g),
+        torch.rand(4, 5, 6, generator=g),
+    )
     bi, j = torch.arange(4)[:, None], torch.randint(0, 5, (4, 3), generator=g)
     m = torch.rand(4, 5, generator=g) > 0.5
-    direct = [0, -1, slice(1, 3), (slice(None), 2), (2, slice(1, 4), 0), (bi, j), (slice(None), torch.tensor([1, 3])),
-              (1, torch.tensor([0, 4])), m, torch.tensor(2)]
+    direct = [
+        0,
+        -1,
+        slice(1, 3),
+        (slice(None), 2),
+        (2, slice(1, 4), 0),
+        (bi, j),
+        (slice(None), torch.tensor([1, 3])),
+        (1, torch.tensor([0, 4])),
+        m,
+        torch.tensor(2),
+    ]
     general = [(Ellipsis, 2), (None, 1), (torch.tensor([0, 1]), slice(None), torch.tensor([2, 3])), (0, 1, 2, 0)]
     for idx in direct + general:
         t = idx if isinstance(idx, tuple) else (idx,)

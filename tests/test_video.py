@@ -4,8 +4,8 @@ import pytest
 import torch
 
 from torchpose.core.errors import InputError
-from torchpose.io.video import OverlayWriter, VideoSource, draw_label, draw_pose, list_frames, write_overlay
 from torchpose.core.types import Rects, Track
+from torchpose.io.video import OverlayWriter, VideoSource, draw_label, draw_pose, list_frames, write_overlay
 
 
 def _write_video(path, n=10, w=64, h=48, gray=False):
@@ -24,7 +24,11 @@ def test_folder_natural_order_and_chunks(tmp_path):
         img[..., 2] = i  # red channel in BGR
         cv2.imwrite(str(tmp_path / f"output_image-{i}.png"), img)
     (tmp_path / "notes.txt").write_text("x")
-    assert [p.name for p in list_frames(tmp_path)] == ["output_image-1.png", "output_image-2.png", "output_image-10.png"]
+    assert [p.name for p in list_frames(tmp_path)] == [
+        "output_image-1.png",
+        "output_image-2.png",
+        "output_image-10.png",
+    ]
     src = VideoSource(tmp_path)
     assert (src.width, src.height, src.num_frames) == (30, 20, 3)
     chunks = list(src.chunks(chunk_size=2))
@@ -101,7 +105,12 @@ def test_write_overlay_draws_parts(tmp_path):
     src = VideoSource(_write_video(tmp_path / "in.mp4", n=4, w=96, h=64))
     t = Track.empty(4)
     t.present[:, 0] = True
-    rects = Rects(torch.tensor([[48.0, 32.0]]).expand(4, 10, 2).clone(), torch.full((4, 10), 1.57), torch.full((4, 10), 40.0), torch.full((4, 10), 20.0))
+    rects = Rects(
+        torch.tensor([[48.0, 32.0]]).expand(4, 10, 2).clone(),
+        torch.full((4, 10), 1.57),
+        torch.full((4, 10), 40.0),
+        torch.full((4, 10), 20.0),
+    )
     t = Track(rects, t.score, t.present, t.index)
     path = write_overlay(src, t, tmp_path / "overlay.mp4")
     back = VideoSource(path)
@@ -121,8 +130,9 @@ def test_windowed_chunks_hold_their_neighbours():
     def chunks(n, size):
         for a in range(0, n, size):
             idx = list(range(a, min(n, a + size)))
-            yield Chunk(torch.tensor(idx, dtype=torch.uint8)[:, None, None, None].expand(-1, 3, 2, 2).clone(),
-                        torch.tensor(idx))
+            yield Chunk(
+                torch.tensor(idx, dtype=torch.uint8)[:, None, None, None].expand(-1, 3, 2, 2).clone(), torch.tensor(idx)
+            )
 
     for n, size, back, ahead in [(23, 4, 5, 7), (10, 16, 3, 3), (9, 2, 0, 0), (30, 5, 12, 1)]:
         seen = []

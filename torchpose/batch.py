@@ -35,7 +35,7 @@ import cv2
 from torchpose.core.config import BatchConfig
 from torchpose.core.errors import TorchposeError
 from torchpose.io.atomic import write_text
-from torchpose.io.video import VIDEO_EXTENSIONS, natural_key, list_frames
+from torchpose.io.video import VIDEO_EXTENSIONS, list_frames, natural_key
 
 log = logging.getLogger(__name__)
 
@@ -131,8 +131,12 @@ def input_signature(path: str | os.PathLike) -> dict:
     if path.is_dir():
         files = clip_frames(path)
         stats = [f.stat() for f in files]
-        return {"path": str(path), "size": sum(s.st_size for s in stats),
-                "mtime_ns": max((s.st_mtime_ns for s in stats), default=0), "frames": len(files)}
+        return {
+            "path": str(path),
+            "size": sum(s.st_size for s in stats),
+            "mtime_ns": max((s.st_mtime_ns for s in stats), default=0),
+            "frames": len(files),
+        }
     st = path.stat()
     return {"path": str(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
 
@@ -189,8 +193,14 @@ class BatchResult:
 TrackOne = Callable[[Any, Path], Mapping[str, Path]]
 
 
-def run_batch(cfg: Any, inputs: Sequence[str | os.PathLike], output_dir: str | os.PathLike, track_one: TrackOne,
-              resume: bool = BatchConfig.resume, report: Callable[[str], None] | None = None) -> BatchResult:
+def run_batch(
+    cfg: Any,
+    inputs: Sequence[str | os.PathLike],
+    output_dir: str | os.PathLike,
+    track_one: TrackOne,
+    resume: bool = BatchConfig.resume,
+    report: Callable[[str], None] | None = None,
+) -> BatchResult:
     """Track every input into ``output_dir/<name>-<config hash>/``, skipping finished ones (``resume``).
 
     ``track_one`` gets a copy of ``cfg`` whose ``video`` and ``output_dir`` are the input's. A
@@ -240,5 +250,14 @@ def _fail(res: BatchResult, video: Path, out: Path, msg: str, report: Callable[[
     res.failed.append((video, msg))
 
 
-__all__ = ["list_batch", "clip_frames", "config_hash", "config_dict", "input_signature", "is_done", "run_batch",
-           "BatchResult", "output_names"]
+__all__ = [
+    "list_batch",
+    "clip_frames",
+    "config_hash",
+    "config_dict",
+    "input_signature",
+    "is_done",
+    "run_batch",
+    "BatchResult",
+    "output_names",
+]

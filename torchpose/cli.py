@@ -102,8 +102,12 @@ def _track_one(cfg, output_dir: Path, stats: bool = False):
     result = tracker.track(cfg.video)
     files = tracker.write(result, output_dir, overlay=cfg.overlay)
     found = int(result.track.present.any(dim=1).sum())
-    log.info("tracked %d frames (%d with a person); wrote %s", len(result.track), found,
-             ", ".join(str(p) for p in files.values()))
+    log.info(
+        "tracked %d frames (%d with a person); wrote %s",
+        len(result.track),
+        found,
+        ", ".join(str(p) for p in files.values()),
+    )
     return (found, len(result.track)) if stats else files
 
 
@@ -121,10 +125,12 @@ def _check_frame_size(cfg) -> None:
     factors = max(float(f) for f in cfg.build.scale_factors) * max(float(f) for f in cfg.detect.scale_factors)
     person = float(cfg.body.person_height) * factors
     if min(h, w) < max(8.0, 0.5 * person):
-        raise InputError(f"frames of {source.width}x{source.height} px ({w}x{h} at the processing scale) are too "
-                         f"small for a person {person:.0f} px tall (at least half of it, and 8 px, on each side): "
-                         f"{source.path}; set body.person_height / processing.input_person_height to the "
-                         "person's real height")
+        raise InputError(
+            f"frames of {source.width}x{source.height} px ({w}x{h} at the processing scale) are too "
+            f"small for a person {person:.0f} px tall (at least half of it, and 8 px, on each side): "
+            f"{source.path}; set body.person_height / processing.input_person_height to the "
+            "person's real height"
+        )
 
 
 def _shared_multirun_output(cfg) -> bool:
@@ -142,24 +148,34 @@ def cmd_build(cfg) -> float:
     tracker = Tracker(cfg)
     source, build = tracker.build(cfg.video)
     files = write_build(build, source, cfg.output_dir)
-    log.info("best frame %d, person height %.1f px (input); wrote %s", build.best_frame,
-             build.person_height / build.scale, ", ".join(str(p) for p in files.values()))
+    log.info(
+        "best frame %d, person height %.1f px (input); wrote %s",
+        build.best_frame,
+        build.person_height / build.scale,
+        ", ".join(str(p) for p in files.values()),
+    )
     return float(min(r["fraction"] for r in build.frame_scores if r["found"]))
 
 
 def cmd_demo(cfg) -> float:
     from torchpose.eval.metrics import evaluate
-    from torchpose.io.poses import read_poses
-    from torchpose.io.atomic import write_text
     from torchpose.eval.synth import render_clip, write_clip
+    from torchpose.io.atomic import write_text
+    from torchpose.io.poses import read_poses
     from torchpose.tracker import Tracker
 
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     clip = render_clip(cfg.synth)
     video = write_clip(clip, out / "clip.mp4", truth_path=out / "truth.json")
-    log.info("rendered a synthetic %s clip: %d frames of %dx%d -> %s", cfg.synth.motion, len(clip.frames),
-             clip.frames.shape[2], clip.frames.shape[1], video)
+    log.info(
+        "rendered a synthetic %s clip: %d frames of %dx%d -> %s",
+        cfg.synth.motion,
+        len(clip.frames),
+        clip.frames.shape[2],
+        clip.frames.shape[1],
+        video,
+    )
     # the synthetic person's height is known exactly: no need to guess the processing scale
     cfg.processing.input_person_height = float(cfg.synth.person_height)
     tracker = Tracker(cfg)
@@ -174,9 +190,9 @@ def cmd_demo(cfg) -> float:
 
 def cmd_evaluate(cfg) -> float:
     from torchpose.eval.datasets import load_reference
+    from torchpose.eval.metrics import evaluate
     from torchpose.io.atomic import write_text
     from torchpose.io.poses import read_poses
-    from torchpose.eval.metrics import evaluate
 
     pred = read_poses(cfg.prediction)
     truth = load_reference(cfg.truth)
@@ -191,8 +207,14 @@ def cmd_evaluate(cfg) -> float:
 def cmd_export(cfg) -> None:
     from torchpose.io.export import write_export
 
-    out = write_export(cfg.prediction, str(cfg.format), cfg.output, image_id_offset=cfg.image_id_offset,
-                       category_id=cfg.category_id, scorer=cfg.scorer)
+    out = write_export(
+        cfg.prediction,
+        str(cfg.format),
+        cfg.output,
+        image_id_offset=cfg.image_id_offset,
+        category_id=cfg.category_id,
+        scorer=cfg.scorer,
+    )
     log.info("wrote %s", out)
     print(out)
 
@@ -216,8 +238,14 @@ def cmd_bench(cfg) -> float:
     return float(res["line"].split()[1])
 
 
-COMMANDS: dict[str, Callable] = {"demo": cmd_demo, "track": cmd_track, "build": cmd_build, "evaluate": cmd_evaluate,
-                                 "export": cmd_export, "bench": cmd_bench}
+COMMANDS: dict[str, Callable] = {
+    "demo": cmd_demo,
+    "track": cmd_track,
+    "build": cmd_build,
+    "evaluate": cmd_evaluate,
+    "export": cmd_export,
+    "bench": cmd_bench,
+}
 
 
 def _unknown_group_option(overrides: list[str]) -> str | None:

@@ -3,14 +3,14 @@
 The pipeline allocates and frees arrays of tens to hundreds of MiB for every chunk of frames (FFT spectra, cost
 maps of one orientation, colour features). glibc's ``malloc`` serves every block above its mmap threshold
 (32 MiB at most) with a fresh ``mmap`` and returns it to the kernel on ``free``, so each new array of the next
-chunk is zero-filled by the kernel again, one page fault per 4 KiB page. On the 2-core machine here a
-250-frame 480x640 track took about 10 million minor page faults and 16 s of system time out of 47 s.
+chunk is zero-filled by the kernel again, one page fault per 4 KiB page: millions of faults and a large share of
+system time in a long track (docs/benchmark.md).
 
 :func:`retain_freed_memory` asks glibc (``mallopt``) to serve large blocks from its heap and to keep what is
 freed there (``M_MMAP_MAX = 0``, ``M_TRIM_THRESHOLD`` = 2 GiB), so the next chunk's arrays reuse the same pages:
-the same track then took about 0.1 million faults and 35-39 s instead of 45-49 s (README "Benchmark"). The
-cost is memory the process keeps after a peak instead of handing it back (peak RSS 2.4-2.8 GiB instead of
-2.1 GiB there); it does not grow with the video's length, since every chunk needs the same blocks.
+faults almost vanish (tests/test_runtime.py counts them). The cost is memory the process keeps after a peak
+instead of handing it back (a higher peak RSS); it does not grow with the video's length, since every chunk
+needs the same blocks.
 
 It is process-wide, so it is a config switch (``retain_freed_memory``, default true) applied by the CLI
 commands and by :class:`torchpose.tracker.Tracker`, and a function for code that uses the other modules alone.
@@ -67,5 +67,7 @@ def retain_freed_memory() -> bool:
     ok = bool(lib.mallopt(_M_MMAP_MAX, 0)) and bool(lib.mallopt(_M_TRIM_THRESHOLD, _TRIM))
     if ok:
         _applied = True
-        log.debug("glibc malloc: large blocks from the heap, freed memory kept (M_MMAP_MAX=0, M_TRIM_THRESHOLD=%d)", _TRIM)
+        log.debug(
+            "glibc malloc: large blocks from the heap, freed memory kept (M_MMAP_MAX=0, M_TRIM_THRESHOLD=%d)", _TRIM
+        )
     return ok

@@ -19,21 +19,19 @@ from typing import Any, Iterable, Iterator, Sequence
 
 import torch
 from torch import Tensor
-
 from tqdm.auto import tqdm
 
-from torchpose.stage1.build import BuildResult, build_model
-from torchpose.stage1.background import local_weight
-from torchpose.io.video import to_float
-from torchpose.stage2.detect import Detection, Detector
-from torchpose.temporal.sequential import SequentialDetector, make_detector
 from torchpose.core.config import PipelineConfig, ProcessingConfig, TrackConfig, compose, typed
 from torchpose.core.errors import ConfigError
-from torchpose.model.foreground import foreground_weight
-from torchpose.io.poses import PosesFile, write_poses
-from torchpose.io.video import Chunk, VideoSource, write_overlay
-from torchpose.runtime import retain_freed_memory
 from torchpose.core.types import Track
+from torchpose.io.poses import PosesFile, write_poses
+from torchpose.io.video import Chunk, VideoSource, to_float, write_overlay
+from torchpose.model.foreground import foreground_weight
+from torchpose.runtime import retain_freed_memory
+from torchpose.stage1.background import local_weight
+from torchpose.stage1.build import BuildResult, build_model
+from torchpose.stage2.detect import Detection, Detector
+from torchpose.temporal.sequential import SequentialDetector, make_detector
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +60,14 @@ def processing_scale(source: VideoSource, p: ProcessingConfig) -> float:
     max_side = p.max_side
     if max_side and max(source.width, source.height) * scale > max_side:
         new = float(max_side) / max(source.width, source.height)
-        log.info("frames of %dx%d downscaled to a %d px side (scale %.3f instead of %.3f)",
-                 source.width, source.height, max_side, new, scale)
+        log.info(
+            "frames of %dx%d downscaled to a %d px side (scale %.3f instead of %.3f)",
+            source.width,
+            source.height,
+            max_side,
+            new,
+            scale,
+        )
         scale = new
     return min(scale, 4.0)
 
@@ -116,8 +120,16 @@ class Tracker:
     def open(self, video: str | os.PathLike) -> tuple[VideoSource, float]:
         source = VideoSource(video)
         scale = processing_scale(source, self.cfg.processing)
-        log.info("input %s: %dx%d, %d frames, %.2f fps; processing scale %.3f on %s",
-                 source.path, source.width, source.height, source.num_frames, source.fps, scale, self.device)
+        log.info(
+            "input %s: %dx%d, %d frames, %.2f fps; processing scale %.3f on %s",
+            source.path,
+            source.width,
+            source.height,
+            source.num_frames,
+            source.fps,
+            scale,
+            self.device,
+        )
         return source, scale
 
     def build(self, video: str | os.PathLike) -> tuple[VideoSource, BuildResult]:
@@ -134,8 +146,13 @@ class Tracker:
         c = self.cfg
         return make_detector(build.body, build.appearance, image_size, c.detect, self.device, c.motion, c.variant)
 
-    def track(self, video: str | os.PathLike, keep_samples: bool = False, keep_potentials: bool = False,
-              build: BuildResult | None = None) -> TrackResult:
+    def track(
+        self,
+        video: str | os.PathLike,
+        keep_samples: bool = False,
+        keep_potentials: bool = False,
+        build: BuildResult | None = None,
+    ) -> TrackResult:
         """Model building, then detection (colour part filters, single-arm single-leg tree, samples, modes) on
         every frame of ``video``.
 
@@ -176,9 +193,15 @@ class Tracker:
                 if g is not None:
                     for k in [k for k in cache if k not in window]:
                         del cache[k]
-                    fg = local_weight(chunk.frames, chunk.index.tolist(),
-                                      lambda ids: {i: window[i] for i in ids if i in window}, source.num_frames, g,
-                                      self.device, cache)
+                    fg = local_weight(
+                        chunk.frames,
+                        chunk.index.tolist(),
+                        lambda ids: {i: window[i] for i in ids if i in window},
+                        source.num_frames,
+                        g,
+                        self.device,
+                        cache,
+                    )
                 if isinstance(detector, SequentialDetector):
                     det = detector(frames, fg, gen, keep_potentials=keep_potentials, state=state)
                 else:
@@ -195,7 +218,9 @@ class Tracker:
             stages["detect"] = kept
         return TrackResult(track.scale(1.0 / scale), source, scale, stages)
 
-    def write(self, result: TrackResult, output_dir: str | os.PathLike, overlay: bool = TrackConfig.overlay) -> dict[str, Path]:
+    def write(
+        self, result: TrackResult, output_dir: str | os.PathLike, overlay: bool = TrackConfig.overlay
+    ) -> dict[str, Path]:
         """Write ``poses.json`` (and ``overlay.mp4``) into ``output_dir`` atomically."""
         out = Path(output_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -253,8 +278,9 @@ def plain_tensors(obj: Any, memo: dict | None = None) -> Any:
 def windowed(chunks: Iterable[Chunk], back: int, ahead: int) -> Iterator[tuple[Chunk, dict[int, Tensor]]]:
     """Each chunk with a window ``{frame index: (3, H, W) uint8}`` of the decoded frames from ``back`` frames
     before its first to ``ahead`` frames after its last (those the video has), for
-    :func:`~torchpose.stage1.background.local_weight`. Chunks are delayed until their look-ahead is decoded; the window holds
-    at most ``back + ahead`` frames besides the chunk and the next one, so memory does not grow with the video.
+    :func:`~torchpose.stage1.background.local_weight`. Chunks are delayed until their look-ahead is decoded; the
+    window holds at most ``back + ahead`` frames besides the chunk and the next one, so memory does not grow with the
+    video.
     With ``back = ahead = 0`` each chunk comes at once with its own frames."""
     window: dict[int, Tensor] = {}
     pending: deque[Chunk] = deque()
@@ -286,10 +312,16 @@ def _to_cpu(det: Detection) -> Detection:
     r = det.root
     root = RootPosterior(cpu(r.logp), cpu(r.component_logp), r.components)
     return dataclasses.replace(
-        det, track=det.track.to(device="cpu"), samples=cpu(det.samples),
+        det,
+        track=det.track.to(device="cpu"),
+        samples=cpu(det.samples),
         candidates={k: v.to(device="cpu") for k, v in det.candidates.items()},
-        unary={k: cpu(v) for k, v in det.unary.items()}, root=root, scale=cpu(det.scale),
-        potentials=cpu(det.potentials), evidence=cpu(det.evidence))
+        unary={k: cpu(v) for k, v in det.unary.items()},
+        root=root,
+        scale=cpu(det.scale),
+        potentials=cpu(det.potentials),
+        evidence=cpu(det.evidence),
+    )
 
 
 def write_build(build: BuildResult, source: VideoSource, output_dir: str | os.PathLike) -> dict[str, Path]:

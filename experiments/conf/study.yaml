@@ -1,27 +1,23 @@
 # experiments/study.py: the thesis's Tables 6.1 and 6.2 as Hydra sweeps. Pick the table with study=...:
-#   python experiments/study.py --multirun study=table6_1
-#   python experiments/study.py --multirun study=table6_2
-# The pipeline's config (body, build, detect, ...) composes from torchpose's own conf/ (pkg://torchpose.conf);
-# every value can be overridden as usual, e.g. detect.k=0.3 or build.edges.threshold=0.1.
+#   python -m experiments.study --multirun study=table6_1
+#   python -m experiments.study --multirun study=table6_2
+# study_schema (experiments.study.StudyConfig) holds the keys and defaults: torchpose's pipeline sections (body,
+# build, detect, ...; torchpose/core/config.py) and the study's own (clip, reference, results_dir). The group
+# options of torchpose's conf/ (pkg://torchpose.conf) come with `common`; every value can be overridden as usual,
+# e.g. detect.k=0.3, build.edges.threshold=0.1, clip=sports2d_run.mp4 or results_dir=/tmp/tables.
 defaults:
+  - study_schema
   - common
   - study: ???
   - override hydra/launcher: joblib
   - _self_
-
-# A clip of ../shared/data/clips, synthetic:<motion>, or a path to a video / frames folder (then reference=PATH
-# of its MediaPipe reference or truth json, unless it lies in ../shared/data).
-clip: sports2d_walk_wall.mp4
-reference: null
-# Where the aggregate tables and plots go (null = experiments/results).
-results_dir: null
 
 hydra:
   searchpath:
     - pkg://torchpose.conf
   callbacks:
     aggregate:
-      _target_: study.Aggregate
+      _target_: experiments.study.Aggregate
   launcher:
     n_jobs: 2
   sweep:

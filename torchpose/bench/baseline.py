@@ -64,8 +64,9 @@ def _np(x) -> np.ndarray:
 
 
 # -- 1. chamfer ----------------------------------------------------------------------------------------------
-def select_bins(angles, num_bins: int = EdgesConfig.num_bins,
-                tolerance_bins: int = ChamferConfig.tolerance_bins) -> list[np.ndarray]:
+def select_bins(
+    angles, num_bins: int = EdgesConfig.num_bins, tolerance_bins: int = ChamferConfig.tolerance_bins
+) -> list[np.ndarray]:
     """Per template angle (radians, long axis) the edge orientation bins it keeps: the bin nearest
     ``angle + pi/2``, ``tolerance_bins`` on each side, and the same bins turned by a half turn.
 
@@ -83,9 +84,13 @@ def select_bins(angles, num_bins: int = EdgesConfig.num_bins,
     return out
 
 
-def orientation_distance_maps(bins: np.ndarray, angles, num_bins: int = EdgesConfig.num_bins,
-                              tolerance_bins: int = ChamferConfig.tolerance_bins,
-                              max_distance: float | None = ChamferConfig.max_distance) -> np.ndarray:
+def orientation_distance_maps(
+    bins: np.ndarray,
+    angles,
+    num_bins: int = EdgesConfig.num_bins,
+    tolerance_bins: int = ChamferConfig.tolerance_bins,
+    max_distance: float | None = ChamferConfig.max_distance,
+) -> np.ndarray:
     """``(T, O, H, W)`` float32: per frame and template orientation, the exact Euclidean distance of every pixel
     to the nearest edge pixel of a kept bin (``bins`` ``(T, H, W)``, ``-1`` = no edge), truncated at
     ``max_distance`` (``None``: at ``hypot(H, W)``)."""
@@ -104,10 +109,16 @@ def orientation_distance_maps(bins: np.ndarray, angles, num_bins: int = EdgesCon
     return out
 
 
-def chamfer_costs(bins: np.ndarray, templates: np.ndarray, angles, num_bins: int = EdgesConfig.num_bins,
-                  tolerance_bins: int = ChamferConfig.tolerance_bins,
-                  max_distance: float | None = ChamferConfig.max_distance, short_templates: np.ndarray | None = None,
-                  active: np.ndarray | None = None) -> np.ndarray:
+def chamfer_costs(
+    bins: np.ndarray,
+    templates: np.ndarray,
+    angles,
+    num_bins: int = EdgesConfig.num_bins,
+    tolerance_bins: int = ChamferConfig.tolerance_bins,
+    max_distance: float | None = ChamferConfig.max_distance,
+    short_templates: np.ndarray | None = None,
+    active: np.ndarray | None = None,
+) -> np.ndarray:
     """Chamfer costs ``(T, N, O, H, W)`` of ``N`` rotated outline templates ``(N, O, k, k)`` (odd ``k``).
 
     ``cost[t, n, o] = filter2D(d[t, o] - fill, templates[n, o]) / mass[n, o] + fill`` with ``d`` the distance
@@ -128,8 +139,9 @@ def chamfer_costs(bins: np.ndarray, templates: np.ndarray, angles, num_bins: int
     if short_templates is not None:
         short_templates = np.asarray(short_templates, dtype=np.float32)
         mass = mass + short_templates.sum(axis=(-1, -2), dtype=np.float64)
-        dist_short = orientation_distance_maps(bins, angles + math.pi / 2, num_bins, tolerance_bins,
-                                               max_distance) - np.float32(fill)
+        dist_short = orientation_distance_maps(
+            bins, angles + math.pi / 2, num_bins, tolerance_bins, max_distance
+        ) - np.float32(fill)
     out = np.empty((T, N, O, H, W), dtype=np.float32)
     for t in range(T):
         for n in range(N):
@@ -149,13 +161,27 @@ def chamfer_costs_like(matcher, edges) -> np.ndarray:
     ``torchpose.ops.edges.Edges``: equals ``matcher(edges, reduce=False).cost``."""
     short = None if matcher.short_templates is None else _np(matcher.short_templates)
     active = None if matcher.active is None else _np(matcher.active)
-    return chamfer_costs(_np(edges.bins), _np(matcher.templates), _np(matcher.angles), int(edges.num_bins),
-                         matcher.tolerance_bins, matcher.max_distance, short, active=active)
+    return chamfer_costs(
+        _np(edges.bins),
+        _np(matcher.templates),
+        _np(matcher.angles),
+        int(edges.num_bins),
+        matcher.tolerance_bins,
+        matcher.max_distance,
+        short,
+        active=active,
+    )
 
 
 # -- 2. part potentials --------------------------------------------------------------------------------------
-def part_potentials(prob: np.ndarray, combined: np.ndarray, constant: np.ndarray, binarize: float | None = None,
-                    head: int = HEAD, divide: np.ndarray | None = None) -> np.ndarray:
+def part_potentials(
+    prob: np.ndarray,
+    combined: np.ndarray,
+    constant: np.ndarray,
+    binarize: float | None = None,
+    head: int = HEAD,
+    divide: np.ndarray | None = None,
+) -> np.ndarray:
     """Log-potentials ``(T, P, O, H, W)`` of probability maps ``(T, P, H, W)``.
 
     ``out[t, i, o] = filter2D(I[t, i], combined[i, o], BORDER_CONSTANT) - constant[i, o]`` with ``I = prob``
@@ -185,8 +211,13 @@ def part_potentials(prob: np.ndarray, combined: np.ndarray, constant: np.ndarray
 def part_potentials_like(filters, prob, divide=None) -> np.ndarray:
     """:func:`part_potentials` with the kernels of a ``torchpose.stage2.filters.PartFilters``: equals
     ``filters(prob, divide)``."""
-    return part_potentials(_np(prob), _np(filters.bank.combined), _np(filters.constant), filters.binarize,
-                           divide=None if divide is None else np.asarray(_np(divide), dtype=np.float32))
+    return part_potentials(
+        _np(prob),
+        _np(filters.bank.combined),
+        _np(filters.constant),
+        filters.binarize,
+        divide=None if divide is None else np.asarray(_np(divide), dtype=np.float32),
+    )
 
 
 # -- 3. tree messages ----------------------------------------------------------------------------------------
@@ -200,8 +231,12 @@ def logsumexp(v: np.ndarray) -> float:
     return m + math.log(float(np.exp(v - m).sum()))
 
 
-def upward_messages(tree, unary: Mapping[int, np.ndarray], pairwise: Mapping[int, np.ndarray],
-                    extra_unary: Mapping[int, np.ndarray] | None = None) -> dict[int, np.ndarray]:
+def upward_messages(
+    tree,
+    unary: Mapping[int, np.ndarray],
+    pairwise: Mapping[int, np.ndarray],
+    extra_unary: Mapping[int, np.ndarray] | None = None,
+) -> dict[int, np.ndarray]:
     """Leaf-to-root log-messages ``{child: (B, K_parent)}``, each normalised over the parent's candidates.
 
     ``m_j(x_p) = logsumexp_{x_j} [u_j(x_j) (+ extra_j) + psi_j(x_j, x_p) + sum_{c in C(j)} m_c(x_j)]``, one

@@ -22,8 +22,8 @@ Timed, per size, medians over ``repeats`` (wall clock; on CUDA after ``torch.cud
 
 **torchpose** is the pipeline as it is. **baseline** is the same pipeline with its three hot stages done by
 :mod:`torchpose.bench.baseline` instead: the chamfer cost maps (``ChamferMatcher.__call__``), the stage-2 part
-log-potentials (``torchpose.stage2.filters.part_potentials``) and the tree messages (``torchpose.model.inference.upward_messages``,
-both stages). It is not a separate program: its time is
+log-potentials (``torchpose.stage2.filters.part_potentials``) and the tree messages
+(``torchpose.model.inference.upward_messages``, both stages). It is not a separate program: its time is
 
     baseline(stage) = torchpose(stage) - hot_torchpose(stage) + hot_baseline(stage)
 
@@ -48,11 +48,10 @@ The output is a table, then exactly one line::
 second of torchpose's whole track (model building amortised over the clip plus detection: frames / track time) at
 240x320 and at 480x640, or, when a size is not benched, at the benched size nearest to it in pixel count.
 
-Threads: ``threads=N`` sets both torch's and OpenCV's thread counts (default: theirs, here 2 each). On a CPU
-shared with other jobs, oversubscribed torch threads slow small operations down by up to ~10x (a 16-frame
-240x320 track measured 57-105 s with 2 threads next to another job, 12-13 s with ``threads=1``); on an idle 2-core
-machine 2 threads are 1.6x faster than 1 (16-frame 240x320 track 3.8 s against 6.0 s). Compare only runs made
-under the same load and thread count.
+Threads: ``threads=N`` sets both torch's and OpenCV's thread counts (default: theirs). On a CPU shared with other
+jobs, oversubscribed torch threads slow small operations down many times over, so ``threads=1`` is steadier
+there; on an idle machine more threads are faster. Compare only runs made under the same load and thread
+count.
 
 Python entry point: :func:`run_bench` (a composed config, e.g. ``compose(["sizes=[[60,80]]", "frames=4"])``).
 """
@@ -147,8 +146,15 @@ class HotStages:
             if self.baseline:
                 short = None if matcher.short_templates is None else _np(matcher.short_templates)
                 active = None if matcher.active is None else _np(matcher.active)
-                args = (_np(edges.bins), _np(matcher.templates), _np(matcher.angles), int(edges.num_bins),
-                        matcher.tolerance_bins, matcher.max_distance, short)
+                args = (
+                    _np(edges.bins),
+                    _np(matcher.templates),
+                    _np(matcher.angles),
+                    int(edges.num_bins),
+                    matcher.tolerance_bins,
+                    matcher.max_distance,
+                    short,
+                )
                 t0 = time.perf_counter()
                 cost = bl.chamfer_costs(*args, active=active)
                 if reduce:
@@ -175,9 +181,16 @@ class HotStages:
                 short = None if matcher.short_templates is None else _np(matcher.short_templates)
                 active = None if matcher.active is None else _np(matcher.active)
                 t0 = time.perf_counter()
-                base = bl.chamfer_costs(_np(edges.bins), _np(matcher.templates), _np(matcher.angles),
-                                        int(edges.num_bins), matcher.tolerance_bins, matcher.max_distance, short,
-                                        active=active)
+                base = bl.chamfer_costs(
+                    _np(edges.bins),
+                    _np(matcher.templates),
+                    _np(matcher.angles),
+                    int(edges.num_bins),
+                    matcher.tolerance_bins,
+                    matcher.max_distance,
+                    short,
+                    active=active,
+                )
                 self.base["chamfer"] += time.perf_counter() - t0
             while True:
                 t0 = self.clock()
@@ -206,7 +219,9 @@ class HotStages:
                 args = (_np(prob_maps), _np(bank.bank.combined), _np(bank.constant), bank.binarize)
                 dv = None if divide is None else _np(divide)
                 t0 = time.perf_counter()
-                pot = bl.part_potentials(*args, divide=dv)[..., ::bank.stride, ::bank.stride]  # strided: at its pixels
+                pot = bl.part_potentials(*args, divide=dv)[
+                    ..., :: bank.stride, :: bank.stride
+                ]  # strided: at its pixels
                 self.base["potentials"] += time.perf_counter() - t0
                 if self.check and pot.shape[0]:
                     self._err("potentials", pot[0], _np(out[0]))
@@ -257,9 +272,9 @@ class HotStages:
         # load the pipeline's modules before patching (every module attribute bound to a patched function)
         from torchpose import tracker  # noqa: F401
         from torchpose.model import inference  # noqa: F401
+        from torchpose.ops.chamfer import ChamferMatcher
         from torchpose.stage1 import build  # noqa: F401
         from torchpose.stage2 import detect, filters  # noqa: F401
-        from torchpose.ops.chamfer import ChamferMatcher
 
         orig = ChamferMatcher.__call__
         ChamferMatcher.__call__ = self._chamfer(orig)
@@ -286,15 +301,24 @@ def size_config(cfg: Any, person_height: float) -> Any:
     return c
 
 
-def render(folder: Path, height: int, width: int, frames: int, person_height: float,
-           seed: int = BenchConfig.seed) -> Path:
+def render(
+    folder: Path, height: int, width: int, frames: int, person_height: float, seed: int = BenchConfig.seed
+) -> Path:
     """A synthetic lateral-walk clip ``folder/clip_HxW.mp4`` (and its truth beside it)."""
     from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
     folder.mkdir(parents=True, exist_ok=True)
-    clip = render_clip(SynthConfig(height=int(height), width=int(width), num_frames=int(frames),
-                                   person_height=float(person_height), motion="walk", seed=int(seed),
-                                   min_visible=0.5))
+    clip = render_clip(
+        SynthConfig(
+            height=int(height),
+            width=int(width),
+            num_frames=int(frames),
+            person_height=float(person_height),
+            motion="walk",
+            seed=int(seed),
+            min_visible=0.5,
+        )
+    )
     return write_clip(clip, folder / f"clip_{height}x{width}.mp4", truth_path=folder / f"truth_{height}x{width}.json")
 
 
@@ -315,11 +339,12 @@ def _peak_mib(device) -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
-def bench_size(cfg: Any, height: int, width: int, video: Path, repeats: int,
-               baseline: bool = BenchConfig.baseline) -> dict:
+def bench_size(
+    cfg: Any, height: int, width: int, video: Path, repeats: int, baseline: bool = BenchConfig.baseline
+) -> dict:
     """Times of one size (see the module docstring): a row of the table, seconds per frame and frames/s."""
-    from torchpose.stage1.frames import search_indices
     from torchpose.io.video import VideoSource
+    from torchpose.stage1.frames import search_indices
     from torchpose.tracker import Tracker
 
     tracker = Tracker(cfg)
@@ -364,8 +389,16 @@ def bench_size(cfg: Any, height: int, width: int, video: Path, repeats: int,
             hot_b[s].append(hb.base[s] + hd.base[s])
             err[s] = max(err[s], hb.err[s], hd.err[s])
             calls[s] = max(calls[s], hb.calls[s] + hd.calls[s])
-        log.info("%dx%d repeat %d: build %.2fs, detect %.2fs, track %.2fs (baseline track %.2fs)", height, width, r + 1,
-                 t_build, t_detect, t_track, runs["base_track"][-1])
+        log.info(
+            "%dx%d repeat %d: build %.2fs, detect %.2fs, track %.2fs (baseline track %.2fs)",
+            height,
+            width,
+            r + 1,
+            t_build,
+            t_detect,
+            t_track,
+            runs["base_track"][-1],
+        )
     med = {k: statistics.median(v) for k, v in runs.items()}
     return {
         "size": [int(height), int(width)],
@@ -374,14 +407,24 @@ def bench_size(cfg: Any, height: int, width: int, video: Path, repeats: int,
         "searched": n_search,
         "seconds": med,
         "per_frame": {
-            "build": med["build"] / n_search, "detect": med["detect"] / n_frames, "track": med["track"] / n_frames,
-            "base_build": med["base_build"] / n_search, "base_detect": med["base_detect"] / n_frames,
+            "build": med["build"] / n_search,
+            "detect": med["detect"] / n_frames,
+            "track": med["track"] / n_frames,
+            "base_build": med["base_build"] / n_search,
+            "base_detect": med["base_detect"] / n_frames,
             "base_track": med["base_track"] / n_frames,
         },
         "fps": n_frames / med["track"],
         "base_fps": n_frames / med["base_track"] if med["base_track"] > 0 else math.inf,
-        "hot": {s: {"torchpose": statistics.median(hot_t[s]), "baseline": statistics.median(hot_b[s]),
-                    "calls": calls[s], "err": err[s]} for s in HOT},
+        "hot": {
+            s: {
+                "torchpose": statistics.median(hot_t[s]),
+                "baseline": statistics.median(hot_b[s]),
+                "calls": calls[s],
+                "err": err[s],
+            }
+            for s in HOT
+        },
         "peak_mib": peak,
     }
 
@@ -402,28 +445,40 @@ def summary_line(rows: list[dict]) -> str:
 def format_table(rows: list[dict]) -> str:
     """Per size: ms per frame of build / detect / track for both, frames/s, peak memory; then the hot stages."""
     mem = "peak MiB" + (" (cuda)" if rows and rows[0]["device"].startswith("cuda") else " (rss)")
-    head = (f"{'size':>9} {'frames':>6} {'':>9} {'build ms/f':>10} {'detect ms/f':>11} {'track ms/f':>10} "
-            f"{'fps':>6} {mem:>16}")
+    head = (
+        f"{'size':>9} {'frames':>6} {'':>9} {'build ms/f':>10} {'detect ms/f':>11} {'track ms/f':>10} "
+        f"{'fps':>6} {mem:>16}"
+    )
     lines = [head, "-" * len(head)]
     for r in rows:
         pf, size = r["per_frame"], f"{r['size'][0]}x{r['size'][1]}"
-        lines.append(f"{size:>9} {r['frames']:>6} {'torchpose':>9} {1e3 * pf['build']:10.1f} "
-                     f"{1e3 * pf['detect']:11.1f} {1e3 * pf['track']:10.1f} {r['fps']:6.2f} {r['peak_mib']:16.0f}")
-        lines.append(f"{'':>9} {'':>6} {'baseline':>9} {1e3 * pf['base_build']:10.1f} "
-                     f"{1e3 * pf['base_detect']:11.1f} {1e3 * pf['base_track']:10.1f} {r['base_fps']:6.2f} {'':>16}")
-        lines.append(f"{'':>9} {'':>6} {'speedup':>9} {pf['base_build'] / pf['build']:9.2f}x "
-                     f"{pf['base_detect'] / pf['detect']:10.2f}x {pf['base_track'] / pf['track']:9.2f}x")
+        lines.append(
+            f"{size:>9} {r['frames']:>6} {'torchpose':>9} {1e3 * pf['build']:10.1f} "
+            f"{1e3 * pf['detect']:11.1f} {1e3 * pf['track']:10.1f} {r['fps']:6.2f} {r['peak_mib']:16.0f}"
+        )
+        lines.append(
+            f"{'':>9} {'':>6} {'baseline':>9} {1e3 * pf['base_build']:10.1f} "
+            f"{1e3 * pf['base_detect']:11.1f} {1e3 * pf['base_track']:10.1f} {r['base_fps']:6.2f} {'':>16}"
+        )
+        lines.append(
+            f"{'':>9} {'':>6} {'speedup':>9} {pf['base_build'] / pf['build']:9.2f}x "
+            f"{pf['base_detect'] / pf['detect']:10.2f}x {pf['base_track'] / pf['track']:9.2f}x"
+        )
     lines.append("")
-    head2 = (f"{'size':>9} {'hot stage':>10} {'calls':>6} {'torchpose s':>11} {'baseline s':>10} {'speedup':>8} "
-             f"{'max err':>9}")
+    head2 = (
+        f"{'size':>9} {'hot stage':>10} {'calls':>6} {'torchpose s':>11} {'baseline s':>10} {'speedup':>8} "
+        f"{'max err':>9}"
+    )
     lines += [head2, "-" * len(head2)]
     for r in rows:
         size = f"{r['size'][0]}x{r['size'][1]}"
         for s in HOT:
             h = r["hot"][s]
             sp = h["baseline"] / h["torchpose"] if h["torchpose"] > 0 else math.nan
-            lines.append(f"{size:>9} {s:>10} {h['calls']:>6} {h['torchpose']:11.3f} {h['baseline']:10.3f} "
-                         f"{sp:7.2f}x {h['err']:9.1e}")
+            lines.append(
+                f"{size:>9} {s:>10} {h['calls']:>6} {h['torchpose']:11.3f} {h['baseline']:10.3f} "
+                f"{sp:7.2f}x {h['err']:9.1e}"
+            )
             size = ""
     return "\n".join(lines)
 
@@ -436,7 +491,6 @@ def run_bench(cfg: Any, echo: bool = True) -> dict:
     """
     import cv2
     import torch
-
 
     cfg = typed(cfg, BenchConfig)
     sizes = [tuple(int(v) for v in s) for s in cfg.sizes]
@@ -479,7 +533,14 @@ def _run_sizes(cfg: Any, sizes: list[tuple[int, int]], frames: int, repeats: int
                     Tracker(c).track(short)
                 except Exception as e:  # noqa: BLE001 - only a warm-up; the timed runs report real errors
                     log.warning("bench warm-up failed: %s", e)
-            log.info("bench %dx%d: %d frames, person %.0f px, %d repeats, torch threads %d", H, W, frames, ph,
-                     repeats, torch.get_num_threads())
+            log.info(
+                "bench %dx%d: %d frames, person %.0f px, %d repeats, torch threads %d",
+                H,
+                W,
+                frames,
+                ph,
+                repeats,
+                torch.get_num_threads(),
+            )
             rows.append(bench_size(c, H, W, video, repeats, baseline=cfg.baseline))
     return rows

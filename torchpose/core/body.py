@@ -1,8 +1,8 @@
 """The body model: 10 rectangular parts, their sizes, hinge points and the thesis's two trees.
 
 Part sizes follow from one ``person_height`` through proportions (:data:`DEFAULT_PROPORTIONS`, the defaults of
-the ``body`` config); any part type's length and width can be overridden in pixels. Parts are always indexed in the order of
-:data:`PARTS`, the order of poses.json.
+the ``body`` config); any part type's length and width can be overridden in pixels. Parts are always indexed in the
+order of :data:`PARTS`, the order of poses.json.
 
 References:
     D. Ramanan, D. A. Forsyth, A. Zisserman. Tracking People by Learning Their Appearance. PAMI 29(1), 2007.
@@ -12,7 +12,6 @@ References:
 from __future__ import annotations
 
 import math
-
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -23,9 +22,16 @@ from torchpose.core.errors import ConfigError
 from torchpose.core.types import Rects
 
 PARTS: tuple[str, ...] = (
-    "torso", "head",
-    "upper_arm_1", "lower_arm_1", "upper_arm_2", "lower_arm_2",
-    "upper_leg_1", "lower_leg_1", "upper_leg_2", "lower_leg_2",
+    "torso",
+    "head",
+    "upper_arm_1",
+    "lower_arm_1",
+    "upper_arm_2",
+    "lower_arm_2",
+    "upper_leg_1",
+    "lower_leg_1",
+    "upper_leg_2",
+    "lower_leg_2",
 )
 PART_TYPES: tuple[str, ...] = ("torso", "head", "upper_arm", "lower_arm", "upper_leg", "lower_leg")
 #: Side names of ground-truth files (``_left`` = ``_1``, ``_right`` = ``_2``).
@@ -33,30 +39,62 @@ TRUTH_PARTS: tuple[str, ...] = tuple(p.replace("_1", "_left").replace("_2", "_ri
 #: Index of the left/right partner of each part (itself for torso and head).
 PARTNER: tuple[int, ...] = (0, 1, 4, 5, 2, 3, 8, 9, 6, 7)
 #: The part class used for chamfer thresholds in model building.
-PART_CLASS = {"torso": "torso", "head": "head", "upper_arm": "arm", "lower_arm": "arm", "upper_leg": "leg", "lower_leg": "leg"}
+PART_CLASS = {
+    "torso": "torso",
+    "head": "head",
+    "upper_arm": "arm",
+    "lower_arm": "arm",
+    "upper_leg": "leg",
+    "lower_leg": "leg",
+}
 #: Per part, which end is at the parent joint (the joint name of ends[0] and ends[1]).
 JOINTS: dict[str, tuple[str, str]] = {
-    "torso": ("neck", "pelvis"), "head": ("neck", "head_top"),
-    "upper_arm": ("shoulder", "elbow"), "lower_arm": ("elbow", "wrist"),
-    "upper_leg": ("hip", "knee"), "lower_leg": ("knee", "ankle"),
+    "torso": ("neck", "pelvis"),
+    "head": ("neck", "head_top"),
+    "upper_arm": ("shoulder", "elbow"),
+    "lower_arm": ("elbow", "wrist"),
+    "upper_leg": ("hip", "knee"),
+    "lower_leg": ("knee", "ankle"),
 }
 #: (length as a fraction of person height, width as a fraction of length) per part type. Lengths follow
 #: the median 2-D stick lengths of the MediaPipe references of ../shared/data relative to the torso
 #: (head 0.6, upper arm 0.55, lower arm 0.48, upper and lower leg 0.73 torso lengths, over 8 clips), with
 #: the torso at 0.30 of the height; widths follow the appearance study.
 DEFAULT_PROPORTIONS: dict[str, tuple[float, float]] = {
-    "torso": (0.30, 0.50), "head": (0.18, 0.65), "upper_arm": (0.165, 0.32),
-    "lower_arm": (0.145, 0.30), "upper_leg": (0.22, 0.38), "lower_leg": (0.22, 0.32),
+    "torso": (0.30, 0.50),
+    "head": (0.18, 0.65),
+    "upper_arm": (0.165, 0.32),
+    "lower_arm": (0.145, 0.30),
+    "upper_leg": (0.22, 0.38),
+    "lower_leg": (0.22, 0.32),
 }
 #: Where each part type's proximal end attaches along its parent's long axis (0 = the parent's proximal end).
-DEFAULT_HINGES: dict[str, float] = {"head": 0.0, "upper_arm": 0.05, "lower_arm": 1.0, "upper_leg": 1.0, "lower_leg": 1.0}
+DEFAULT_HINGES: dict[str, float] = {
+    "head": 0.0,
+    "upper_arm": 0.05,
+    "lower_arm": 1.0,
+    "upper_leg": 1.0,
+    "lower_leg": 1.0,
+}
 #: The thesis's two trees as ``(child, parent)`` edges: ``stylised`` = the lateral walking pose of 4.2 (one arm,
 #: both legs, head); ``single`` = the single-arm single-leg structure of 5.2.
 DEFAULT_TREES: dict[str, tuple[tuple[str, str], ...]] = {
-    "stylised": (("head", "torso"), ("upper_arm_1", "torso"), ("lower_arm_1", "upper_arm_1"), ("upper_leg_1", "torso"),
-                 ("lower_leg_1", "upper_leg_1"), ("upper_leg_2", "torso"), ("lower_leg_2", "upper_leg_2")),
-    "single": (("head", "torso"), ("upper_arm_1", "torso"), ("lower_arm_1", "upper_arm_1"), ("upper_leg_1", "torso"),
-               ("lower_leg_1", "upper_leg_1")),
+    "stylised": (
+        ("head", "torso"),
+        ("upper_arm_1", "torso"),
+        ("lower_arm_1", "upper_arm_1"),
+        ("upper_leg_1", "torso"),
+        ("lower_leg_1", "upper_leg_1"),
+        ("upper_leg_2", "torso"),
+        ("lower_leg_2", "upper_leg_2"),
+    ),
+    "single": (
+        ("head", "torso"),
+        ("upper_arm_1", "torso"),
+        ("lower_arm_1", "upper_arm_1"),
+        ("upper_leg_1", "torso"),
+        ("lower_leg_1", "upper_leg_1"),
+    ),
 }
 
 
@@ -180,11 +218,18 @@ class Body:
     def from_config(cfg, person_height: float | None = None) -> "Body":
         """From the ``body`` config (:class:`torchpose.core.config.BodyConfig`); ``person_height`` overrides the
         config's (the automatic scale search)."""
-        props = {t: {"length": float(getattr(cfg.proportions, t).length), "width": float(getattr(cfg.proportions, t).width)}
-                 for t in PART_TYPES}
+        props = {
+            t: {"length": float(getattr(cfg.proportions, t).length), "width": float(getattr(cfg.proportions, t).width)}
+            for t in PART_TYPES
+        }
         hinges = {t: float(getattr(cfg.hinges, t)) for t in DEFAULT_HINGES}
-        return Body.from_height(person_height if person_height is not None else float(cfg.person_height), props,
-                                dict(cfg.sizes or {}), hinges, dict(cfg.trees or {}))
+        return Body.from_height(
+            person_height if person_height is not None else float(cfg.person_height),
+            props,
+            dict(cfg.sizes or {}),
+            hinges,
+            dict(cfg.trees or {}),
+        )
 
     def size(self, part: str | int) -> tuple[float, float]:
         """(length, width) of one part in pixels."""
@@ -202,13 +247,27 @@ class Body:
 
 #: Joints derived from sticks by :func:`joints_from_sticks`.
 JOINT_NAMES: tuple[str, ...] = (
-    "neck", "pelvis", "head_top",
-    "shoulder_1", "elbow_1", "wrist_1", "shoulder_2", "elbow_2", "wrist_2",
-    "hip_1", "knee_1", "ankle_1", "hip_2", "knee_2", "ankle_2",
+    "neck",
+    "pelvis",
+    "head_top",
+    "shoulder_1",
+    "elbow_1",
+    "wrist_1",
+    "shoulder_2",
+    "elbow_2",
+    "wrist_2",
+    "hip_1",
+    "knee_1",
+    "ankle_1",
+    "hip_2",
+    "knee_2",
+    "ankle_2",
 )
 #: For each joint, the (part, end) stick ends that give it (averaged over those present).
 JOINT_SOURCES: dict[str, tuple[tuple[str, int], ...]] = {
-    "neck": (("torso", 0), ("head", 0)), "pelvis": (("torso", 1),), "head_top": (("head", 1),),
+    "neck": (("torso", 0), ("head", 0)),
+    "pelvis": (("torso", 1),),
+    "head_top": (("head", 1),),
     **{f"shoulder_{s}": ((f"upper_arm_{s}", 0),) for s in (1, 2)},
     **{f"elbow_{s}": ((f"upper_arm_{s}", 1), (f"lower_arm_{s}", 0)) for s in (1, 2)},
     **{f"wrist_{s}": ((f"lower_arm_{s}", 1),) for s in (1, 2)},

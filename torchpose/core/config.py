@@ -41,12 +41,40 @@ from torchpose.core.body import DEFAULT_HINGES, DEFAULT_PROPORTIONS, DEFAULT_TRE
 from torchpose.core.errors import ConfigError
 
 __all__ = [
-    "MOTION_MODELS", "MOTION_PREDICTIONS", "MOTION_OVERRIDABLE", "VARIANTS", "SCALE_BY", "COLOUR_SPACES",
-    "SYNTH_MOTIONS", "SYNTH_DISTRACTORS",
-    "BodyConfig", "BuildConfig", "DetectConfig", "MotionConfig", "VariantConfig", "ProcessingConfig",
-    "PipelineConfig", "TrackConfig", "BuildCommandConfig", "DemoConfig", "BenchConfig", "EvaluateConfig",
-    "ExportConfig", "SynthConfig", "SynthConfigError", "COMMANDS", "SECTIONS",
-    "conf_dir", "register", "load", "compose", "typed", "validate", "check_motion", "check_per_part", "bad_number",
+    "MOTION_MODELS",
+    "MOTION_PREDICTIONS",
+    "MOTION_OVERRIDABLE",
+    "VARIANTS",
+    "SCALE_BY",
+    "COLOUR_SPACES",
+    "SYNTH_MOTIONS",
+    "SYNTH_DISTRACTORS",
+    "BodyConfig",
+    "BuildConfig",
+    "DetectConfig",
+    "MotionConfig",
+    "VariantConfig",
+    "ProcessingConfig",
+    "PipelineConfig",
+    "TrackConfig",
+    "BuildCommandConfig",
+    "DemoConfig",
+    "BenchConfig",
+    "EvaluateConfig",
+    "ExportConfig",
+    "SynthConfig",
+    "SynthConfigError",
+    "COMMANDS",
+    "SECTIONS",
+    "conf_dir",
+    "register",
+    "load",
+    "compose",
+    "typed",
+    "validate",
+    "check_motion",
+    "check_per_part",
+    "bad_number",
 ]
 
 # -- allowed values of the choice options --------------------------------------------------------------------
@@ -147,8 +175,9 @@ def bad_number(value: Any, ok) -> bool:
     return not ok(torch.tensor(float(value), dtype=torch.float64)).item()
 
 
-def check_motion(model: Any, v_max: Any, epsilon: Any, sigma_x: Any, sigma_y: Any, kappa: Any,
-                 where: str = "motion.") -> None:
+def check_motion(
+    model: Any, v_max: Any, epsilon: Any, sigma_x: Any, sigma_y: Any, kappa: Any, where: str = "motion."
+) -> None:
     """Raise :class:`ConfigError` for an out-of-range motion parameter (numbers or tensors, e.g. learnable)."""
     if model not in MOTION_MODELS:
         raise ConfigError(f"{where}model must be one of {', '.join(MOTION_MODELS)}, got {model!r}")
@@ -172,13 +201,16 @@ def check_per_part(per_part: Any, base: Any) -> dict[str, dict[str, Any]]:
     for key, over in per_part.items():
         if key not in PART_TYPES and key not in _PART_CLASSES:
             raise ConfigError(
-                f"motion.per_part names unknown part type {key!r}; use one of {', '.join(PART_TYPES + _PART_CLASSES)}")
+                f"motion.per_part names unknown part type {key!r}; use one of {', '.join(PART_TYPES + _PART_CLASSES)}"
+            )
         if not isinstance(over, Mapping):
             raise ConfigError(f"motion.per_part.{key} must be a mapping of overrides, got {over!r}")
         unknown = sorted(set(over) - set(MOTION_OVERRIDABLE))
         if unknown:
-            raise ConfigError(f"motion.per_part.{key} has unknown key(s) {', '.join(map(str, unknown))}; "
-                              f"allowed: {', '.join(MOTION_OVERRIDABLE)}")
+            raise ConfigError(
+                f"motion.per_part.{key} has unknown key(s) {', '.join(map(str, unknown))}; "
+                f"allowed: {', '.join(MOTION_OVERRIDABLE)}"
+            )
         merged = {k: over.get(k, getattr(base, k)) for k in MOTION_OVERRIDABLE}
         check_motion(**merged, where=f"motion.per_part.{key}.")
         clean[str(key)] = {str(k): v for k, v in over.items()}
@@ -255,8 +287,12 @@ class BodyConfig:
         for t, over in self.sizes.items():
             if t not in PART_TYPES:
                 raise ConfigError(f"body.sizes names unknown part type {t!r}; types are {', '.join(PART_TYPES)}")
-            _need(isinstance(over, Mapping) and set(over) <= {"length", "width"}, f"body.sizes.{t}",
-                  "a mapping {length, width} (pixels)", over)
+            _need(
+                isinstance(over, Mapping) and set(over) <= {"length", "width"},
+                f"body.sizes.{t}",
+                "a mapping {length, width} (pixels)",
+                over,
+            )
             for k, v in over.items():
                 _gt0(f"body.sizes.{t}.{k}", v, " (pixels)")
         for f in dataclasses.fields(self.hinges):
@@ -441,12 +477,20 @@ class BuildConfig:
         _need(_is_num(self.k) and self.k > 0, "build.k", "> 0", self.k)
         _int_ge("build.num_samples", self.num_samples, 1)
         _int_ge("build.max_frames", self.max_frames, 1)
-        _need(self.frame_stride is None or (isinstance(self.frame_stride, int) and self.frame_stride >= 1),
-              "build.frame_stride", ">= 1 or null", self.frame_stride)
+        _need(
+            self.frame_stride is None or (isinstance(self.frame_stride, int) and self.frame_stride >= 1),
+            "build.frame_stride",
+            ">= 1 or null",
+            self.frame_stride,
+        )
         _factors("build.scale_factors", self.scale_factors)
         _choice("build.scale_by", self.scale_by, SCALE_BY)
-        _need(self.score_normalised in (True, False, "part_mean"), "build.score_normalised",
-              "true, false or part_mean", self.score_normalised)
+        _need(
+            self.score_normalised in (True, False, "part_mean"),
+            "build.score_normalised",
+            "true, false or part_mean",
+            self.score_normalised,
+        )
         e = self.edges
         _gt0("build.edges.sigma", e.sigma, " (pixels)")
         _gt0("build.edges.elongation", e.elongation)
@@ -455,8 +499,12 @@ class BuildConfig:
         c = self.chamfer
         _int_ge("build.chamfer.num_orient", c.num_orient, 2)
         top = (e.num_bins // 2 - 1) // 2
-        _need(0 <= c.tolerance_bins <= top, "build.chamfer.tolerance_bins",
-              f"in [0, {top}] (with build.edges.num_bins={e.num_bins})", c.tolerance_bins)
+        _need(
+            0 <= c.tolerance_bins <= top,
+            "build.chamfer.tolerance_bins",
+            f"in [0, {top}] (with build.edges.num_bins={e.num_bins})",
+            c.tolerance_bins,
+        )
         _gt0("build.chamfer.max_distance", c.max_distance, " (pixels)")
         for f in dataclasses.fields(c.thresholds):
             _gt0(f"build.chamfer.thresholds.{f.name}", getattr(c.thresholds, f.name), " (pixels)", finite=False)
@@ -464,9 +512,21 @@ class BuildConfig:
         _int_ge("build.chamfer.frame_chunk", c.frame_chunk, 1)
         _int_ge("build.chamfer.stride", c.stride, 1)
         _int_ge("build.chamfer.refine_frames", c.refine_frames, 0)
-        _finite_fields("build.constraints", self.constraints,
-                       nonneg=("joint_tol", "torso_tol", "head_tol", "elbow_tol", "upper_leg_max", "lower_leg_max",
-                               "same_side_tol", "knee_sep", "ankle_sep"))
+        _finite_fields(
+            "build.constraints",
+            self.constraints,
+            nonneg=(
+                "joint_tol",
+                "torso_tol",
+                "head_tol",
+                "elbow_tol",
+                "upper_leg_max",
+                "lower_leg_max",
+                "same_side_tol",
+                "knee_sep",
+                "ankle_sep",
+            ),
+        )
         _ge0("build.leg_colour_max_distance", self.leg_colour_max_distance)
         a = self.appearance
         _choice("build.appearance.space", a.space, COLOUR_SPACES)
@@ -477,8 +537,12 @@ class BuildConfig:
         _in01("build.foreground.moving_threshold", g.moving_threshold)
         _in01("build.foreground.max_shift", g.max_shift)
         _choice("build.foreground.moving_camera", g.moving_camera, ("local", "off"))
-        _need(len(g.local_offsets) >= 1 and all(isinstance(o, int) and o != 0 for o in g.local_offsets),
-              "build.foreground.local_offsets", "a list of non-zero frame offsets", g.local_offsets)
+        _need(
+            len(g.local_offsets) >= 1 and all(isinstance(o, int) and o != 0 for o in g.local_offsets),
+            "build.foreground.local_offsets",
+            "a list of non-zero frame offsets",
+            g.local_offsets,
+        )
         _int_ge("build.foreground.local_radius", g.local_radius, 0)
         _gt0("build.foreground.local_sigma", g.local_sigma)
         _int_ge("build.foreground.local_min_inliers", g.local_min_inliers, 4)
@@ -606,8 +670,9 @@ class DetectConfig:
         for f in dataclasses.fields(self.thresholds):
             v = getattr(self.thresholds, f.name)
             if self.units == "relative":
-                _need(_is_num(v) and v > 0, f"detect.thresholds.{f.name}",
-                      "> 0 (a fraction of an empty part's cost)", v)
+                _need(
+                    _is_num(v) and v > 0, f"detect.thresholds.{f.name}", "> 0 (a fraction of an empty part's cost)", v
+                )
             else:
                 _need(_is_num(v) and v <= 0, f"detect.thresholds.{f.name}", "<= 0 (log Phi, thesis units)", v)
         _in01("detect.second_mode.arm", self.second_mode.arm)
@@ -620,15 +685,34 @@ class DetectConfig:
         _choice("detect.fuse_foreground", self.fuse_foreground, ("off", "multiply"))
         _ge0("detect.scale_prior", self.scale_prior)
         if self.scale_search_below is not None:
-            _need(_is_num(self.scale_search_below) and math.isfinite(self.scale_search_below),
-                  "detect.scale_search_below", "null or a finite number", self.scale_search_below)
-            _need(len(self.scale_factors) == 1 or 1.0 in [float(v) for v in self.scale_factors],
-                  "detect.scale_factors", "to contain 1.0 when detect.scale_search_below is set", self.scale_factors)
+            _need(
+                _is_num(self.scale_search_below) and math.isfinite(self.scale_search_below),
+                "detect.scale_search_below",
+                "null or a finite number",
+                self.scale_search_below,
+            )
+            _need(
+                len(self.scale_factors) == 1 or 1.0 in [float(v) for v in self.scale_factors],
+                "detect.scale_factors",
+                "to contain 1.0 when detect.scale_search_below is set",
+                self.scale_factors,
+            )
         _int_ge("detect.frame_chunk", self.frame_chunk, 1)
         _int_ge("detect.stride", self.stride, 1)
-        _finite_fields("detect.constraints", self.constraints,
-                       nonneg=("joint_tol", "joint_weight", "head_tol", "head_weight", "away_weight",
-                               "lower_leg_away_weight", "wrist_radius", "wrist_weight"))
+        _finite_fields(
+            "detect.constraints",
+            self.constraints,
+            nonneg=(
+                "joint_tol",
+                "joint_weight",
+                "head_tol",
+                "head_weight",
+                "away_weight",
+                "lower_leg_away_weight",
+                "wrist_radius",
+                "wrist_weight",
+            ),
+        )
 
 
 # -- motion, variant, processing -----------------------------------------------------------------------------
@@ -668,8 +752,12 @@ class MotionConfig:
         if self.per_part is None:  # an empty YAML value
             self.per_part = {}
         check_motion(self.model, self.v_max, self.epsilon, self.sigma_x, self.sigma_y, self.kappa)
-        _need(_finite(self.limb_scale) and self.limb_scale > 0, "motion.limb_scale", "a finite number > 0",
-              self.limb_scale)
+        _need(
+            _finite(self.limb_scale) and self.limb_scale > 0,
+            "motion.limb_scale",
+            "a finite number > 0",
+            self.limb_scale,
+        )
         _choice("motion.predict", self.predict, MOTION_PREDICTIONS)
         check_per_part(self.per_part, self)
 
@@ -703,8 +791,12 @@ class ProcessingConfig:
         for k in ("person_height", "input_person_height"):
             v = getattr(self, k)
             _need(v is None or (_finite(v) and v > 0), f"processing.{k}", "a finite number > 0 (or null)", v)
-        _need(self.max_side is None or self.max_side >= 0, "processing.max_side",
-              "an integer >= 0 (pixels; 0 or null = no limit)", self.max_side)
+        _need(
+            self.max_side is None or self.max_side >= 0,
+            "processing.max_side",
+            "an integer >= 0 (pixels; 0 or null = no limit)",
+            self.max_side,
+        )
         _in01("processing.person_fraction", self.person_fraction, lo_open=True)
 
 
@@ -740,12 +832,21 @@ class PipelineConfig:
     processing: ProcessingConfig = field(default_factory=ProcessingConfig)
 
     def __post_init__(self):
-        _need(isinstance(self.device, str) and re.fullmatch(r"auto|cpu|cuda(:\d+)?", self.device.lower()) is not None,
-              "device", "auto, cpu, cuda or cuda:N", self.device)
-        _need(isinstance(self.chunk_size, int) and self.chunk_size >= 1, "chunk_size", "an integer >= 1",
-              self.chunk_size)
-        _need(isinstance(self.seed, int) and -(2**63) <= self.seed < 2**63 - 1, "seed",
-              "an integer in [-2**63, 2**63 - 1)", self.seed)
+        _need(
+            isinstance(self.device, str) and re.fullmatch(r"auto|cpu|cuda(:\d+)?", self.device.lower()) is not None,
+            "device",
+            "auto, cpu, cuda or cuda:N",
+            self.device,
+        )
+        _need(
+            isinstance(self.chunk_size, int) and self.chunk_size >= 1, "chunk_size", "an integer >= 1", self.chunk_size
+        )
+        _need(
+            isinstance(self.seed, int) and -(2**63) <= self.seed < 2**63 - 1,
+            "seed",
+            "an integer in [-2**63, 2**63 - 1)",
+            self.seed,
+        )
 
 
 @dataclass
@@ -829,7 +930,8 @@ class SynthConfig:
             raise SynthConfigError(f"synth.motion must be one of {', '.join(SYNTH_MOTIONS)}, got {self.motion!r}")
         if self.distractor not in SYNTH_DISTRACTORS:
             raise SynthConfigError(
-                f"synth.distractor must be one of {', '.join(SYNTH_DISTRACTORS)}, got {self.distractor!r}")
+                f"synth.distractor must be one of {', '.join(SYNTH_DISTRACTORS)}, got {self.distractor!r}"
+            )
         if int(self.height) < 16 or int(self.width) < 16:
             raise SynthConfigError(f"synth frame size must be at least 16x16, got {self.width}x{self.height}")
         if int(self.num_frames) < 1:
@@ -849,7 +951,8 @@ class SynthConfig:
         for k, v in dict(self.colours or {}).items():
             if k not in PART_TYPES and k != "hair":
                 raise SynthConfigError(
-                    f"synth.colours names unknown part type {k!r}; types are {', '.join(PART_TYPES)}, hair")
+                    f"synth.colours names unknown part type {k!r}; types are {', '.join(PART_TYPES)}, hair"
+                )
             try:
                 c = [float(x) for x in v]
             except (TypeError, ValueError):
@@ -895,9 +998,16 @@ class BenchConfig(PipelineConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        ok = isinstance(self.sizes, list) and len(self.sizes) >= 1 and all(
-            isinstance(s, list) and len(s) == 2 and all(isinstance(v, int) and not isinstance(v, bool) and v >= 16
-                                                        for v in s) for s in self.sizes)
+        ok = (
+            isinstance(self.sizes, list)
+            and len(self.sizes) >= 1
+            and all(
+                isinstance(s, list)
+                and len(s) == 2
+                and all(isinstance(v, int) and not isinstance(v, bool) and v >= 16 for v in s)
+                for s in self.sizes
+            )
+        )
         _need(ok, "sizes", "a list of [height, width] pairs of integers >= 16", self.sizes)
         _int_ge("frames", self.frames, 3)
         _int_ge("repeats", self.repeats, 1)
@@ -918,8 +1028,12 @@ class EvaluateConfig:
     pcp_threshold: float = 0.5
 
     def __post_init__(self):
-        _need(_finite(self.pcp_threshold) and self.pcp_threshold > 0, "pcp_threshold", "a finite number > 0",
-              self.pcp_threshold)
+        _need(
+            _finite(self.pcp_threshold) and self.pcp_threshold > 0,
+            "pcp_threshold",
+            "a finite number > 0",
+            self.pcp_threshold,
+        )
 
 
 @dataclass
@@ -940,11 +1054,23 @@ class ExportConfig:
 
 
 #: Each command's config.
-COMMANDS: dict[str, type] = {"track": TrackConfig, "build": BuildCommandConfig, "demo": DemoConfig,
-                             "bench": BenchConfig, "evaluate": EvaluateConfig, "export": ExportConfig}
+COMMANDS: dict[str, type] = {
+    "track": TrackConfig,
+    "build": BuildCommandConfig,
+    "demo": DemoConfig,
+    "bench": BenchConfig,
+    "evaluate": EvaluateConfig,
+    "export": ExportConfig,
+}
 #: The config of each section of :class:`PipelineConfig`.
-SECTIONS: dict[str, type] = {"body": BodyConfig, "build": BuildConfig, "detect": DetectConfig,
-                             "motion": MotionConfig, "variant": VariantConfig, "processing": ProcessingConfig}
+SECTIONS: dict[str, type] = {
+    "body": BodyConfig,
+    "build": BuildConfig,
+    "detect": DetectConfig,
+    "motion": MotionConfig,
+    "variant": VariantConfig,
+    "processing": ProcessingConfig,
+}
 
 
 # -- Hydra ---------------------------------------------------------------------------------------------------
@@ -990,24 +1116,35 @@ def load(command: str, overrides: Sequence[str] = ()) -> Any:
     return typed(compose(command, overrides), COMMANDS[command])
 
 
+_HYDRA: Any = None  # the GlobalHydra of compose(): its config loader keeps what it has read
+
+
 def compose(command: str, overrides: Sequence[str] = ()) -> DictConfig:
-    """The composed (typed) DictConfig of ``command`` with ``overrides``, outside a Hydra app; one
-    :class:`ConfigError` line for an override Hydra rejects."""
-    from hydra import compose as hcompose, initialize_config_dir
+    """The composed (typed) DictConfig of ``command`` with ``overrides``, outside a Hydra app or inside one (its
+    own Hydra state is put back afterwards); one :class:`ConfigError` line for an override Hydra rejects."""
+    from hydra import compose as hcompose
+    from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.singleton import Singleton
     from hydra.errors import HydraException
 
+    global _HYDRA
     if command not in COMMANDS:
         raise ConfigError(f"unknown command {command!r}; choose one of {', '.join(COMMANDS)}")
     path = conf_dir()
+    theirs = Singleton._instances.pop(GlobalHydra, None)  # a Hydra app's (or another initialize's) state
     try:
-        if GlobalHydra.instance().is_initialized():  # inside a Hydra app or another initialize: a fresh context
-            with initialize_config_dir(path, version_base="1.3", job_name=command):
-                return hcompose(command, overrides=list(overrides))
-        with initialize_config_dir(path, version_base="1.3", job_name=command):
-            return hcompose(command, overrides=list(overrides))
+        if _HYDRA is None:
+            initialize_config_dir(path, version_base="1.3", job_name=command)
+            _HYDRA = Singleton._instances[GlobalHydra]
+        Singleton._instances[GlobalHydra] = _HYDRA
+        return hcompose(command, overrides=list(overrides))
     except (HydraException, OmegaConfBaseException) as e:
         raise ConfigError(compose_error(e, COMMANDS[command])) from None
+    finally:
+        Singleton._instances.pop(GlobalHydra, None)
+        if theirs is not None:
+            Singleton._instances[GlobalHydra] = theirs
 
 
 def compose_error(e: BaseException, schema: type) -> str:
@@ -1017,8 +1154,11 @@ def compose_error(e: BaseException, schema: type) -> str:
     while cause is not None and not isinstance(cause, OmegaConfBaseException):
         cause = cause.__cause__ or cause.__context__
     text = " ".join(ln.strip() for ln in str(e).splitlines() if ln.strip())
-    override = re.search(r"Could not (?:override|append to config)\. An item is already at '([^']+)'|"
-                         r"Could not override '([^']+)'", text)
+    override = re.search(
+        r"Could not (?:override|append to config)\. An item is already at '([^']+)'|"
+        r"Could not override '([^']+)'",
+        text,
+    )
     wanted = next((g for g in (override.groups() if override else ()) if g), None)
     msg = str(cause).splitlines()[0] if isinstance(cause, OmegaConfBaseException) and str(cause) else ""
     key = (getattr(cause, "full_key", None) or "") if cause is not None else ""
@@ -1162,6 +1302,11 @@ def typed(cfg: Any, schema: type = PipelineConfig, prefix: str = "") -> Any:
         return cfg
     if cfg is None:
         cfg = {}
+    if isinstance(cfg, DictConfig) and not prefix and _is_a(OmegaConf.get_type(cfg), schema):
+        _unknown_keys(cfg, "")  # Hydra's ``+key=value`` adds keys the schema lacks
+        fast = _to_object(cfg)  # composed against this schema already: its types are checked
+        if fast is not None:
+            return fast
     plain = _plain(cfg, prefix)
     if not isinstance(plain, dict):
         raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a mapping, got {_show(plain)}")
@@ -1187,6 +1332,46 @@ def typed(cfg: Any, schema: type = PipelineConfig, prefix: str = "") -> Any:
             raise ConfigError(f"config value {prefix}{key or '?'}: {str(e).splitlines()[0]}") from None
         value = _value_at(plain, path, getattr(e, "value", None))
         raise ConfigError(f"{prefix}{key} must be {_describe(hint)}, got {_show(value)}") from None
+
+
+def _unknown_keys(node: DictConfig, prefix: str) -> None:
+    """Raise one :class:`ConfigError` line for a key of the typed ``node`` that its dataclass does not have."""
+    t = OmegaConf.get_type(node)
+    if not dataclasses.is_dataclass(t):
+        return
+    names = [f.name for f in dataclasses.fields(t)]
+    for k in node.keys():
+        if k not in names:
+            where = prefix.rstrip(".") or "the top level"
+            raise ConfigError(f"unknown config key {prefix}{k} ({where} has: {', '.join(names)})")
+        child = node._get_node(k)
+        if isinstance(child, DictConfig) and not child._is_none() and not child._is_missing():
+            _unknown_keys(child, f"{prefix}{k}.")
+
+
+def _is_a(t: Any, schema: type) -> bool:
+    return isinstance(t, type) and issubclass(t, schema)
+
+
+def _to_object(cfg: DictConfig) -> Any:
+    """``OmegaConf.to_object(cfg)`` (the dataclasses' range checks run); outside a Hydra job a top-level
+    ``${hydra:...}`` value (``output_dir``) that nothing resolves is None. None where that fails otherwise (a
+    missing value): :func:`typed`'s full path then reports it."""
+    for attempt in range(2):
+        try:
+            return OmegaConf.to_object(cfg)
+        except ConfigError as e:
+            raise ConfigError(str(e).splitlines()[0] if str(e) else "invalid config") from None
+        except OmegaConfBaseException:
+            hydra_only = [
+                k for k in cfg if OmegaConf.is_interpolation(cfg, k) and "${hydra:" in str(cfg._get_node(k)._value())
+            ]
+            if attempt or not hydra_only:
+                return None
+            cfg = cfg.copy()
+            for k in hydra_only:
+                cfg[k] = None
+    return None
 
 
 def validate(cfg: Any, command: str) -> Any:

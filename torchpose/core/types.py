@@ -29,12 +29,12 @@ def _map_tensors(obj: Any, fn) -> Any:
         v = getattr(obj, f.name)
         if isinstance(v, Tensor):
             changes[f.name] = fn(v)
-        elif isinstance(v, _TensorData):
+        elif isinstance(v, TensorData):
             changes[f.name] = _map_tensors(v, fn)
     return dataclasses.replace(obj, **changes)
 
 
-class _TensorData:
+class TensorData:
     """Shared helpers of the tensor dataclasses: ``.to`` and indexing over the batch shape."""
 
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None):
@@ -49,7 +49,7 @@ class _TensorData:
         changes = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, (Tensor, _TensorData)):
+            if isinstance(v, (Tensor, TensorData)):
                 changes[f.name] = v[idx]
         return dataclasses.replace(self, **changes)
 
@@ -77,7 +77,7 @@ def _leading_index(idx: tuple, batch_dims: int) -> bool:
 
 
 @dataclass(frozen=True)
-class Rects(_TensorData):
+class Rects(TensorData):
     """Oriented rectangles with batch shape ``(...)``.
 
     Attributes:
@@ -164,7 +164,9 @@ class Rects(_TensorData):
     def scale(self, s: float | Tensor) -> "Rects":
         """The same rectangles in an image resized by factor ``s`` (coordinates of pixel centres)."""
         s = torch.as_tensor(s, dtype=self.center.dtype, device=self.center.device)
-        return Rects(center=(self.center + 0.5) * s - 0.5, angle=self.angle, length=self.length * s, width=self.width * s)
+        return Rects(
+            center=(self.center + 0.5) * s - 0.5, angle=self.angle, length=self.length * s, width=self.width * s
+        )
 
     @staticmethod
     def _join(op, items: list["Rects"], dim: int) -> "Rects":
@@ -186,7 +188,7 @@ class Rects(_TensorData):
 
 
 @dataclass(frozen=True)
-class Candidates(_TensorData):
+class Candidates(TensorData):
     """Candidate placements of ONE part over a chunk of frames.
 
     Attributes:
@@ -199,14 +201,13 @@ class Candidates(_TensorData):
     logscore: Tensor
     valid: Tensor
 
-
     @property
     def shape(self) -> torch.Size:
         return self.logscore.shape
 
 
 @dataclass(frozen=True)
-class Track(_TensorData):
+class Track(TensorData):
     """Poses of ``P`` parts over ``T`` frames (the order of :data:`torchpose.core.body.PARTS`).
 
     Attributes:
@@ -233,7 +234,7 @@ class Track(_TensorData):
         """Index over frames (``track[a:b]``); returns a Track (or a Pose for an integer index)."""
         if isinstance(idx, int):
             return Pose(self.rects[idx], self.score[idx], self.present[idx], int(self.index[idx]))
-        return _TensorData.__getitem__(self, idx)
+        return TensorData.__getitem__(self, idx)
 
     def __len__(self) -> int:
         return int(self.present.shape[0])
@@ -277,7 +278,7 @@ class Track(_TensorData):
 
 
 @dataclass(frozen=True)
-class Pose(_TensorData):
+class Pose(TensorData):
     """One frame of a :class:`Track`: ``rects`` ``(P,)``, ``score`` ``(P,)``, ``present`` ``(P,)``, ``index``."""
 
     rects: Rects

@@ -58,9 +58,10 @@ from torch import Tensor
 
 from torchpose.core.body import DEFAULT_PROPORTIONS, PARTNER, PARTS, part_type
 from torchpose.core.errors import InputError
-from torchpose.io.poses import FORMAT as POSES_FORMAT
-from torchpose.io.poses import PosesFile, from_dict as poses_from_dict
 from torchpose.core.types import Rects, Track
+from torchpose.io.poses import FORMAT as POSES_FORMAT
+from torchpose.io.poses import PosesFile
+from torchpose.io.poses import from_dict as poses_from_dict
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
@@ -104,8 +105,10 @@ class Reference:
         if self.ends.ndim != 4 or tuple(self.ends.shape[1:]) != (len(PARTS), 2, 2):
             raise ValueError(f"Reference.ends must have shape (T, {len(PARTS)}, 2, 2), got {tuple(self.ends.shape)}")
         if tuple(self.visible.shape) != (T, len(PARTS)) or tuple(self.index.shape) != (T,):
-            raise ValueError(f"Reference fields disagree: ends {tuple(self.ends.shape)}, visible "
-                             f"{tuple(self.visible.shape)}, index {tuple(self.index.shape)}")
+            raise ValueError(
+                f"Reference fields disagree: ends {tuple(self.ends.shape)}, visible "
+                f"{tuple(self.visible.shape)}, index {tuple(self.index.shape)}"
+            )
         if self.frames and len(self.frames) != T:
             raise ValueError(f"Reference.frames names {len(self.frames)} frames, ends has {T}")
 
@@ -113,8 +116,9 @@ class Reference:
         return int(self.ends.shape[0])
 
     def to(self, device=None) -> "Reference":
-        return dataclasses.replace(self, ends=self.ends.to(device), visible=self.visible.to(device),
-                                   index=self.index.to(device))
+        return dataclasses.replace(
+            self, ends=self.ends.to(device), visible=self.visible.to(device), index=self.index.to(device)
+        )
 
     def swap_sides(self) -> "Reference":
         """The same person with left and right limbs exchanged (``_1`` <-> ``_2``)."""
@@ -141,15 +145,24 @@ class Reference:
 
     def to_poses_file(self, width_fraction: float | Sequence[float] | Tensor | None = None) -> PosesFile:
         """A ground-truth :class:`~torchpose.io.poses.PosesFile` (limbs named ``_left``/``_right``)."""
-        return PosesFile(self.to_track(width_fraction), self.source, int(self.width), int(self.height),
-                         float(self.fps), truth=True)
+        return PosesFile(
+            self.to_track(width_fraction), self.source, int(self.width), int(self.height), float(self.fps), truth=True
+        )
 
     @staticmethod
     def from_poses_file(pf: PosesFile) -> "Reference":
         """Sticks of a poses.json (a truth file's ``_left``/``_right`` are ``_1``/``_2``)."""
         t = pf.track
-        return Reference(t.rects.ends().float(), t.present.bool(), t.index.to(torch.int64), int(pf.width),
-                         int(pf.height), pf.source, float(pf.fps), meta={"format": "poses", "truth": pf.truth})
+        return Reference(
+            t.rects.ends().float(),
+            t.present.bool(),
+            t.index.to(torch.int64),
+            int(pf.width),
+            int(pf.height),
+            pf.source,
+            float(pf.fps),
+            meta={"format": "poses", "truth": pf.truth},
+        )
 
 
 # -- keypoints -> sticks -------------------------------------------------------------------------------------
@@ -176,8 +189,16 @@ class StickSpec:
 
 
 def _limbs(sho_l, elb_l, wri_l, sho_r, elb_r, wri_r, hip_l, kne_l, ank_l, hip_r, kne_r, ank_r):
-    return ((sho_l, elb_l), (elb_l, wri_l), (sho_r, elb_r), (elb_r, wri_r),
-            (hip_l, kne_l), (kne_l, ank_l), (hip_r, kne_r), (kne_r, ank_r))
+    return (
+        (sho_l, elb_l),
+        (elb_l, wri_l),
+        (sho_r, elb_r),
+        (elb_r, wri_r),
+        (hip_l, kne_l),
+        (kne_l, ank_l),
+        (hip_r, kne_r),
+        (kne_r, ank_r),
+    )
 
 
 MEDIAPIPE_SPEC = StickSpec((11, 12), (23, 24), (7, 8), 0.6, _limbs(11, 13, 15, 12, 14, 16, 23, 25, 27, 24, 26, 28))
@@ -187,23 +208,86 @@ MPII_SPEC = StickSpec((12, 13), (2, 3), (9,), 0.0, _limbs(13, 14, 15, 12, 11, 10
 H36M_SPEC = StickSpec((11, 14), (1, 4), (10,), 0.0, _limbs(11, 12, 13, 14, 15, 16, 1, 2, 3, 4, 5, 6))
 JHMDB_SPEC = StickSpec((0,), (5, 6), (2,), 0.6, _limbs(4, 8, 12, 3, 7, 11, 6, 10, 14, 5, 9, 13), one_based=True)
 
-COCO_NAMES = ("nose", "left_eye", "right_eye", "left_ear", "right_ear", "left_shoulder", "right_shoulder",
-              "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee",
-              "right_knee", "left_ankle", "right_ankle")
+COCO_NAMES = (
+    "nose",
+    "left_eye",
+    "right_eye",
+    "left_ear",
+    "right_ear",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hip",
+    "right_hip",
+    "left_knee",
+    "right_knee",
+    "left_ankle",
+    "right_ankle",
+)
 POSETRACK_NAMES = ("nose", "head_bottom", "head_top") + COCO_NAMES[3:]
-H36M_NAMES = ("root (pelvis)", "left_hip", "left_knee", "left_foot", "right_hip", "right_knee", "right_foot",
-              "spine", "thorax", "neck_base", "head", "left_shoulder", "left_elbow", "left_wrist",
-              "right_shoulder", "right_elbow", "right_wrist")
-JHMDB_NAMES = ("neck", "belly", "head", "right_shoulder", "left_shoulder", "right_hip", "left_hip",
-               "right_elbow", "left_elbow", "right_knee", "left_knee", "right_wrist", "left_wrist",
-               "right_ankle", "left_ankle")
-MPII_NAMES = ("right_ankle", "right_knee", "right_hip", "left_hip", "left_knee", "left_ankle", "pelvis", "thorax",
-              "upper_neck", "head_top", "right_wrist", "right_elbow", "right_shoulder", "left_shoulder",
-              "left_elbow", "left_wrist")
+H36M_NAMES = (
+    "root (pelvis)",
+    "left_hip",
+    "left_knee",
+    "left_foot",
+    "right_hip",
+    "right_knee",
+    "right_foot",
+    "spine",
+    "thorax",
+    "neck_base",
+    "head",
+    "left_shoulder",
+    "left_elbow",
+    "left_wrist",
+    "right_shoulder",
+    "right_elbow",
+    "right_wrist",
+)
+JHMDB_NAMES = (
+    "neck",
+    "belly",
+    "head",
+    "right_shoulder",
+    "left_shoulder",
+    "right_hip",
+    "left_hip",
+    "right_elbow",
+    "left_elbow",
+    "right_knee",
+    "left_knee",
+    "right_wrist",
+    "left_wrist",
+    "right_ankle",
+    "left_ankle",
+)
+MPII_NAMES = (
+    "right_ankle",
+    "right_knee",
+    "right_hip",
+    "left_hip",
+    "left_knee",
+    "left_ankle",
+    "pelvis",
+    "thorax",
+    "upper_neck",
+    "head_top",
+    "right_wrist",
+    "right_elbow",
+    "right_shoulder",
+    "left_shoulder",
+    "left_elbow",
+    "left_wrist",
+)
 #: COCO-style keypoint name lists (``categories[0].keypoints``) and their stick specs.
 COCO_STYLE_FORMATS: dict[str, tuple[tuple[str, ...], StickSpec]] = {
-    "coco": (COCO_NAMES, COCO_SPEC), "posetrack18": (POSETRACK_NAMES, POSETRACK_SPEC),
-    "h36m": (H36M_NAMES, H36M_SPEC), "jhmdb": (JHMDB_NAMES, JHMDB_SPEC),
+    "coco": (COCO_NAMES, COCO_SPEC),
+    "posetrack18": (POSETRACK_NAMES, POSETRACK_SPEC),
+    "h36m": (H36M_NAMES, H36M_SPEC),
+    "jhmdb": (JHMDB_NAMES, JHMDB_SPEC),
 }
 
 
@@ -260,8 +344,10 @@ def _image_size(path: Path) -> tuple[int, int]:
 
 
 def _sorted_images(folder: Path) -> list[Path]:
-    return sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
-                  key=lambda p: natural_key(p.name))
+    return sorted(
+        (p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
+        key=lambda p: natural_key(p.name),
+    )
 
 
 def _clip_info(clip: Path) -> tuple[int, int, float]:
@@ -272,8 +358,11 @@ def _clip_info(clip: Path) -> tuple[int, int, float]:
 
             cap = cv2.VideoCapture(str(clip))
             try:
-                return (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
-                        float(cap.get(cv2.CAP_PROP_FPS) or 0.0))
+                return (
+                    int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
+                    int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
+                    float(cap.get(cv2.CAP_PROP_FPS) or 0.0),
+                )
             finally:
                 cap.release()
         if clip.is_dir():
@@ -359,9 +448,17 @@ def load_mediapipe(path: str | os.PathLike, min_visibility: float = 0.5) -> Refe
         w, h, fps = _clip_info(clip)
         if not width:
             width, height = w, h
-    return Reference(ends, visible, torch.arange(T, dtype=torch.int64), width, height,
-                     str(clip) if clip is not None else str(path), fps, names_sorted,
-                     meta={"format": "mediapipe", "file": str(path), "tool": d.get("tool", "")})
+    return Reference(
+        ends,
+        visible,
+        torch.arange(T, dtype=torch.int64),
+        width,
+        height,
+        str(clip) if clip is not None else str(path),
+        fps,
+        names_sorted,
+        meta={"format": "mediapipe", "file": str(path), "tool": d.get("tool", "")},
+    )
 
 
 def find_reference(clip_path: str | os.PathLike, data_root: str | os.PathLike | None = None) -> Path | None:
@@ -405,8 +502,8 @@ class Boxes(NamedTuple):
 def load_voc_boxes(folder: str | os.PathLike, name: str | None = "jugador") -> Boxes:
     """Pascal VOC boxes, one XML per frame (the Haggui clips: ``output_image-K.xml``, object "jugador").
 
-    Frames are the XML files sorted by the number in their names (:func:`natural_key`). ``index`` is the rank of the frame's image
-    in the folder's images sorted the same way (``output_image-1.jpg`` -> 0, ``output_image-K.jpg`` -> K-1
+    Frames are the XML files sorted by the number in their names (:func:`natural_key`). ``index`` is the rank of the
+    frame's image in the folder's images sorted the same way (``output_image-1.jpg`` -> 0, ``output_image-K.jpg`` -> K-1
     when the folder has them all), i.e. the index torchpose gives that frame when it reads the folder; without
     images beside them, the rank of the XML. A frame whose XML has no object ``name`` (any object when
     ``name`` is None) has ``valid`` False; of several, the first is taken. Coordinates are used as written.
@@ -482,8 +579,9 @@ def load_davis_masks(folder: str | os.PathLike, frames: Sequence[int] | None = N
         if masks is None:
             masks = torch.zeros(len(sel), *img.shape, dtype=torch.bool)
         if tuple(img.shape) != tuple(masks.shape[1:]):
-            raise InputError(f"{files[f]} is {img.shape[1]}x{img.shape[0]}, the first mask "
-                             f"{masks.shape[2]}x{masks.shape[1]}")
+            raise InputError(
+                f"{files[f]} is {img.shape[1]}x{img.shape[0]}, the first mask {masks.shape[2]}x{masks.shape[1]}"
+            )
         masks[k] = torch.from_numpy(img > 127)
     if masks is None:
         masks = torch.zeros(0, 0, 0, dtype=torch.bool)
@@ -520,13 +618,14 @@ def load_jhmdb_mat(path: str | os.PathLike, one_based: bool = True) -> Reference
         raise InputError(f"{path} is not a readable MATLAB file ({e.__class__.__name__}: {e})") from None
     pos = mat.get("pos_img")
     if pos is None or pos.ndim != 3 or pos.shape[:2] != (2, 15):
-        raise InputError(f"{path}: expected 'pos_img' of shape 2 x 15 x T, got "
-                         f"{None if pos is None else pos.shape}")
+        raise InputError(f"{path}: expected 'pos_img' of shape 2 x 15 x T, got {None if pos is None else pos.shape}")
     points = torch.from_numpy(np.ascontiguousarray(pos.transpose(2, 1, 0), dtype=np.float64))  # (T, 15, 2)
     if one_based:
         points = points - 1.0
     T = points.shape[0]
-    ends, visible = sticks_from_keypoints(points, torch.ones(T, 15, dtype=torch.bool), dataclasses.replace(JHMDB_SPEC, one_based=False))
+    ends, visible = sticks_from_keypoints(
+        points, torch.ones(T, 15, dtype=torch.bool), dataclasses.replace(JHMDB_SPEC, one_based=False)
+    )
     frames_dir = path.parent / "frames"
     names: tuple[str, ...] = ()
     width = height = 0
@@ -536,9 +635,17 @@ def load_jhmdb_mat(path: str | os.PathLike, one_based: bool = True) -> Reference
             width, height = _image_size(images[0])
             if len(images) == T:
                 names = tuple(p.name for p in images)
-    return Reference(ends, visible, torch.arange(T, dtype=torch.int64), width, height,
-                     str(frames_dir if frames_dir.is_dir() else path), 0.0, names,
-                     meta={"format": "jhmdb", "file": str(path), "one_based": one_based})
+    return Reference(
+        ends,
+        visible,
+        torch.arange(T, dtype=torch.int64),
+        width,
+        height,
+        str(frames_dir if frames_dir.is_dir() else path),
+        0.0,
+        names,
+        meta={"format": "jhmdb", "file": str(path), "one_based": one_based},
+    )
 
 
 # -- mmpose test data (COCO-style JSON, MPII list) -------------------------------------------------------------
@@ -593,8 +700,19 @@ def load_mmpose(path: str | os.PathLike) -> list[Reference]:
             ends, visible = _one_person(joints, vis, MPII_SPEC)
             img = _resolve_image(path, image)
             w, h = _image_size(img) if img.is_file() else (0, 0)
-            out.append(Reference(ends, visible, torch.tensor([k]), w, h, str(img), 0.0, (image,),
-                                 meta={"format": "mpii", "file": str(path), "person": k}))
+            out.append(
+                Reference(
+                    ends,
+                    visible,
+                    torch.tensor([k]),
+                    w,
+                    h,
+                    str(img),
+                    0.0,
+                    (image,),
+                    meta={"format": "mpii", "file": str(path), "person": k},
+                )
+            )
         return out
     if not isinstance(d, dict) or not all(isinstance(d.get(k), list) for k in ("categories", "images", "annotations")):
         raise InputError(f"{path} is neither a COCO-style keypoint file (categories, images, annotations) nor MPII")
@@ -604,8 +722,10 @@ def load_mmpose(path: str | os.PathLike) -> list[Reference]:
         raise InputError(f"{path}: categories[0] has no 'keypoints' names") from None
     fmt = next((f for f, (names, _) in COCO_STYLE_FORMATS.items() if names == kp_names), None)
     if fmt is None:
-        raise InputError(f"{path}: unknown keypoint set of {len(kp_names)} names ({', '.join(kp_names[:4])}, ...); "
-                         f"known: {', '.join(COCO_STYLE_FORMATS)}")
+        raise InputError(
+            f"{path}: unknown keypoint set of {len(kp_names)} names ({', '.join(kp_names[:4])}, ...); "
+            f"known: {', '.join(COCO_STYLE_FORMATS)}"
+        )
     names, spec = COCO_STYLE_FORMATS[fmt]
     J = len(names)
     images = {}
@@ -627,10 +747,25 @@ def load_mmpose(path: str | os.PathLike) -> list[Reference]:
         ends, visible = _one_person(kp[:, :2], kp[:, 2] > 0, spec)
         fname = str(im.get("file_name", ""))
         img = _resolve_image(path, fname)
-        out.append(Reference(ends, visible, torch.tensor([pos]), int(im.get("width", 0) or 0),
-                             int(im.get("height", 0) or 0), str(img), 0.0, (fname,),
-                             meta={"format": fmt, "file": str(path), "image_id": a["image_id"],
-                                   "annotation_id": a.get("id"), "track_id": a.get("track_id")}))
+        out.append(
+            Reference(
+                ends,
+                visible,
+                torch.tensor([pos]),
+                int(im.get("width", 0) or 0),
+                int(im.get("height", 0) or 0),
+                str(img),
+                0.0,
+                (fname,),
+                meta={
+                    "format": fmt,
+                    "file": str(path),
+                    "image_id": a["image_id"],
+                    "annotation_id": a.get("id"),
+                    "track_id": a.get("track_id"),
+                },
+            )
+        )
     return out
 
 
@@ -663,5 +798,7 @@ def load_reference(path: str | os.PathLike) -> Reference:
     ref = find_reference(p)
     if ref is not None:
         return load_mediapipe(ref)
-    raise InputError(f"{p}: no truth found (expected a poses.json, a MediaPipe reference .json, a JHMDB .mat, "
-                     f"or a clip with a reference in reference/mediapipe)")
+    raise InputError(
+        f"{p}: no truth found (expected a poses.json, a MediaPipe reference .json, a JHMDB .mat, "
+        f"or a clip with a reference in reference/mediapipe)"
+    )

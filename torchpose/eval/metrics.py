@@ -40,8 +40,8 @@ from typing import Any, NamedTuple
 import torch
 from torch import Tensor
 
-from torchpose.core.config import EvaluateConfig
 from torchpose.core.body import PART_TYPES, PARTNER, PARTS, check_sticks, part_type
+from torchpose.core.config import EvaluateConfig
 from torchpose.core.errors import InputError
 from torchpose.core.types import Rects, Track
 
@@ -74,7 +74,9 @@ def sticks_from_track(track: Track) -> tuple[Tensor, Tensor]:
     return track.rects.ends(), track.present.bool()
 
 
-def stick_match(pred_ends: Tensor, ref_ends: Tensor, strict: bool = True, thresh: float = EvaluateConfig.pcp_threshold) -> Tensor:
+def stick_match(
+    pred_ends: Tensor, ref_ends: Tensor, strict: bool = True, thresh: float = EvaluateConfig.pcp_threshold
+) -> Tensor:
     """Whether predicted sticks match reference sticks by PCP's rule, ignoring presence and visibility.
 
     Args:
@@ -87,8 +89,10 @@ def stick_match(pred_ends: Tensor, ref_ends: Tensor, strict: bool = True, thresh
         ``(...)`` bool; either order of the predicted ends is accepted. Non-finite ends never match.
     """
     if pred_ends.shape != ref_ends.shape or pred_ends.shape[-2:] != (2, 2):
-        raise ValueError(f"stick_match needs two (..., 2, 2) tensors of one shape, got "
-                         f"{tuple(pred_ends.shape)} and {tuple(ref_ends.shape)}")
+        raise ValueError(
+            f"stick_match needs two (..., 2, 2) tensors of one shape, got "
+            f"{tuple(pred_ends.shape)} and {tuple(ref_ends.shape)}"
+        )
     tol = thresh * torch.linalg.vector_norm(ref_ends[..., 1, :] - ref_ends[..., 0, :], dim=-1)
     same = torch.linalg.vector_norm(pred_ends - ref_ends, dim=-1)  # (..., 2): |p0-r0|, |p1-r1|
     cross = torch.linalg.vector_norm(pred_ends.flip(-2) - ref_ends, dim=-1)  # |p1-r0|, |p0-r1|
@@ -134,12 +138,13 @@ class PCPResult:
 
     @property
     def name(self) -> str:
-        return f"{'strict' if self.strict else 'loose'} PCP@{self.thresh:g}" + (", side-agnostic" if self.side_agnostic else "")
+        return f"{'strict' if self.strict else 'loose'} PCP@{self.thresh:g}" + (
+            ", side-agnostic" if self.side_agnostic else ""
+        )
 
     def table(self) -> str:
         """A plain-text table: one row per part type and one for all parts."""
-        lines = [f"{self.name}, {self.num_frames} frames",
-                 f"{'part':<10} {'correct':>8} {'counted':>8} {'PCP':>7}"]
+        lines = [f"{self.name}, {self.num_frames} frames", f"{'part':<10} {'correct':>8} {'counted':>8} {'PCP':>7}"]
         for t in (*PART_TYPES, "overall"):
             rate = self.rates[t] if t != "overall" else self.overall
             r = f"{rate:7.3f}" if math.isfinite(rate) else f"{'-':>7}"
@@ -231,9 +236,17 @@ def _pcp_result(correct, counted, swapped_arms, swapped_legs, strict, thresh, si
     num_counted["overall"] = int(sum(per_part_counted))
     rates = {t: _ratio(num_correct[t], num_counted[t]) for t in PART_TYPES}
     return PCPResult(
-        correct=correct, counted=counted, swapped_arms=swapped_arms, swapped_legs=swapped_legs, rates=rates,
-        overall=_ratio(num_correct["overall"], num_counted["overall"]), num_correct=num_correct,
-        num_counted=num_counted, strict=bool(strict), thresh=float(thresh), side_agnostic=bool(side_agnostic),
+        correct=correct,
+        counted=counted,
+        swapped_arms=swapped_arms,
+        swapped_legs=swapped_legs,
+        rates=rates,
+        overall=_ratio(num_correct["overall"], num_counted["overall"]),
+        num_correct=num_correct,
+        num_counted=num_counted,
+        strict=bool(strict),
+        thresh=float(thresh),
+        side_agnostic=bool(side_agnostic),
     )
 
 
@@ -309,12 +322,16 @@ def pck(
         :class:`PCKResult`.
     """
     if pred_joints.shape != ref_joints.shape or pred_joints.shape[-1:] != (2,) or pred_joints.ndim < 2:
-        raise ValueError(f"pred_joints and ref_joints must have one shape (..., J, 2), got "
-                         f"{tuple(pred_joints.shape)} and {tuple(ref_joints.shape)}")
+        raise ValueError(
+            f"pred_joints and ref_joints must have one shape (..., J, 2), got "
+            f"{tuple(pred_joints.shape)} and {tuple(ref_joints.shape)}"
+        )
     if tuple(ref_visible.shape) != tuple(ref_joints.shape[:-1]):
         raise ValueError(f"ref_visible must have shape {tuple(ref_joints.shape[:-1])}, got {tuple(ref_visible.shape)}")
     if pred_visible is not None and tuple(pred_visible.shape) != tuple(ref_joints.shape[:-1]):
-        raise ValueError(f"pred_visible must have shape {tuple(ref_joints.shape[:-1])}, got {tuple(pred_visible.shape)}")
+        raise ValueError(
+            f"pred_visible must have shape {tuple(ref_joints.shape[:-1])}, got {tuple(pred_visible.shape)}"
+        )
     if not alpha > 0:
         raise ValueError(f"alpha must be > 0, got {alpha}")
     ref = ref_joints if ref_joints.is_floating_point() else ref_joints.float()
@@ -368,7 +385,7 @@ def candidate_correct(
             raise ValueError(f"true_present must have shape {batch}, got {tuple(true_present.shape)}")
         counted = counted & true_present.bool()[..., None]
     center = cand_rects.center
-    diag = torch.sqrt(true_rects.length ** 2 + true_rects.width ** 2).to(center)
+    diag = torch.sqrt(true_rects.length**2 + true_rects.width**2).to(center)
     dist = torch.linalg.vector_norm(center - true_rects.center[..., None, :].to(center), dim=-1)
     return (dist < fraction * diag[..., None]) & counted, counted
 
@@ -464,8 +481,9 @@ def rasterize_rects(rects: Rects, present: Tensor, height: int, width: int) -> T
         ``(T, H, W)`` bool.
     """
     if len(rects.shape) != 2 or tuple(present.shape) != tuple(rects.shape):
-        raise ValueError(f"rects must have shape (T, P) and present the same, got {tuple(rects.shape)} and "
-                         f"{tuple(present.shape)}")
+        raise ValueError(
+            f"rects must have shape (T, P) and present the same, got {tuple(rects.shape)} and {tuple(present.shape)}"
+        )
     dev, dt = rects.center.device, rects.center.dtype
     ys = torch.arange(height, device=dev, dtype=dt)
     xs = torch.arange(width, device=dev, dtype=dt)
@@ -477,7 +495,9 @@ def rasterize_rects(rects: Rects, present: Tensor, height: int, width: int) -> T
         ux, uy = u[:, p, 0, None, None], u[:, p, 1, None, None]
         along = dx[:, None, :] * ux + dy[:, :, None] * uy
         across = dy[:, :, None] * ux - dx[:, None, :] * uy
-        inside = (along.abs() <= 0.5 * rects.length[:, p, None, None]) & (across.abs() <= 0.5 * rects.width[:, p, None, None])
+        inside = (along.abs() <= 0.5 * rects.length[:, p, None, None]) & (
+            across.abs() <= 0.5 * rects.width[:, p, None, None]
+        )
         out |= inside & present[:, p, None, None].bool()
     return out
 
@@ -512,8 +532,9 @@ def _rect_pixel_ids(rects: Rects, present: Tensor, height: int, width: int, chun
         dx = (xs.to(dt) - rects.center[sl, 0, None])[:, None, :]
         dy = (ys.to(dt) - rects.center[sl, 1, None])[:, :, None]
         ux, uy = u[sl, 0, None, None], u[sl, 1, None, None]
-        ok = ((dx * ux + dy * uy).abs() <= 0.5 * rects.length[sl, None, None]) & \
-             ((dy * ux - dx * uy).abs() <= 0.5 * rects.width[sl, None, None])
+        ok = ((dx * ux + dy * uy).abs() <= 0.5 * rects.length[sl, None, None]) & (
+            (dy * ux - dx * uy).abs() <= 0.5 * rects.width[sl, None, None]
+        )
         ok &= (xs <= x1[sl, None])[:, None, :] & (ys <= y1[sl, None])[:, :, None]
         k, i, j = ok.nonzero(as_tuple=True)
         out.append((k + t0) * (height * width) + ys[k, i] * width + xs[k, j])
@@ -541,19 +562,26 @@ def mask_coverage(track_rects: Rects, present: Tensor, masks: Tensor, chunk_pixe
         raise ValueError(f"masks must have shape (T, H, W), got {tuple(masks.shape)}")
     T, H, W = masks.shape
     if len(track_rects.shape) != 2 or track_rects.shape[0] != T or tuple(present.shape) != tuple(track_rects.shape):
-        raise ValueError(f"track_rects and present must have shape ({T}, P) for {T} masks, got "
-                         f"{tuple(track_rects.shape)} and {tuple(present.shape)}")
+        raise ValueError(
+            f"track_rects and present must have shape ({T}, P) for {T} masks, got "
+            f"{tuple(track_rects.shape)} and {tuple(present.shape)}"
+        )
     dev = track_rects.center.device
     present = present.to(dev).bool()
-    ids = torch.cat([_rect_pixel_ids(track_rects[:, p], present[:, p], H, W, chunk_pixels)
-                     for p in range(track_rects.shape[1])] or [torch.zeros(0, dtype=torch.int64, device=dev)])
+    ids = torch.cat(
+        [_rect_pixel_ids(track_rects[:, p], present[:, p], H, W, chunk_pixels) for p in range(track_rects.shape[1])]
+        or [torch.zeros(0, dtype=torch.int64, device=dev)]
+    )
     ids = torch.unique(ids)  # the union of the parts
     frame = ids // (H * W)
     in_mask = masks.reshape(-1)[ids.to(masks.device)].to(dev) != 0
     area = torch.bincount(frame, minlength=T)[:T]
     inside = torch.bincount(frame[in_mask], minlength=T)[:T]
-    per_frame = torch.where(area > 0, inside.double() / area.clamp_min(1).double(),
-                            torch.full(area.shape, float("nan"), dtype=torch.float64, device=dev))
+    per_frame = torch.where(
+        area > 0,
+        inside.double() / area.clamp_min(1).double(),
+        torch.full(area.shape, float("nan"), dtype=torch.float64, device=dev),
+    )
     defined = area > 0
     mean = float(per_frame[defined].mean()) if bool(defined.any()) else float("nan")
     return MaskCoverage(per_frame, mean, area, inside)
@@ -570,11 +598,14 @@ def _sticks_of(obj: Any, what: str) -> tuple[Tensor, Tensor, Tensor]:
         return ends, present, track.index
     if all(hasattr(obj, a) for a in ("ends", "visible", "index")):
         return obj.ends, obj.visible.bool(), obj.index
-    raise TypeError(f"{what} must be a PosesFile, a Track or reference sticks (ends/visible/index), got "
-                    f"{type(obj).__name__}")
+    raise TypeError(
+        f"{what} must be a PosesFile, a Track or reference sticks (ends/visible/index), got {type(obj).__name__}"
+    )
 
 
-def align_frames(pred_ends: Tensor, pred_present: Tensor, pred_index: Tensor, ref_index: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+def align_frames(
+    pred_ends: Tensor, pred_present: Tensor, pred_index: Tensor, ref_index: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
     """The prediction's sticks at the reference's frame indices.
 
     Args:
@@ -592,9 +623,11 @@ def align_frames(pred_ends: Tensor, pred_present: Tensor, pred_index: Tensor, re
         raise InputError("the prediction has duplicate frame indices")
     N = ref_index.shape[0]
     if pidx.numel() == 0:
-        return (torch.zeros(N, *pred_ends.shape[1:], dtype=pred_ends.dtype, device=dev),
-                torch.zeros(N, pred_present.shape[1], dtype=torch.bool, device=dev),
-                torch.zeros(N, dtype=torch.bool, device=dev))
+        return (
+            torch.zeros(N, *pred_ends.shape[1:], dtype=pred_ends.dtype, device=dev),
+            torch.zeros(N, pred_present.shape[1], dtype=torch.bool, device=dev),
+            torch.zeros(N, dtype=torch.bool, device=dev),
+        )
     order = torch.argsort(pidx)
     sorted_idx = pidx[order]
     pos = torch.searchsorted(sorted_idx, ref_index.to(torch.int64)).clamp(max=pidx.numel() - 1)
@@ -603,7 +636,9 @@ def align_frames(pred_ends: Tensor, pred_present: Tensor, pred_index: Tensor, re
     return pred_ends[src], pred_present[src].bool() & found[:, None], found
 
 
-def evaluate(pred: Any, truth: Any, thresh: float = EvaluateConfig.pcp_threshold, side_agnostic: bool = True) -> dict[str, Any]:
+def evaluate(
+    pred: Any, truth: Any, thresh: float = EvaluateConfig.pcp_threshold, side_agnostic: bool = True
+) -> dict[str, Any]:
     """Strict and loose PCP of a prediction against a truth, frames matched by their ``index``.
 
     Every truth frame is scored; a frame missing from the prediction counts all its visible parts as
@@ -630,8 +665,10 @@ def evaluate(pred: Any, truth: Any, thresh: float = EvaluateConfig.pcp_threshold
     pred_ends = pred_ends.to(ref_ends.device)
     ends, present, found = align_frames(pred_ends, pred_present.to(ref_ends.device), pred_index, ref_index)
     out: dict[str, Any] = {
-        "frames": int(ref_index.numel()), "frames_matched": int(found.sum()),
-        "thresh": float(thresh), "side_agnostic": bool(side_agnostic),
+        "frames": int(ref_index.numel()),
+        "frames_matched": int(found.sum()),
+        "thresh": float(thresh),
+        "side_agnostic": bool(side_agnostic),
     }
     correct = {}
     for strict in (True, False):
@@ -647,13 +684,18 @@ def evaluate(pred: Any, truth: Any, thresh: float = EvaluateConfig.pcp_threshold
 
 def evaluation_table(metrics: dict[str, Any]) -> str:
     """Plain-text table of :func:`evaluate`'s result: strict and loose PCP per part type."""
+
     def fmt(v):
         return f"{v:10.3f}" if isinstance(v, (int, float)) and math.isfinite(v) else f"{'-':>10}"
 
-    lines = [f"PCP@{metrics.get('thresh', 0.5):g}{' side-agnostic' if metrics.get('side_agnostic', True) else ''}, "
-             f"{metrics.get('frames', 0)} frames ({metrics.get('frames_matched', 0)} predicted)",
-             f"{'part':<10} {'strict':>10} {'loose':>10} {'counted':>8}"]
+    lines = [
+        f"PCP@{metrics.get('thresh', 0.5):g}{' side-agnostic' if metrics.get('side_agnostic', True) else ''}, "
+        f"{metrics.get('frames', 0)} frames ({metrics.get('frames_matched', 0)} predicted)",
+        f"{'part':<10} {'strict':>10} {'loose':>10} {'counted':>8}",
+    ]
     for t in (*PART_TYPES, "overall"):
-        lines.append(f"{t:<10} {fmt(metrics['strict'].get(t))} {fmt(metrics['loose'].get(t))} "
-                     f"{metrics.get('counts', {}).get(t, 0):>8}")
+        lines.append(
+            f"{t:<10} {fmt(metrics['strict'].get(t))} {fmt(metrics['loose'].get(t))} "
+            f"{metrics.get('counts', {}).get(t, 0):>8}"
+        )
     return "\n".join(lines)

@@ -51,37 +51,51 @@ from torch import Tensor
 from torchpose.core.body import PARTS, Body, part_type
 from torchpose.core.config import SYNTH_DISTRACTORS, SYNTH_MOTIONS, SynthConfig, SynthConfigError
 from torchpose.core.errors import InputError
+from torchpose.core.types import Rects, Track
 from torchpose.io.atomic import atomic_path
 from torchpose.io.poses import PosesFile, write_poses
-from torchpose.core.types import Rects, Track
 
-__all__ = ["MOTIONS", "DISTRACTORS", "DEFAULT_COLOURS", "SynthConfig", "SynthClip", "SynthConfigError",
-           "render_clip", "walking_pose", "write_clip"]
+__all__ = [
+    "MOTIONS",
+    "DISTRACTORS",
+    "DEFAULT_COLOURS",
+    "SynthConfig",
+    "SynthClip",
+    "SynthConfigError",
+    "render_clip",
+    "walking_pose",
+    "write_clip",
+]
 
 #: ``synth.motion`` and ``synth.distractor`` values (:class:`~torchpose.core.config.SynthConfig`).
 MOTIONS, DISTRACTORS = SYNTH_MOTIONS, SYNTH_DISTRACTORS
 
 #: Clothing colours (RGB, 0..255) per part type, plus ``"hair"`` (the top and back of the head).
 DEFAULT_COLOURS: dict[str, tuple[int, int, int]] = {
-    "torso": (40, 90, 190),        # blue shirt
-    "head": (222, 172, 135),       # skin
+    "torso": (40, 90, 190),  # blue shirt
+    "head": (222, 172, 135),  # skin
     "hair": (70, 45, 30),
-    "upper_arm": (205, 65, 50),    # red sleeves
+    "upper_arm": (205, 65, 50),  # red sleeves
     "lower_arm": (222, 172, 135),  # skin
-    "upper_leg": (60, 62, 78),     # dark trousers
-    "lower_leg": (50, 140, 85),    # green leggings
+    "upper_leg": (60, 62, 78),  # dark trousers
+    "lower_leg": (50, 140, 85),  # green leggings
 }
 #: The second person's clothes (``distractor="puppet"``).
 DISTRACTOR_COLOURS: dict[str, tuple[int, int, int]] = {
-    "torso": (235, 200, 60), "head": (150, 105, 75), "hair": (20, 20, 20), "upper_arm": (235, 200, 60),
-    "lower_arm": (150, 105, 75), "upper_leg": (120, 85, 60), "lower_leg": (120, 85, 60),
+    "torso": (235, 200, 60),
+    "head": (150, 105, 75),
+    "hair": (20, 20, 20),
+    "upper_arm": (235, 200, 60),
+    "lower_arm": (150, 105, 75),
+    "upper_leg": (120, 85, 60),
+    "lower_leg": (120, 85, 60),
 }
 
 _KEYS = ("lean", "head", "arm1", "arm2", "elbow1", "elbow2", "hip1", "hip2", "knee1", "knee2")
-_CYCLE_S = 1.0         # one gait cycle lasts about a second
-_CYCLE_DIST = 0.8      # distance per gait cycle (two strides), fraction of the person height
-_SHUTTER = 0.5         # exposure as a fraction of the frame interval (motion blur length)
-_EDGE = 1.4            # width of the soft edge ramp of a part, pixels
+_CYCLE_S = 1.0  # one gait cycle lasts about a second
+_CYCLE_DIST = 0.8  # distance per gait cycle (two strides), fraction of the person height
+_SHUTTER = 0.5  # exposure as a fraction of the frame interval (motion blur length)
+_EDGE = 1.4  # width of the soft edge ramp of a part, pixels
 _LIGHT = np.array([-0.6, -0.8])  # direction towards the light (upper left), image coordinates
 
 
@@ -152,10 +166,16 @@ def _arm_swing_angles(phase: np.ndarray) -> dict[str, np.ndarray]:
     z = np.zeros_like(g)
     up, back = np.maximum(g, 0), np.maximum(-g, 0)
     return {
-        "lean": z + 1.0, "head": z + 2.0,
-        "arm1": 120.0 * up - 40.0 * back, "arm2": 120.0 * back - 40.0 * up,
-        "elbow1": 8.0 + 15.0 * up, "elbow2": 8.0 + 15.0 * back,
-        "hip1": z + 5.0, "hip2": z - 5.0, "knee1": z + 4.0, "knee2": z + 4.0,
+        "lean": z + 1.0,
+        "head": z + 2.0,
+        "arm1": 120.0 * up - 40.0 * back,
+        "arm2": 120.0 * back - 40.0 * up,
+        "elbow1": 8.0 + 15.0 * up,
+        "elbow2": 8.0 + 15.0 * back,
+        "hip1": z + 5.0,
+        "hip2": z - 5.0,
+        "knee1": z + 4.0,
+        "knee2": z + 4.0,
     }
 
 
@@ -175,23 +195,35 @@ def _jump_angles(phase: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray]:
     push = np.sin(0.5 * np.pi * np.clip((ph - 0.25) / 0.1, 0, 1)) ** 2
     land = np.where(ph >= 0.75, np.sin(np.pi * y) ** 2, 0.0)
     crouch = np.where(ph < 0.25, down, np.where(ph < 0.35, 1.0 - push, land))
-    arm = np.select([ph < 0.25, ph < 0.35, ph < 0.75],
-                    [-45.0 * down, -45.0 + 195.0 * push, 150.0 - 60.0 * np.clip(x, 0, 1)],
-                    90.0 * np.cos(0.5 * np.pi * y) ** 2 - 20.0 * land)
-    hip = 40.0 * crouch + 75.0 * tuck   # crouch: thigh forward by t, shin back by t (knee 2t): feet under hips
+    arm = np.select(
+        [ph < 0.25, ph < 0.35, ph < 0.75],
+        [-45.0 * down, -45.0 + 195.0 * push, 150.0 - 60.0 * np.clip(x, 0, 1)],
+        90.0 * np.cos(0.5 * np.pi * y) ** 2 - 20.0 * land,
+    )
+    hip = 40.0 * crouch + 75.0 * tuck  # crouch: thigh forward by t, shin back by t (knee 2t): feet under hips
     knee = 80.0 * crouch + 115.0 * tuck
     lift = np.where(fly, 4.0 * x * (1.0 - x), 0.0) * 0.35
     ang = {
-        "lean": 18.0 * crouch + 10.0 * tuck, "head": 2.0 - 10.0 * crouch,
-        "arm1": arm + 4.0, "arm2": arm - 4.0, "elbow1": 10.0 + 15.0 * tuck, "elbow2": 10.0 + 15.0 * tuck,
-        "hip1": hip + 6.0, "hip2": hip - 6.0, "knee1": knee + 4.0, "knee2": knee,
+        "lean": 18.0 * crouch + 10.0 * tuck,
+        "head": 2.0 - 10.0 * crouch,
+        "arm1": arm + 4.0,
+        "arm2": arm - 4.0,
+        "elbow1": 10.0 + 15.0 * tuck,
+        "elbow2": 10.0 + 15.0 * tuck,
+        "hip1": hip + 6.0,
+        "hip2": hip - 6.0,
+        "knee1": knee + 4.0,
+        "knee2": knee,
     }
     return ang, lift
 
 
 def _body_arrays(body: Body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    return (body.length.detach().cpu().double().numpy(), body.width.detach().cpu().double().numpy(),
-            body.hinge.detach().cpu().double().numpy())
+    return (
+        body.length.detach().cpu().double().numpy(),
+        body.width.detach().cpu().double().numpy(),
+        body.hinge.detach().cpu().double().numpy(),
+    )
 
 
 def _puppet(body: Body, hip: np.ndarray, direction: np.ndarray, ang: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -251,8 +283,14 @@ def _corners(rows: np.ndarray) -> np.ndarray:
     return c[..., None, :] + sl * hl[..., None, None] * u[..., None, :] + sw * hw[..., None, None] * n[..., None, :]
 
 
-def _grounded(body: Body, hip_x: np.ndarray, ground_y: float, direction: np.ndarray,
-              ang: Mapping[str, np.ndarray], lift: np.ndarray | float = 0.0) -> np.ndarray:
+def _grounded(
+    body: Body,
+    hip_x: np.ndarray,
+    ground_y: float,
+    direction: np.ndarray,
+    ang: Mapping[str, np.ndarray],
+    lift: np.ndarray | float = 0.0,
+) -> np.ndarray:
     """The puppet placed on the ground: ``(T, 10, 5)``.
 
     Where ``lift`` (pixels, ``(T,)``) is 0 the lowest leg corner touches ``ground_y``; where it is > 0 (in
@@ -272,8 +310,15 @@ def _grounded(body: Body, hip_x: np.ndarray, ground_y: float, direction: np.ndar
     return _puppet(body, np.stack([hip_x, hip_y], 1), direction, ang)
 
 
-def walking_pose(phase: float, body: Body, hip_xy, direction: int = SynthConfig.direction, *, amplitude: float = 1.0,
-                 dtype: torch.dtype = torch.float32) -> Rects:
+def walking_pose(
+    phase: float,
+    body: Body,
+    hip_xy,
+    direction: int = SynthConfig.direction,
+    *,
+    amplitude: float = 1.0,
+    dtype: torch.dtype = torch.float32,
+) -> Rects:
     """The puppet's lateral walking pose at gait ``phase`` in ``[0, 1)``: :class:`Rects` ``(10,)``.
 
     At phase 0 leg 1 (left) is furthest forward and leg 2 furthest back (mid-stride: the scissor of the
@@ -302,8 +347,12 @@ def walking_pose(phase: float, body: Body, hip_xy, direction: int = SynthConfig.
 
 
 def _rows_to_rects(rows: torch.Tensor) -> Rects:
-    return Rects(center=rows[..., :2].contiguous(), angle=rows[..., 2].contiguous(),
-                 length=rows[..., 3].contiguous(), width=rows[..., 4].contiguous())
+    return Rects(
+        center=rows[..., :2].contiguous(),
+        angle=rows[..., 2].contiguous(),
+        length=rows[..., 3].contiguous(),
+        width=rows[..., 4].contiguous(),
+    )
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -334,10 +383,10 @@ def _program(cfg: SynthConfig, body: Body, motion: str, direction: int, speed: f
     (pixels, >= 0) and ``direction[t]`` the facing direction before bouncing off the image borders.
     """
     T, H = int(cfg.num_frames), float(body.person_height)
-    cycle = float(cfg.fps) * _CYCLE_S                    # frames per gait cycle at speed 1
-    dist = _CYCLE_DIST * H                               # pixels per gait cycle (no foot sliding)
+    cycle = float(cfg.fps) * _CYCLE_S  # frames per gait cycle at speed 1
+    dist = _CYCLE_DIST * H  # pixels per gait cycle (no foot sliding)
     fast_step = 1.25 * float(body.width[0]) * max(speed, 1.0)  # > one torso width per frame
-    nr = max(2, int(round(0.2 * cycle)))                 # frames to start or stop walking
+    nr = max(2, int(round(0.2 * cycle)))  # frames to start or stop walking
 
     segs: list[tuple[str, int, dict]] = []
     if motion == "walk":
@@ -353,8 +402,13 @@ def _program(cfg: SynthConfig, body: Body, motion: str, direction: int, speed: f
         segs = [("walk", n1, {"end": True}), ("stand", n2, {"turn": True}), ("walk", n3, {"start": True})]
     elif motion == "mixed":
         n = _split(T, [0.25, 0.2, 0.2, 0.1, 0.25])
-        segs = [("walk", n[0], {"end": True}), ("arm_swing", n[1], {}), ("jump", n[2], {}),
-                ("stand", n[3], {"turn": True}), ("walk", n[4], {"start": True, "step": fast_step})]
+        segs = [
+            ("walk", n[0], {"end": True}),
+            ("arm_swing", n[1], {}),
+            ("jump", n[2], {}),
+            ("stand", n[3], {"turn": True}),
+            ("walk", n[4], {"start": True, "step": fast_step}),
+        ]
     else:  # validated before
         raise SynthConfigError(f"unknown motion {motion!r}")
 
@@ -369,7 +423,7 @@ def _program(cfg: SynthConfig, body: Body, motion: str, direction: int, speed: f
         dd = np.full(n, float(d))
         if kind == "walk":
             amp = _ramp(n, nr, opt.get("start", False), opt.get("end", False))
-            px = opt.get("step", speed * dist / cycle)     # pixels per frame at full amplitude
+            px = opt.get("step", speed * dist / cycle)  # pixels per frame at full amplitude
             st = amp * px
             ph = phase + np.cumsum(st) / dist - st[0] / dist
             phase = float(ph[-1] + st[-1] / dist)
@@ -377,7 +431,7 @@ def _program(cfg: SynthConfig, body: Body, motion: str, direction: int, speed: f
         elif kind == "stand":
             a, lf, st = _walk_angles(np.zeros(n), 0.0), np.zeros(n), np.zeros(n)
             if opt.get("turn"):
-                dd[n // 2:] = -d
+                dd[n // 2 :] = -d
                 d = -d
         elif kind == "arm_swing":
             a, lf, st = _arm_swing_angles(np.arange(n) / (1.6 * cycle)), np.zeros(n), np.zeros(n)
@@ -405,8 +459,11 @@ def _positions(step: np.ndarray, dirs: np.ndarray, lo: float, hi: float, start: 
     if hi <= lo:
         return np.full(len(step), 0.5 * (lo + hi)), dirs.copy()
     if start is None:
-        start = (0.5 * (lo + hi) - 0.5 * (net.max() + net.min())) if net.max() - net.min() <= hi - lo else \
-            (lo - net.min() if dirs[0] > 0 else hi - net.max())
+        start = (
+            (0.5 * (lo + hi) - 0.5 * (net.max() + net.min()))
+            if net.max() - net.min() <= hi - lo
+            else (lo - net.min() if dirs[0] > 0 else hi - net.max())
+        )
     x = np.empty(len(step))
     out_d = dirs.copy()
     pos, flip = float(np.clip(start, lo, hi)), 1.0
@@ -436,7 +493,7 @@ def _smooth_noise(rng: np.random.Generator, H: int, W: int, cell: float, channel
     big = cv2.resize(g, (int(round(gw * cell)), int(round(gh * cell))), interpolation=cv2.INTER_CUBIC)
     big = big.reshape(big.shape[0], big.shape[1], channels)
     oy, ox = int(cell), int(cell)
-    return big[oy:oy + H, ox:ox + W]
+    return big[oy : oy + H, ox : ox + W]
 
 
 def _background(cfg: SynthConfig, ground_y: float, rng: np.random.Generator) -> np.ndarray:
@@ -470,8 +527,9 @@ def _background(cfg: SynthConfig, ground_y: float, rng: np.random.Generator) -> 
             cv2.fillConvexPoly(mask, pts, 255, lineType=cv2.LINE_AA, shift=3)
         elif kind == 2:  # ellipse
             axes = (int(rng.uniform(0.04, 0.25) * ph * S), int(rng.uniform(0.04, 0.25) * ph * S))
-            cv2.ellipse(mask, (int(cx * S), int(cy * S)), axes, float(rng.uniform(0, 180)), 0, 360, 255,
-                        -1, cv2.LINE_AA, 3)
+            cv2.ellipse(
+                mask, (int(cx * S), int(cy * S)), axes, float(rng.uniform(0, 180)), 0, 360, 255, -1, cv2.LINE_AA, 3
+            )
         else:  # blob: star-shaped polygon with smooth random radii
             n = 24
             th = np.linspace(0, 2 * np.pi, n, endpoint=False)
@@ -517,8 +575,15 @@ def _draw_order(direction: float) -> list[tuple[int, ...]]:
     return [arm[far], leg[far], leg[near], (0,), (1,), arm[near]]
 
 
-def _paint_person(col: np.ndarray, alpha: np.ndarray, ox: int, oy: int, rows: np.ndarray, direction: float,
-                  pal: Mapping[str, np.ndarray]) -> None:
+def _paint_person(
+    col: np.ndarray,
+    alpha: np.ndarray,
+    ox: int,
+    oy: int,
+    rows: np.ndarray,
+    direction: float,
+    pal: Mapping[str, np.ndarray],
+) -> None:
     """Composite the parts ``rows`` ``(10, 5)`` into a premultiplied layer crop (``col`` ``(h, w, 3)``,
     ``alpha`` ``(h, w)``, top-left pixel at image ``(ox, oy)``), back to front, in place."""
     h, w = alpha.shape
@@ -580,8 +645,9 @@ def _blur_kernel(v: np.ndarray) -> np.ndarray | None:
     return k / k.sum()
 
 
-def _composite(img: np.ndarray, rows: np.ndarray, direction: float, pal: Mapping[str, np.ndarray],
-               blur: np.ndarray | None) -> None:
+def _composite(
+    img: np.ndarray, rows: np.ndarray, direction: float, pal: Mapping[str, np.ndarray], blur: np.ndarray | None
+) -> None:
     """Draw one person (``rows`` ``(10, 5)``) over ``img`` ``(H, W, 3)`` float32 in place."""
     H, W = img.shape[:2]
     corners = _corners(rows).reshape(-1, 2)
@@ -598,8 +664,8 @@ def _composite(img: np.ndarray, rows: np.ndarray, direction: float, pal: Mapping
         col = cv2.filter2D(col, -1, blur, borderType=cv2.BORDER_CONSTANT)
         alpha = cv2.filter2D(alpha, -1, blur, borderType=cv2.BORDER_CONSTANT)
     cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
-    c = col[cy0 - y0:cy1 - y0, cx0 - x0:cx1 - x0]
-    a = alpha[cy0 - y0:cy1 - y0, cx0 - x0:cx1 - x0, None]
+    c = col[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0]
+    a = alpha[cy0 - y0 : cy1 - y0, cx0 - x0 : cx1 - x0, None]
     dst = img[cy0:cy1, cx0:cx1]
     dst *= 1 - a
     dst += c
@@ -612,8 +678,10 @@ def _inside(rows: np.ndarray, H: int, W: int) -> np.ndarray:
     ok = (hi[..., 0] >= -0.5) & (lo[..., 0] <= W - 0.5) & (hi[..., 1] >= -0.5) & (lo[..., 1] <= H - 0.5)
     img = np.array([[-0.5, -0.5], [W - 0.5, -0.5], [W - 0.5, H - 0.5], [-0.5, H - 0.5]])
     ang = rows[..., 2]
-    for axis, half in ((np.stack([np.cos(ang), np.sin(ang)], -1), rows[..., 3] / 2),
-                       (np.stack([-np.sin(ang), np.cos(ang)], -1), rows[..., 4] / 2)):
+    for axis, half in (
+        (np.stack([np.cos(ang), np.sin(ang)], -1), rows[..., 3] / 2),
+        (np.stack([-np.sin(ang), np.cos(ang)], -1), rows[..., 4] / 2),
+    ):
         centre = (rows[..., :2] * axis).sum(-1)
         proj = np.einsum("kc,...c->...k", img, axis)  # image corners on the rectangle's axis: (..., 4)
         ok &= (proj.max(-1) >= centre - half) & (proj.min(-1) <= centre + half)
@@ -634,7 +702,7 @@ def _velocity(rows: np.ndarray, shutter: float) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------------------
 
 
-def render_clip(cfg: SynthConfig = SynthConfig()) -> SynthClip:
+def render_clip(cfg: SynthConfig | None = None) -> SynthClip:
     """Render the clip described by ``cfg``: frames ``(T, H, W, 3)`` uint8 RGB and their exact truth.
 
     Raises:
@@ -645,6 +713,7 @@ def render_clip(cfg: SynthConfig = SynthConfig()) -> SynthClip:
         >>> clip.truth.present.all().item(), clip.truth.rects.shape
         (True, torch.Size([2, 10]))
     """
+    cfg = SynthConfig() if cfg is None else cfg
     cfg.validate()
     H, W, T = int(cfg.height), int(cfg.width), int(cfg.num_frames)
     ph = float(cfg.person_height)
@@ -696,7 +765,9 @@ def render_clip(cfg: SynthConfig = SynthConfig()) -> SynthClip:
     r = torch.from_numpy(rows).float()
     rects = _rows_to_rects(r)
     if float(cfg.min_visible) > 0:
-        present = present & (visible_fraction(rects, torch.from_numpy(np.asarray(dirs)), H, W) >= float(cfg.min_visible))
+        present = present & (
+            visible_fraction(rects, torch.from_numpy(np.asarray(dirs)), H, W) >= float(cfg.min_visible)
+        )
     truth = Track(rects, present.float(), present, torch.arange(T, dtype=torch.int64))
     return SynthClip(frames=frames, truth=truth, fps=float(cfg.fps), config=cfg)
 
@@ -755,6 +826,8 @@ def write_clip(clip: SynthClip, path: str | os.PathLike, truth_path: str | os.Pa
             if _FRAME_NAME.match(old.name) and int(old.stem) >= T:
                 old.unlink()
         default_truth = path / "truth.json"
-    write_poses(truth_path if truth_path is not None else default_truth,
-                PosesFile(clip.truth, source=str(path), width=W, height=H, fps=float(clip.fps), truth=True))
+    write_poses(
+        truth_path if truth_path is not None else default_truth,
+        PosesFile(clip.truth, source=str(path), width=W, height=H, fps=float(clip.fps), truth=True),
+    )
     return path

@@ -46,24 +46,38 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from torchpose.core.body import JOINT_NAMES, PARTS, joints_from_sticks
 from torchpose.core.config import ExportConfig
-from torchpose.core.body import PARTS
 from torchpose.core.errors import ConfigError
 from torchpose.io.atomic import write_text
 from torchpose.io.poses import PosesFile, read_poses
-from torchpose.core.body import JOINT_NAMES, joints_from_sticks
 
 log = logging.getLogger(__name__)
 
 #: The 17 COCO person keypoints, in COCO order.
 COCO_KEYPOINTS: tuple[str, ...] = (
-    "nose", "left_eye", "right_eye", "left_ear", "right_ear",
-    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
-    "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
+    "nose",
+    "left_eye",
+    "right_eye",
+    "left_ear",
+    "right_ear",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hip",
+    "right_hip",
+    "left_knee",
+    "right_knee",
+    "left_ankle",
+    "right_ankle",
 )
 #: COCO keypoint -> joint of :data:`torchpose.core.body.JOINT_NAMES` (``_1`` = left); the nose is the head point.
 COCO_FROM_JOINT: dict[str, str] = {
-    f"{side}_{j}": f"{j}_{s}" for s, side in ((1, "left"), (2, "right"))
+    f"{side}_{j}": f"{j}_{s}"
+    for s, side in ((1, "left"), (2, "right"))
     for j in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle")
 }
 #: The keypoints the puppet defines (written to DeepLabCut CSV): the 17 less the eyes and ears.
@@ -128,8 +142,9 @@ def _r(x: float, nd: int = 3) -> float:
     return x
 
 
-def to_coco(poses: PosesFile, image_id_offset: int = ExportConfig.image_id_offset,
-            category_id: int = ExportConfig.category_id) -> list[dict]:
+def to_coco(
+    poses: PosesFile, image_id_offset: int = ExportConfig.image_id_offset, category_id: int = ExportConfig.category_id
+) -> list[dict]:
     """COCO keypoint *results* (the list ``COCO.loadRes`` and ``COCOeval`` read), one person per frame.
 
     Each entry: ``{"image_id": frame index + image_id_offset, "category_id", "keypoints": [x, y, v] x 17,
@@ -153,8 +168,14 @@ def to_coco(poses: PosesFile, image_id_offset: int = ExportConfig.image_id_offse
                 kp += [_r(xy[f, k, 0]), _r(xy[f, k, 1]), 2]
             else:
                 kp += [0.0, 0.0, 0]
-        out.append({"image_id": int(index[f]) + int(image_id_offset), "category_id": int(category_id),
-                    "keypoints": kp, "score": _r(score[f], 5)})
+        out.append(
+            {
+                "image_id": int(index[f]) + int(image_id_offset),
+                "category_id": int(category_id),
+                "keypoints": kp,
+                "score": _r(score[f], 5),
+            }
+        )
     return out
 
 
@@ -206,9 +227,15 @@ def check_format(format: str) -> str:
     return format
 
 
-def write_export(prediction_path: str | os.PathLike, format: str, output: str | os.PathLike | None = None,
-                 *, image_id_offset: int = ExportConfig.image_id_offset, category_id: int = ExportConfig.category_id,
-                 scorer: str = ExportConfig.scorer) -> Path:
+def write_export(
+    prediction_path: str | os.PathLike,
+    format: str,
+    output: str | os.PathLike | None = None,
+    *,
+    image_id_offset: int = ExportConfig.image_id_offset,
+    category_id: int = ExportConfig.category_id,
+    scorer: str = ExportConfig.scorer,
+) -> Path:
     """Read the poses.json at ``prediction_path`` and write it in ``format`` (``coco`` or ``dlc_csv``) to
     ``output`` (default: beside the prediction, :func:`default_output`), atomically.
 

@@ -69,7 +69,10 @@ def to_dict(pf: PosesFile) -> dict:
                 parts[name] = None
                 continue
             parts[name] = {
-                "ends": [[_num(ends[f, p, 0, 0]), _num(ends[f, p, 0, 1])], [_num(ends[f, p, 1, 0]), _num(ends[f, p, 1, 1])]],
+                "ends": [
+                    [_num(ends[f, p, 0, 0]), _num(ends[f, p, 0, 1])],
+                    [_num(ends[f, p, 1, 0]), _num(ends[f, p, 1, 1])],
+                ],
                 "width": _num(t.rects.width[f, p]),
                 "center": [_num(t.rects.center[f, p, 0]), _num(t.rects.center[f, p, 1])],
                 "angle": _num(math.degrees(float(t.rects.angle[f, p])), 2),
@@ -78,8 +81,13 @@ def to_dict(pf: PosesFile) -> dict:
             }
         frames.append({"index": int(t.index[f]), "parts": parts})
     return {
-        "format": FORMAT, "source": str(pf.source), "width": int(pf.width), "height": int(pf.height),
-        "fps": _num(pf.fps, 4), "parts": list(names), "frames": frames,
+        "format": FORMAT,
+        "source": str(pf.source),
+        "width": int(pf.width),
+        "height": int(pf.height),
+        "fps": _num(pf.fps, 4),
+        "parts": list(names),
+        "frames": frames,
     }
 
 
@@ -93,7 +101,9 @@ def write_poses(path: str | os.PathLike, pf: PosesFile) -> Path:
 def from_dict(d: dict, name: str = "poses") -> PosesFile:
     """Parse a poses.json dict; raises :class:`InputError` naming what is wrong."""
     if not isinstance(d, dict) or d.get("format") != FORMAT:
-        raise InputError(f"{name} is not a {FORMAT} file (format field is {d.get('format') if isinstance(d, dict) else None!r})")
+        raise InputError(
+            f"{name} is not a {FORMAT} file (format field is {d.get('format') if isinstance(d, dict) else None!r})"
+        )
     names = d.get("parts")
     if list(names or []) == list(PARTS):
         truth = False
@@ -125,8 +135,14 @@ def from_dict(d: dict, name: str = "poses") -> PosesFile:
             raise InputError(f"{name}: frame {f} is malformed ({type(e).__name__}: {e})") from None
     rects = Rects.from_ends(ends, width)
     track = Track(rects.to(dtype=torch.float32), score.float(), present, index)
-    return PosesFile(track, str(d.get("source", "")), int(d.get("width", 0)), int(d.get("height", 0)),
-                     float(d.get("fps", 0.0)), truth)
+    return PosesFile(
+        track,
+        str(d.get("source", "")),
+        int(d.get("width", 0)),
+        int(d.get("height", 0)),
+        float(d.get("fps", 0.0)),
+        truth,
+    )
 
 
 def read_poses(path: str | os.PathLike) -> PosesFile:

@@ -30,8 +30,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from torchpose.core.config import PipelineConfig
 from torchpose.core.body import PARTS, part_type
+from torchpose.core.config import PipelineConfig
 from torchpose.core.errors import InputError
 from torchpose.core.types import Track
 
@@ -55,7 +55,9 @@ def natural_key(p: Path):
 def list_frames(folder: str | os.PathLike) -> list[Path]:
     """Image files of ``folder`` sorted by the numbers in their names (natural order)."""
     folder = Path(folder)
-    return sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()), key=natural_key)
+    return sorted(
+        (p for p in folder.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()), key=natural_key
+    )
 
 
 @dataclass
@@ -163,8 +165,10 @@ class VideoSource:
                 except InputError:
                     self.skipped.add(i)
             if first is None:
-                raise InputError(f"cannot read image {self._files[0]} (corrupt or not an image): no readable image in "
-                                 f"folder {self.path} ({len(self._files)} image files)")
+                raise InputError(
+                    f"cannot read image {self._files[0]} (corrupt or not an image): no readable image in "
+                    f"folder {self.path} ({len(self._files)} image files)"
+                )
             self.height, self.width = first.shape[:2]
             self.fps = float(fps or 25.0)
             self.num_frames = len(self._files)
@@ -204,7 +208,11 @@ class VideoSource:
         if img is None or img.size == 0:
             raise InputError(f"cannot read image {p} (corrupt or not an image)")
         if img.dtype != np.uint8:
-            img = cv2.convertScaleAbs(img, alpha=255.0 / max(float(img.max()), 1.0)) if img.dtype != np.uint16 else (img >> 8).astype(np.uint8)
+            img = (
+                cv2.convertScaleAbs(img, alpha=255.0 / max(float(img.max()), 1.0))
+                if img.dtype != np.uint16
+                else (img >> 8).astype(np.uint8)
+            )
         return _to_rgb(img)
 
     def _folder_frame(self, i: int) -> np.ndarray | None:
@@ -223,7 +231,9 @@ class VideoSource:
                 notice(f"cannot read image {p} (corrupt or not an image): frame {i} skipped")
             return None
         if img.shape[:2] != (self.height, self.width):
-            log.warning("frame %s is %dx%d, resized to %dx%d", p.name, img.shape[1], img.shape[0], self.width, self.height)
+            log.warning(
+                "frame %s is %dx%d, resized to %dx%d", p.name, img.shape[1], img.shape[0], self.width, self.height
+            )
             img = cv2.resize(img, (self.width, self.height), interpolation=cv2.INTER_AREA)
         return img
 
@@ -258,16 +268,25 @@ class VideoSource:
         if i < self.stated_frames and not self._truncated:  # the real end came first: truncated or corrupt
             self._truncated = True
             self.num_frames = i
-            msg = (f"video {self.path} states {self.stated_frames} frames but only {i} could be decoded "
-                   f"(truncated or corrupt): tracking those {i}")
+            msg = (
+                f"video {self.path} states {self.stated_frames} frames but only {i} could be decoded "
+                f"(truncated or corrupt): tracking those {i}"
+            )
             if self.stated_frames - i > max(1, self.stated_frames // 100):
                 notice(msg)
             else:  # within what a container's estimated count (duration x fps) can be off by: no notice
                 log.info("%s", msg)
 
-    def chunks(self, chunk_size: int = PipelineConfig.chunk_size, scale: float = 1.0, start: int = 0, stop: int | None = None,
-               step: int = 1) -> Iterator[Chunk]:
-        """Yield :class:`Chunk` s of at most ``chunk_size`` frames (frames ``start:stop:step``), resized by ``scale``."""
+    def chunks(
+        self,
+        chunk_size: int = PipelineConfig.chunk_size,
+        scale: float = 1.0,
+        start: int = 0,
+        stop: int | None = None,
+        step: int = 1,
+    ) -> Iterator[Chunk]:
+        """Yield :class:`Chunk` s of at most ``chunk_size`` frames (frames ``start:stop:step``), resized by
+        ``scale``."""
         if chunk_size < 1 or step < 1:
             raise ValueError("chunk_size and step must be >= 1")
         buf, idx = [], []
@@ -336,8 +355,12 @@ def _chunk(buf: list[np.ndarray], idx: list[int]) -> Chunk:
 
 #: One colour (RGB) per part type.
 PART_COLOURS: dict[str, tuple[int, int, int]] = {
-    "torso": (230, 25, 75), "head": (255, 225, 25), "upper_arm": (60, 180, 75), "lower_arm": (70, 240, 240),
-    "upper_leg": (0, 130, 200), "lower_leg": (245, 130, 48),
+    "torso": (230, 25, 75),
+    "head": (255, 225, 25),
+    "upper_arm": (60, 180, 75),
+    "lower_arm": (70, 240, 240),
+    "upper_leg": (0, 130, 200),
+    "lower_leg": (245, 130, 48),
 }
 
 
@@ -390,7 +413,9 @@ class OverlayWriter:
 
     def write(self, rgb: np.ndarray) -> None:
         if rgb.shape[1::-1] != self.size:
-            raise InputError(f"overlay frame is {rgb.shape[1]}x{rgb.shape[0]}, writer expects {self.size[0]}x{self.size[1]}")
+            raise InputError(
+                f"overlay frame is {rgb.shape[1]}x{rgb.shape[0]}, writer expects {self.size[0]}x{self.size[1]}"
+            )
         self._writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
         self.count += 1
 

@@ -15,12 +15,11 @@ halved), on a weighted, ridge-penalised log-loss. The ridge keeps separable data
 from driving the weights to infinity. Classes are balanced by default (each class carries half of the total
 sample weight) because a part is a few hundred pixels against a frame of hundreds of thousands.
 
-Precision (measured on this 2-core CPU, 300k pixels x 10 features of a real frame): the quadratic features make
-the Hessian ill-conditioned, so an all-float32 IRLS reached the float64 loss to 2e-8 but its weights were 1.2e-3
-(relative) off the float64 optimum. Here the cheap ``N x F`` products that fix the optimum (``X w``, the
-gradient, the loss) run in float64, and only the ``N x F^2`` Hessian ``X^T W X`` (which sets the step, not the
-fixed point) in the dtype of ``X``; the ``F x F`` solves are float64. Float32 input then matches the float64
-weights to 2e-8 relative, at ~0.19 s for 7 Newton steps on one thread (all-float64: ~0.27 s).
+Precision: the quadratic features make the Hessian ill-conditioned, so an all-float32 IRLS reaches the float64
+loss but not the float64 weights (about 1e-3 relative off the optimum). Here the cheap ``N x F`` products that fix
+the optimum (``X w``, the gradient, the loss) run in float64, and only the ``N x F^2`` Hessian ``X^T W X`` (which
+sets the step, not the fixed point) in the dtype of ``X``; the ``F x F`` solves are float64. Float32 input then
+matches the float64 weights (tests/test_appearance.py checks 1e-5 relative), for less than all-float64 costs.
 
 References:
     D. Ramanan, D. A. Forsyth, A. Zisserman. Tracking People by Learning Their Appearance. PAMI 29(1), 2007.
@@ -42,9 +41,9 @@ from torch import Tensor
 from torchpose.core.body import PART_TYPES, PARTS, part_type
 from torchpose.core.config import COLOUR_SPACES, AppearanceConfig
 from torchpose.core.errors import InputError
+from torchpose.core.types import Rects
 from torchpose.io.atomic import atomic_path
 from torchpose.ops.raster import flank_rects, rect_masks
-from torchpose.core.types import Rects
 
 __all__ = [
     "COLOUR_SPACES",
@@ -225,8 +224,10 @@ def _irls(X: Tensor, y: Tensor, s: Tensor, ridge: float, max_iter: int, tol: flo
 def _check_xy(X: Tensor, y: Tensor, batched: bool) -> None:
     nd = 3 if batched else 2
     if not isinstance(X, Tensor) or X.dim() != nd or not X.is_floating_point():
-        raise ValueError(f"X must be a float tensor of shape {'(B, N, F)' if batched else '(N, F)'}, got "
-                         f"{getattr(X, 'shape', type(X))}")
+        raise ValueError(
+            f"X must be a float tensor of shape {'(B, N, F)' if batched else '(N, F)'}, got "
+            f"{getattr(X, 'shape', type(X))}"
+        )
     if not isinstance(y, Tensor) or y.shape != X.shape[:-1]:
         raise ValueError(f"y must have shape {tuple(X.shape[:-1])}, got {getattr(y, 'shape', type(y))}")
     if y.numel() and not bool(((y == 0) | (y == 1)).all()):
@@ -321,8 +322,12 @@ def fit_logistic(
     out = fit_logistic_batched(X[None], y[None], None, sw, ridge, max_iter, tol, balanced, return_info)
     if return_info:
         w, info = out
-        return w[0], {"loss": info["loss"][:, 0], "iterations": info["iterations"],
-                      "converged": bool(info["converged"][0]), "halvings": int(info["halvings"][0])}
+        return w[0], {
+            "loss": info["loss"][:, 0],
+            "iterations": info["iterations"],
+            "converged": bool(info["converged"][0]),
+            "halvings": int(info["halvings"][0]),
+        }
     return out[0]
 
 
@@ -345,17 +350,22 @@ class AppearanceModel:
 
     def __post_init__(self):
         if not isinstance(self.weights, Tensor) or self.weights.dim() != 2 or self.weights.shape[0] != len(PART_TYPES):
-            raise ValueError(f"weights must have shape ({len(PART_TYPES)}, F), got {getattr(self.weights, 'shape', None)}")
+            raise ValueError(
+                f"weights must have shape ({len(PART_TYPES)}, F), got {getattr(self.weights, 'shape', None)}"
+            )
         if self.space not in COLOUR_SPACES:
             raise ValueError(f"space must be one of {COLOUR_SPACES}, got {self.space!r}")
         if self.fitted is None:
-            object.__setattr__(self, "fitted", torch.ones(len(PART_TYPES), dtype=torch.bool, device=self.weights.device))
+            object.__setattr__(
+                self, "fitted", torch.ones(len(PART_TYPES), dtype=torch.bool, device=self.weights.device)
+            )
         elif tuple(self.fitted.shape) != (len(PART_TYPES),):
             raise ValueError(f"fitted must have shape ({len(PART_TYPES)},), got {tuple(self.fitted.shape)}")
 
     def to(self, device=None, dtype=None) -> "AppearanceModel":
-        return dataclasses.replace(self, weights=self.weights.to(device=device, dtype=dtype),
-                                   fitted=self.fitted.to(device=device))
+        return dataclasses.replace(
+            self, weights=self.weights.to(device=device, dtype=dtype), fitted=self.fitted.to(device=device)
+        )
 
     def save(self, path: str | os.PathLike) -> None:
         """Write a plain dict (``weights``, ``fitted``, ``space``, ``part_types``, ``version``) with ``torch.save``,
@@ -393,14 +403,18 @@ class AppearanceModel:
 
 def _check_frame(frame: Tensor, name: str = "frame") -> None:
     if not isinstance(frame, Tensor) or frame.dim() != 3 or frame.shape[0] != 3 or not frame.is_floating_point():
-        raise ValueError(f"{name} must be a float tensor (3, H, W) in [0, 1], got {getattr(frame, 'shape', type(frame))}")
+        raise ValueError(
+            f"{name} must be a float tensor (3, H, W) in [0, 1], got {getattr(frame, 'shape', type(frame))}"
+        )
 
 
 def _check_pose(pose: Rects, present: Tensor) -> None:
     if not isinstance(pose, Rects) or tuple(pose.shape) != (len(PARTS),):
         raise ValueError(f"pose must be Rects of shape ({len(PARTS)},), got {getattr(pose, 'shape', type(pose))}")
     if not isinstance(present, Tensor) or tuple(present.shape) != (len(PARTS),):
-        raise ValueError(f"present must be a bool tensor of shape ({len(PARTS)},), got {getattr(present, 'shape', None)}")
+        raise ValueError(
+            f"present must be a bool tensor of shape ({len(PARTS)},), got {getattr(present, 'shape', None)}"
+        )
 
 
 def _pack(sel: Tensor, feats: Tensor, label: Tensor, weight: Tensor | None = None):
@@ -455,10 +469,11 @@ def fit_appearance(
       uniformly to at most ``max_negatives`` and weighted by ``n_background / n_sampled`` so that they stand for
       the whole background (the thesis's "all other pixels in the image");
     * negatives (``"background+parts"``): in addition, every pixel of the other part types, so that
-      the model also has to separate this part from the rest of the body, the weak point found by
-      ``notes/appearance-upper-bound.md``. The partner of a leg or arm is the same type, so never a negative
-      (the thesis ignores "the pairwise body parts"). The other parts are few pixels beside the background, so
-      by default they carry a fixed share ``parts_weight`` of the negative class's weight (the background the
+      the model also has to separate this part from the rest of the body (its weak point: the colour models tell
+      the person from the background far better than one part from another). The partner of a leg or arm is the
+      same type, so never a negative (the thesis ignores "the pairwise body parts"). The other parts are few pixels
+      beside the background, so by default they carry a fixed share ``parts_weight`` of the negative class's weight
+      (the background the
       rest); ``parts_weight=None`` weighs every pixel alike (then they hardly move the fit).
 
     The six fits run together (:func:`fit_logistic_batched`, class-balanced: positives and negatives carry equal
@@ -551,10 +566,16 @@ def part_probability_maps(frames: Tensor, model: AppearanceModel, chunk_pixels: 
     # parts' planes (T, 6, H, W) directly (4x faster than stacking the features pixel by pixel)
     step = max(1, int(chunk_pixels) // max(H * W, 1))
     for t0 in range(0, T, step):
-        feats = torch.stack(_quadratic_terms(*colour_coordinates(frames[t0:t0 + step], model.space, dim=1).unbind(1)), 1)
-        o = out[t0:t0 + step].view(-1, w.shape[0], H * W)
-        torch.baddbmm(bias.expand(o.shape[0], -1, H * W), lin.expand(o.shape[0], -1, -1),
-                      feats.view(o.shape[0], feats.shape[1], H * W), out=o)
+        feats = torch.stack(
+            _quadratic_terms(*colour_coordinates(frames[t0 : t0 + step], model.space, dim=1).unbind(1)), 1
+        )
+        o = out[t0 : t0 + step].view(-1, w.shape[0], H * W)
+        torch.baddbmm(
+            bias.expand(o.shape[0], -1, H * W),
+            lin.expand(o.shape[0], -1, -1),
+            feats.view(o.shape[0], feats.shape[1], H * W),
+            out=o,
+        )
         o.sigmoid_()
     return out
 
@@ -607,7 +628,9 @@ def frame_score(
         return ((0.0 if normalised else 0), per_part, 0) if return_tested else ((0.0 if normalised else 0), per_part)
     parts = pose[idx]
     flanks = flank_rects(parts)  # (B, 2)
-    all_rects = Rects.cat([Rects(parts.center[:, None], parts.angle[:, None], parts.length[:, None], parts.width[:, None]), flanks], 1)
+    all_rects = Rects.cat(
+        [Rects(parts.center[:, None], parts.angle[:, None], parts.length[:, None], parts.width[:, None]), flanks], 1
+    )
     m = rect_masks(all_rects, H, W).reshape(idx.numel(), 3, H * W)  # (B, 3, HW)
     pos = m[:, 0]
     neg = (m[:, 1] | m[:, 2]) & ~pos
@@ -658,7 +681,9 @@ def classification_accuracy(model: AppearanceModel, frame: Tensor, person_mask: 
     """
     _check_frame(frame)
     if not isinstance(person_mask, Tensor) or tuple(person_mask.shape) != tuple(frame.shape[1:]):
-        raise ValueError(f"person_mask must have shape {tuple(frame.shape[1:])}, got {getattr(person_mask, 'shape', None)}")
+        raise ValueError(
+            f"person_mask must have shape {tuple(frame.shape[1:])}, got {getattr(person_mask, 'shape', None)}"
+        )
     maps = part_probability_maps(frame[None], model)[0]  # (6, H, W)
     fitted = model.fitted.to(maps.device)
     if not bool(fitted.any()):

@@ -1,8 +1,8 @@
 """A per-pixel background model of a static-camera clip, and a soft foreground probability.
 
-Not in the thesis: an optional cue for the detection stage (e.g. to weight the part probability maps of
-:mod:`torchpose.model.appearance`, which separate the person from the background far better than one part from
-another, see ``notes/appearance-upper-bound.md``). The background is the per-pixel median of frames sampled
+Not in the thesis: an optional cue for both stages (stage 1 weights its edges by it; stage 2 can weight the part
+probability maps of :mod:`torchpose.model.appearance`, which separate the person from the background far better
+than one part from another). The background is the per-pixel median of frames sampled
 across the clip, its spread the per-pixel median absolute deviation (MAD). A moving camera breaks the per-pixel
 model, so :func:`background_model` tests for camera motion and :func:`foreground_probability` then returns all
 ones (the cue switches itself off instead of lying).
@@ -12,24 +12,18 @@ about ``motion_size`` pixels, the fraction of pixels whose RGB distance ``|I - m
 ``change_threshold``; ``motion_score`` is the median of that fraction over the samples and the camera is
 declared moving when it exceeds ``moving_threshold``. With a still camera only the person (and noise) differs
 from the median, typically under 10% of the frame; after a pan or a hand-held drift most of the textured
-background does. Measured on the clips of ``/work/shared/data`` (15 samples each, defaults): static
-sports2d_walk_wall 0.03, sports2d_run 0.03; hand-held nearly still haggui_walk1 0.11, haggui_walk2 0.10;
-moving: jhmdb_goalkeeper 0.18, haggui_walk3 0.27 (the hand-held camera drifts by ~25 px), davis_dance_twirl
-0.39, davis_parkour 0.63. A person filling more than ~15% of the frame at a static camera would also switch the
-model off: the safe side.
+background does. A person filling more than ``moving_threshold`` of the frame at a static camera would also
+switch the model off: the safe side.
 
 With ``align=True`` the frames are first registered to the middle sample by a translation (phase correlation,
-a shift kept only where it explains the frame better than none). Measured the same way (scores after
-alignment, largest shift at the processing scale): haggui_walk3 0.17 (34 px: the camera follows the walker),
-haggui_walk1 0.06, haggui_walk2 0.04, sports2d_walk_wall 0.03 (0 px), davis_dance_twirl 0.23, davis_parkour
-0.62, jhmdb_goalkeeper 0.18. It is off by default in model building: with it (and moving_threshold 0.2)
-haggui_walk3 gets a foreground and 83 stylised poses instead of 2, but none of them is right.
+a shift kept only where it explains the frame better than none); it is off by default in model building
+(``build.foreground.align``; docs/studies.md).
 
 For a moving camera, :func:`local_foreground` builds each frame's own background instead: the median of its
 neighbour frames registered onto it by homographies (:func:`neighbour_homographies`: ORB + RANSAC), with a
 small displacement tolerance for parallax. Model building uses it where the clip's model finds the camera
-moving (``build.foreground.moving_camera=local``); on the real moving-camera clips it lifts the chosen pose of
-davis_parkour from 0.0 to 0.625 and of jhmdb_goalkeeper from 0.0 to 0.5 (README, "Moving cameras").
+moving (``build.foreground.moving_camera=local``; its effect on the real moving-camera clips: docs/studies.md,
+"Moving cameras").
 
 References:
     A. Elgammal, D. Harwood, L. Davis. Non-parametric Model for Background Subtraction. ECCV 2000.
@@ -49,9 +43,16 @@ from torch import Tensor
 from torchpose.core.config import ForegroundConfig
 from torchpose.ops.edges import frames_per_block
 
-__all__ = ["Background", "background_model", "foreground_probability", "foreground_weight", "frame_shifts",
-           "local_foreground", "neighbour_homographies",
-           "shift_images"]
+__all__ = [
+    "Background",
+    "background_model",
+    "foreground_probability",
+    "foreground_weight",
+    "frame_shifts",
+    "local_foreground",
+    "neighbour_homographies",
+    "shift_images",
+]
 
 _MAD_TO_SIGMA = 1.4826  # MAD of a Gaussian times this is its standard deviation
 
@@ -77,8 +78,14 @@ class Background:
     max_shift: float = 0.0
 
     def to(self, device=None, dtype=None) -> "Background":
-        return Background(self.median.to(device=device, dtype=dtype), self.mad.to(device=device, dtype=dtype),
-                          self.camera_moving, self.motion_score, self.aligned, self.max_shift)
+        return Background(
+            self.median.to(device=device, dtype=dtype),
+            self.mad.to(device=device, dtype=dtype),
+            self.camera_moving,
+            self.motion_score,
+            self.aligned,
+            self.max_shift,
+        )
 
 
 def frame_shifts(frames: Tensor, ref: Tensor) -> Tensor:
@@ -95,8 +102,10 @@ def frame_shifts(frames: Tensor, ref: Tensor) -> Tensor:
     """
     _check_frames(frames)
     T, _, H, W = frames.shape
-    win = torch.outer(torch.hann_window(H, periodic=False, device=frames.device, dtype=frames.dtype),
-                      torch.hann_window(W, periodic=False, device=frames.device, dtype=frames.dtype))
+    win = torch.outer(
+        torch.hann_window(H, periodic=False, device=frames.device, dtype=frames.dtype),
+        torch.hann_window(W, periodic=False, device=frames.device, dtype=frames.dtype),
+    )
     g = lambda x: (x.mean(-3) - x.mean((-3, -2, -1), keepdim=True)[..., 0, :, :]) * win
     fa = torch.fft.rfft2(g(frames))
     fb = torch.fft.rfft2(g(ref[None]))
@@ -130,7 +139,9 @@ def shift_images(images: Tensor, shifts: Tensor) -> tuple[Tensor, Tensor]:
 
 def _check_frames(frames: Tensor, name: str = "frames") -> None:
     if not isinstance(frames, Tensor) or frames.dim() != 4 or frames.shape[1] != 3 or not frames.is_floating_point():
-        raise ValueError(f"{name} must be a float tensor (T, 3, H, W) in [0, 1], got {getattr(frames, 'shape', type(frames))}")
+        raise ValueError(
+            f"{name} must be a float tensor (T, 3, H, W) in [0, 1], got {getattr(frames, 'shape', type(frames))}"
+        )
 
 
 def background_model(
@@ -151,7 +162,7 @@ def background_model(
         motion_size: the motion test runs on frames area-downsampled to about this longer side (speed, and
             independence of the resolution); 0 keeps full resolution.
         align: first register every frame to the middle one by a translation (:func:`frame_shifts`), so a
-            hand-held camera that drifts (haggui_walk3: ~25 px) still gets a background; the motion test then
+            hand-held camera that drifts still gets a background; the motion test then
             measures what the translation does not explain. Shifts beyond ``max_shift`` of the frame size
             (a pan) count as a moving camera.
         max_shift: largest translation, as a fraction of the larger frame side, that alignment may absorb.
@@ -237,8 +248,8 @@ def foreground_probability(
     out = frames.new_empty(T, H, W)
     step = frames_per_block(T, H, W, frames.device)
     for t0 in range(0, T, step):  # a few frames at a time: the per-pixel temporaries stay in the cache
-        d2 = (((frames[t0:t0 + step] - med) / sig) ** 2).sum(1)
-        torch.expm1(-d2 / (2.0 * sigma_scale**2), out=out[t0:t0 + step]).neg_()
+        d2 = (((frames[t0 : t0 + step] - med) / sig) ** 2).sum(1)
+        torch.expm1(-d2 / (2.0 * sigma_scale**2), out=out[t0 : t0 + step]).neg_()
     return out
 
 
@@ -260,9 +271,15 @@ def _orb_features(orb, img_u8: Tensor):
     return np.float32([k.pt for k in kp]).reshape(-1, 2), desc
 
 
-def neighbour_homographies(frames_u8: Tensor, neighbours_u8: Tensor, num_features: int = 1500,
-                           min_inliers: int = ForegroundConfig.local_min_inliers, reproj_threshold: float = 3.0,
-                           keys: list[list[int]] | None = None, cache: dict | None = None) -> tuple[Tensor, Tensor]:
+def neighbour_homographies(
+    frames_u8: Tensor,
+    neighbours_u8: Tensor,
+    num_features: int = 1500,
+    min_inliers: int = ForegroundConfig.local_min_inliers,
+    reproj_threshold: float = 3.0,
+    keys: list[list[int]] | None = None,
+    cache: dict | None = None,
+) -> tuple[Tensor, Tensor]:
     """Homographies that map each neighbour frame onto its frame (ORB features, RANSAC; OpenCV).
 
     A panning or hand-held camera that mostly rotates moves the background by a homography; the moving person
@@ -288,8 +305,12 @@ def neighbour_homographies(frames_u8: Tensor, neighbours_u8: Tensor, num_feature
     import cv2
     import numpy as np
 
-    if frames_u8.dtype != torch.uint8 or neighbours_u8.dtype != torch.uint8 or neighbours_u8.dim() != 5 \
-            or neighbours_u8.shape[0] != frames_u8.shape[0]:
+    if (
+        frames_u8.dtype != torch.uint8
+        or neighbours_u8.dtype != torch.uint8
+        or neighbours_u8.dim() != 5
+        or neighbours_u8.shape[0] != frames_u8.shape[0]
+    ):
         raise ValueError("neighbour_homographies: frames (T, 3, H, W) and neighbours (T, N, 3, H, W) must be uint8")
     T, N = neighbours_u8.shape[:2]
     orb = cv2.ORB_create(int(num_features))
@@ -326,9 +347,15 @@ def neighbour_homographies(frames_u8: Tensor, neighbours_u8: Tensor, num_feature
     return out, ok
 
 
-def local_foreground(frames: Tensor, neighbours: Tensor, homographies: Tensor, ok: Tensor,
-                     radius: int = ForegroundConfig.local_radius, sigma: float = ForegroundConfig.local_sigma,
-                     block: int = 4) -> Tensor:
+def local_foreground(
+    frames: Tensor,
+    neighbours: Tensor,
+    homographies: Tensor,
+    ok: Tensor,
+    radius: int = ForegroundConfig.local_radius,
+    sigma: float = ForegroundConfig.local_sigma,
+    block: int = 4,
+) -> Tensor:
     """Foreground probability of each frame against a background made from its own neighbours, registered onto it.
 
     Beyond the thesis, for a camera that moves (where :func:`background_model` switches itself off): every
@@ -357,25 +384,43 @@ def local_foreground(frames: Tensor, neighbours: Tensor, homographies: Tensor, o
     _check_frames(frames)
     T, _, H, W = frames.shape
     if neighbours.dim() != 5 or tuple(neighbours.shape[:1]) + tuple(neighbours.shape[2:]) != (T, 3, H, W):
-        raise ValueError(f"local_foreground: neighbours must be (T, N, 3, H, W) with T, H, W of frames "
-                         f"{(T, H, W)}, got {tuple(neighbours.shape)}")
+        raise ValueError(
+            f"local_foreground: neighbours must be (T, N, 3, H, W) with T, H, W of frames "
+            f"{(T, H, W)}, got {tuple(neighbours.shape)}"
+        )
     N = neighbours.shape[1]
     if tuple(homographies.shape) != (T, N, 3, 3) or tuple(ok.shape) != (T, N):
-        raise ValueError(f"local_foreground: homographies must be {(T, N, 3, 3)} and ok {(T, N)}, got "
-                         f"{tuple(homographies.shape)} and {tuple(ok.shape)}")
+        raise ValueError(
+            f"local_foreground: homographies must be {(T, N, 3, 3)} and ok {(T, N)}, got "
+            f"{tuple(homographies.shape)} and {tuple(ok.shape)}"
+        )
     if radius < 0 or sigma <= 0 or block < 1:
-        raise ValueError(f"local_foreground: radius must be >= 0, sigma > 0 and block >= 1, got {radius}, {sigma}, "
-                         f"{block}")
+        raise ValueError(
+            f"local_foreground: radius must be >= 0, sigma > 0 and block >= 1, got {radius}, {sigma}, {block}"
+        )
     if T > block:  # bounds the (t, N, 4, H, W) warped stack (computed: 194 MB for 16 frames x 6 neighbours at 474x267)
-        return torch.cat([local_foreground(frames[t:t + block], neighbours[t:t + block], homographies[t:t + block],
-                                           ok[t:t + block], radius, sigma, block) for t in range(0, T, block)])
+        return torch.cat(
+            [
+                local_foreground(
+                    frames[t : t + block],
+                    neighbours[t : t + block],
+                    homographies[t : t + block],
+                    ok[t : t + block],
+                    radius,
+                    sigma,
+                    block,
+                )
+                for t in range(0, T, block)
+            ]
+        )
     dev, dt = frames.device, frames.dtype
     nb = neighbours.reshape(T * N, 3, H, W).to(device=dev, dtype=dt)
     if neighbours.dtype == torch.uint8:
         nb = nb.div_(255.0)
     src = torch.cat([nb, torch.ones(T * N, 1, H, W, device=dev, dtype=dt)], 1)
-    warped = warp_perspective(src, homographies.reshape(T * N, 3, 3).to(device=dev, dtype=dt), (H, W),
-                              align_corners=True).reshape(T, N, 4, H, W)
+    warped = warp_perspective(
+        src, homographies.reshape(T * N, 3, 3).to(device=dev, dtype=dt), (H, W), align_corners=True
+    ).reshape(T, N, 4, H, W)
     cover = (warped[:, :, 3] > 0.999) & ok.to(dev)[:, :, None, None]  # (T, N, H, W)
     vals = torch.where(cover[:, :, None], warped[:, :, :3], torch.full_like(warped[:, :, :3], float("nan")))
     med = vals.nanmedian(1).values  # (T, 3, H, W), NaN where no neighbour covers the pixel
@@ -386,7 +431,7 @@ def local_foreground(frames: Tensor, neighbours: Tensor, homographies: Tensor, o
     d2 = None
     for dy in range(2 * r + 1):  # the (2r+1)^2 displacements (filter taps), not pixels
         for dx in range(2 * r + 1):
-            e = (frames - pad[..., dy:dy + H, dx:dx + W]).square().sum(1)
+            e = (frames - pad[..., dy : dy + H, dx : dx + W]).square().sum(1)
             d2 = e if d2 is None else torch.minimum(d2, e)
     p = -torch.expm1(-d2 / (2.0 * float(sigma) ** 2))
     return torch.where(known, p, torch.ones_like(p))

@@ -24,11 +24,10 @@ Conventions. "Normalised" means ``logsumexp`` over the candidate axis is 0. A ro
 nor backward. Messages, root posteriors and their gradients are differentiable w.r.t. ``unary``,
 ``pairwise`` and ``extra_unary``; sampling is not.
 
-Numerics (measured on the 2-core CPU of the design notes, K = 1000 child x 1000 parent candidates, B = 1):
-``torch.logsumexp`` over the child axis takes 5-11 ms per message; a max-shifted ``exp`` with the shifted
-exponents clamped at ``-80`` (float32 ``exp`` is ~9x slower for arguments below about -87) takes 1-3.5 ms
-and agrees to float precision, so :func:`logsumexp_safe` (used for messages) clamps. The error of the
-clamp is at most ``K * exp(-80) ~ 2e-32`` relative.
+Numerics: a max-shifted ``exp`` with the shifted exponents clamped at ``-80`` agrees with ``torch.logsumexp`` to
+float precision and is several times faster on the CPU (float32 ``exp`` is much slower for arguments below about
+-87, where it underflows), so :func:`logsumexp_safe` (used for messages) clamps. The error of the clamp is at
+most ``K * exp(-80) ~ 2e-32`` relative.
 
 Sampling draws by inverse CDF (``cumsum`` + ``searchsorted``; ``torch.multinomial`` is far slower here) and
 builds one row of logits per *distinct* (frame, parent candidate, sibling candidates) value among the

@@ -54,9 +54,9 @@ from torch import Tensor, nn
 
 from torchpose.core.body import PART_TYPES, PARTS, Body, Tree, part_type
 from torchpose.core.config import MotionConfig
+from torchpose.core.types import Rects
 from torchpose.model.inference import logsumexp_safe
 from torchpose.model.motion import MotionParams, motion_log_potential
-from torchpose.core.types import Rects
 
 __all__ = [
     "LearnedKinematics",
@@ -78,7 +78,12 @@ __all__ = [
 _LOG_2PI = math.log(2.0 * math.pi)
 #: Part index of each tree node's side-1 and side-2 reference part (torso and head have one).
 SIDES: dict[str, tuple[int, ...]] = {
-    "torso": (0,), "head": (1,), "upper_arm": (2, 4), "lower_arm": (3, 5), "upper_leg": (6, 8), "lower_leg": (7, 9),
+    "torso": (0,),
+    "head": (1,),
+    "upper_arm": (2, 4),
+    "lower_arm": (3, 5),
+    "upper_leg": (6, 8),
+    "lower_leg": (7, 9),
 }
 
 
@@ -122,8 +127,14 @@ class LearnedKinematics(nn.Module):
     hand-set model (``joint_weight = 1`` at ``joint_tol = 0.25``: ``s = 0.25 / sqrt 2``; ``kappa = 1``).
     """
 
-    def __init__(self, tree: Tree, sigma: float = 0.25 / math.sqrt(2.0), angle_mean: float = 0.3, kappa: float = 1.0,
-                 dtype: torch.dtype = torch.float32):
+    def __init__(
+        self,
+        tree: Tree,
+        sigma: float = 0.25 / math.sqrt(2.0),
+        angle_mean: float = 0.3,
+        kappa: float = 1.0,
+        dtype: torch.dtype = torch.float32,
+    ):
         super().__init__()
         self.tree = tree
         self.edges = tuple(tree.nodes[1:])
@@ -145,15 +156,23 @@ class LearnedKinematics(nn.Module):
         for i, c in enumerate(self.edges):
             am, ls = self.along_mean.detach(), self.log_sigma.detach()
             mu, lk = self.angle_mean.detach(), self.log_kappa.detach()
-            rows.append({"child": PARTS[c], "parent": PARTS[parent[c]], "along_mean": round(float(am[i]), 4),
-                         "sigma_along": round(float(ls[i, 0].exp()), 4), "sigma_across": round(float(ls[i, 1].exp()), 4),
-                         "angle_mean_deg": round(abs(math.degrees(float(mu[i]))), 2),
-                         "kappa": round(float(lk[i].exp()), 4)})
+            rows.append(
+                {
+                    "child": PARTS[c],
+                    "parent": PARTS[parent[c]],
+                    "along_mean": round(float(am[i]), 4),
+                    "sigma_along": round(float(ls[i, 0].exp()), 4),
+                    "sigma_across": round(float(ls[i, 1].exp()), 4),
+                    "angle_mean_deg": round(abs(math.degrees(float(mu[i]))), 2),
+                    "kappa": round(float(lk[i].exp()), 4),
+                }
+            )
         return rows
 
 
-def learned_pairwise(body: Body, cand: Mapping[int, Rects], params: LearnedKinematics,
-                     tree: Tree | None = None) -> dict[int, Tensor]:
+def learned_pairwise(
+    body: Body, cand: Mapping[int, Rects], params: LearnedKinematics, tree: Tree | None = None
+) -> dict[int, Tensor]:
     """``{child: (B, K_child, K_parent)}`` learned log-potentials of every edge of ``tree`` (default
     ``params.tree``), the layout of :func:`torchpose.model.potentials.general_pairwise`."""
     tree = tree or params.tree
@@ -209,8 +228,9 @@ def tree_log_likelihood(tree: Tree, unary: Mapping[int, Tensor], pairwise: Mappi
     return num - log_partition(tree, unary, pairwise)
 
 
-def set_log_likelihood(tree: Tree, unary: Mapping[int, Tensor], pairwise: Mapping[int, Tensor],
-                       mask: Mapping[int, Tensor]) -> Tensor:
+def set_log_likelihood(
+    tree: Tree, unary: Mapping[int, Tensor], pairwise: Mapping[int, Tensor], mask: Mapping[int, Tensor]
+) -> Tensor:
     """``(B,)`` ``log p(x_i in S_i for every node i)`` with ``S_i`` the candidates where ``mask[i]`` ``(B, K_i)`` is
     True: ``log Z`` of the unary restricted to the sets minus ``log Z`` (e.g. the probability that a sample of
     the tree has every part correct). ``-inf`` where a set is empty."""
@@ -247,8 +267,9 @@ class LearnedMotion(nn.Module):
     """``log sigma_x``, ``log sigma_y``, ``log kappa`` of the ``gaussian_von_mises`` motion model per part type
     (:data:`PART_TYPES` order), initialised at ``conf/motion/gaussian_von_mises.yaml``'s values."""
 
-    def __init__(self, sigma: float = MotionConfig.sigma_x, kappa: float = MotionConfig.kappa,
-                 dtype: torch.dtype = torch.float32):
+    def __init__(
+        self, sigma: float = MotionConfig.sigma_x, kappa: float = MotionConfig.kappa, dtype: torch.dtype = torch.float32
+    ):
         super().__init__()
         P = len(PART_TYPES)
         self.log_sigma = nn.Parameter(torch.full((P, 2), math.log(sigma), dtype=dtype))
@@ -266,13 +287,17 @@ class LearnedMotion(nn.Module):
         per = {}
         for i, t in enumerate(PART_TYPES):
             s = self.log_sigma[i].detach().exp() * scale
-            per[t] = {"sigma_x": round(float(s[0]), 3), "sigma_y": round(float(s[1]), 3),
-                      "kappa": round(float(self.log_kappa[i].detach().exp()), 4)}
+            per[t] = {
+                "sigma_x": round(float(s[0]), 3),
+                "sigma_y": round(float(s[1]), 3),
+                "kappa": round(float(self.log_kappa[i].detach().exp()), 4),
+            }
         return {"model": "gaussian_von_mises", "sigma_x": 10.0, "sigma_y": 10.0, "kappa": 2.0, "per_part": per}
 
 
-def motion_log_likelihood(prev: Rects, cur: Rects, cur_logw: Tensor, target: Tensor, params: MotionParams,
-                          ptype: str) -> Tensor:
+def motion_log_likelihood(
+    prev: Rects, cur: Rects, cur_logw: Tensor, target: Tensor, params: MotionParams, ptype: str
+) -> Tensor:
     """``(B,)`` ``log p(x_t = cur[target] | x_{t-1} = prev)`` normalised over the valid ``cur`` candidates.
 
     Args:
@@ -334,14 +359,22 @@ def potential_at(pot: Tensor, ptype: int, rects: Rects, angles: Tensor, stride: 
 # ----------------------------------------------------------------------------------------------------------
 # fitting
 # ----------------------------------------------------------------------------------------------------------
-def fit(loss: Callable[[], Tensor], params: list[Tensor], steps: int = 50, method: str = "lbfgs",
-        lr: float = 0.05) -> list[float]:
+def fit(
+    loss: Callable[[], Tensor], params: list[Tensor], steps: int = 50, method: str = "lbfgs", lr: float = 0.05
+) -> list[float]:
     """Minimise ``loss()`` over ``params`` by L-BFGS (strong Wolfe line search; ``steps`` iterations) or Adam
     (``steps`` steps of ``lr``). Returns the loss after each step."""
     hist: list[float] = []
     if method == "lbfgs":
-        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=steps, line_search_fn="strong_wolfe",
-                                tolerance_grad=1e-6, tolerance_change=1e-9, history_size=20)
+        opt = torch.optim.LBFGS(
+            params,
+            lr=1.0,
+            max_iter=steps,
+            line_search_fn="strong_wolfe",
+            tolerance_grad=1e-6,
+            tolerance_change=1e-9,
+            history_size=20,
+        )
 
         def closure():
             opt.zero_grad()

@@ -39,13 +39,9 @@ Numerics: squared distances are expanded as ``|y|^2 + |x|^2 - 2 y.x`` on coordin
 mean (float32 keeps ~1e-2 px^2 accuracy at image scale, against ``h^2 ~ 10^3``); nothing here is
 differentiable (it runs under ``torch.no_grad``).
 
-Measured on the 2-core CPU of the design notes (2 threads, medians, noisy by +-30%): 10 parts x 1000 samples
-drawn from peaked posteriors over 1000 candidates (~130 distinct per part), first and second modes,
-:func:`find_modes` with ``ids``: ~12 ms for one frame, ~130 ms for 16 frames (comparing coordinates instead
-of ids: ~14 / ~180 ms); dense mean shift over all 1000 samples per part: ~80 ms for one frame.
-:func:`modes_from_samples` on the single-arm single-leg tree (6 sampled parts -> 10): ~6 ms per frame, ~42
-ms for 16 frames (~280 ms with ``pool=True``: three times the samples). A flat posterior (~630 distinct
-samples per part) is the worst case: ~100 ms per frame, no better than the dense problem.
+Cost: posteriors are peaked, so 1000 samples of a part hold a few dozen to a few hundred distinct placements,
+and mean shift runs over the distinct ones, weighted by their counts (``ids``), not over every sample; a flat
+posterior (most samples distinct) is the worst case, no better than the dense problem.
 
 References:
     D. Ramanan, D. A. Forsyth, A. Zisserman. Tracking People by Learning Their Appearance. PAMI 29(1), 2007.
@@ -136,7 +132,12 @@ def _run_mean_shift(
         return _mean_shift_rows(x, w, h2, y, max_iter, tol, active)
     outs = [
         _mean_shift_rows(
-            x[i : i + step], w[i : i + step], h2[i : i + step], y[i : i + step], max_iter, tol,
+            x[i : i + step],
+            w[i : i + step],
+            h2[i : i + step],
+            y[i : i + step],
+            max_iter,
+            tol,
             None if active is None else active[i : i + step],
         )
         for i in range(0, B, step)
@@ -252,7 +253,7 @@ def mean_shift(
     h = _bandwidth(bandwidth, B, points)
     with torch.no_grad():
         x, w = points.detach(), weights.detach().to(points.dtype)
-        y = (x if start is None else start.detach().to(points.dtype))
+        y = x if start is None else start.detach().to(points.dtype)
         if M == 0 or y.shape[1] == 0:
             modes, mass = y.clone(), torch.zeros(y.shape[:2], dtype=x.dtype, device=x.device)
         else:
@@ -265,9 +266,7 @@ def mean_shift(
 # ----------------------------------------------------------------------------------------------------------
 # distinct samples
 # ----------------------------------------------------------------------------------------------------------
-def _distinct(
-    feats: Tensor, present: Tensor, ids: Tensor | None
-) -> tuple[Tensor, Tensor, Tensor]:
+def _distinct(feats: Tensor, present: Tensor, ids: Tensor | None) -> tuple[Tensor, Tensor, Tensor]:
     """The distinct present samples of each row.
 
     Args:
@@ -306,7 +305,9 @@ def _distinct(
         gs = new.cumsum(0) - 1
         group = torch.empty_like(gs).scatter_(0, order, gs)
     G = int(group.max()) + 1
-    counts = torch.zeros(G, dtype=feats.dtype, device=dev).index_add_(0, group, torch.ones_like(group, dtype=feats.dtype))
+    counts = torch.zeros(G, dtype=feats.dtype, device=dev).index_add_(
+        0, group, torch.ones_like(group, dtype=feats.dtype)
+    )
     first_flat = torch.full((G,), flat.numel(), dtype=torch.int64, device=dev).scatter_reduce_(
         0, group, torch.arange(flat.numel(), device=dev), reduce="amin"
     )
@@ -351,9 +352,7 @@ class ModeResult(NamedTuple):
     points: Tensor
 
 
-def _best_mode(
-    x: Tensor, w: Tensor, h2: Tensor, max_iter: int, tol: float
-) -> tuple[Tensor, Tensor, Tensor]:
+def _best_mode(x: Tensor, w: Tensor, h2: Tensor, max_iter: int, tol: float) -> tuple[Tensor, Tensor, Tensor]:
     """Mean shift from every point of positive weight; the converged point of largest mass.
     Returns ``(mode (B, D), mass (B,), representative (B,) index into K, -1 if none)``."""
     modes, mass = _run_mean_shift(x, w, h2, x, max_iter, tol, active=w > 0)
@@ -417,7 +416,8 @@ def find_modes(
         :class:`ModeResult` (``rects`` ``(B, 2)``, ``support``, ``present``, ``sample`` ``(B, 2)``).
 
     Example:
-        >>> r = Rects(torch.tensor([[[0.0, 0.0], [1.0, 0.0], [100.0, 0.0]]]), torch.zeros(1, 3), torch.tensor(10.0), torch.tensor(4.0))
+        >>> centre = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [100.0, 0.0]]])
+        >>> r = Rects(centre, torch.zeros(1, 3), torch.tensor(10.0), torch.tensor(4.0))
         >>> m = find_modes(r, torch.ones(1, 3, dtype=torch.bool), 20.0, 0.3)
         >>> m.rects.center[0].round(decimals=3).tolist(), (m.support[0] * 3).round().tolist()
         ([[0.5, 0.0], [100.0, 0.0]], [2.0, 1.0])
@@ -428,7 +428,9 @@ def find_modes(
         raise ValueError(f"samples must be Rects of shape (B, S), got {getattr(samples, 'shape', type(samples))}")
     B, S = samples.shape
     if present.shape != (B, S) or present.dtype != torch.bool:
-        raise ValueError(f"present must be a bool tensor (B, S) = ({B}, {S}), got {present.dtype} {tuple(present.shape)}")
+        raise ValueError(
+            f"present must be a bool tensor (B, S) = ({B}, {S}), got {present.dtype} {tuple(present.shape)}"
+        )
     if ids is not None and (ids.shape != (B, S) or ids.is_floating_point()):
         raise ValueError(f"ids must be an integer tensor (B, S) = ({B}, {S}), got {ids.dtype} {tuple(ids.shape)}")
     feats = rect_features(samples)
@@ -492,12 +494,18 @@ def find_modes(
         else:
             e = mode.view(B, 2, 2, 2)
             d = e[:, :, 1] - e[:, :, 0]
-            out = Rects(0.5 * (e[:, :, 0] + e[:, :, 1]), torch.atan2(d[..., 1], d[..., 0]),
-                        srep.length.detach(), srep.width.detach())
+            out = Rects(
+                0.5 * (e[:, :, 0] + e[:, :, 1]),
+                torch.atan2(d[..., 1], d[..., 0]),
+                srep.length.detach(),
+                srep.width.detach(),
+            )
         z = ~pres
         out = Rects(
-            out.center.masked_fill(z[..., None], 0.0), out.angle.masked_fill(z, 0.0),
-            out.length.masked_fill(z, 0.0), out.width.masked_fill(z, 0.0),
+            out.center.masked_fill(z[..., None], 0.0),
+            out.angle.masked_fill(z, 0.0),
+            out.length.masked_fill(z, 0.0),
+            out.width.masked_fill(z, 0.0),
         )
         return ModeResult(out, support, pres, sample, mode.masked_fill(z[..., None], 0.0))
 
@@ -557,7 +565,7 @@ def pool_samples(prev, cur, next) -> PooledSamples:  # noqa: A002 (thesis wordin
         raise ValueError("cur must be given")
     B = sets[1][0].shape[0]
     used = [(k, s) for k, s in enumerate(sets) if s is not None]
-    for k, s in used:
+    for _, s in used:
         if s[0].shape[0] != B:
             raise ValueError(f"pooled sample sets disagree on B: {s[0].shape[0]} vs {B}")
     rects = Rects.cat([s[0] for _, s in used], dim=1)
@@ -581,7 +589,12 @@ def pool_neighbours(rects: Rects, present: Tensor, ids: Tensor | None = None) ->
     Returns:
         :class:`PooledSamples` ``(T, 3 S)``, the slots ordered previous, current, next.
     """
-    if not isinstance(rects, Rects) or len(rects.shape) != 2 or present.shape != rects.shape or present.dtype != torch.bool:
+    if (
+        not isinstance(rects, Rects)
+        or len(rects.shape) != 2
+        or present.shape != rects.shape
+        or present.dtype != torch.bool
+    ):
         raise ValueError("rects must be Rects (T, S) and present a bool (T, S)")
     if ids is not None and ids.shape != rects.shape:
         raise ValueError(f"ids must have shape {tuple(rects.shape)}")
@@ -601,7 +614,9 @@ def pool_neighbours(rects: Rects, present: Tensor, ids: Tensor | None = None) ->
         c = r.center.movedim(-1, 0)
         return Rects(
             torch.stack([shift(c[0], by, 0.0), shift(c[1], by, 0.0)], -1),
-            shift(r.angle, by, 0.0), shift(r.length, by, 0.0), shift(r.width, by, 0.0),
+            shift(r.angle, by, 0.0),
+            shift(r.length, by, 0.0),
+            shift(r.width, by, 0.0),
         )
 
     out_r = Rects.cat([shift_rects(rects, -1), rects, shift_rects(rects, 1)], dim=1)
@@ -610,7 +625,9 @@ def pool_neighbours(rects: Rects, present: Tensor, ids: Tensor | None = None) ->
     if ids is not None:
         i = ids.long()
         out_ids = torch.cat([3 * shift(i, -1, 0), 3 * i + 1, 3 * shift(i, 1, 0) + 2], dim=1)
-    frames = 1 + (torch.arange(T, device=dev) > 0).to(torch.int64) + (torch.arange(T, device=dev) < T - 1).to(torch.int64)
+    frames = (
+        1 + (torch.arange(T, device=dev) > 0).to(torch.int64) + (torch.arange(T, device=dev) < T - 1).to(torch.int64)
+    )
     return PooledSamples(out_r, out_p, (frames * S).to(rects.center.dtype), out_ids)
 
 
@@ -632,9 +649,7 @@ def _fraction_for(name: str, fractions: Mapping[str, float]) -> float:
     for key in (t, PART_CLASS[t]):
         if key in fractions:
             return float(fractions[key])
-    raise ValueError(
-        f"second_mode_fractions has no threshold for {name}: give one under {t!r} or {PART_CLASS[t]!r}"
-    )
+    raise ValueError(f"second_mode_fractions has no threshold for {name}: give one under {t!r} or {PART_CLASS[t]!r}")
 
 
 def modes_from_samples(
@@ -684,8 +699,8 @@ def modes_from_samples(
         snap, max_iter, tol: see :func:`find_modes`.
 
     Returns:
-        :class:`~torchpose.core.types.Track` ``(B, 10)`` in the order of :data:`~torchpose.core.body.PARTS`; ``score`` is
-        the support fraction of each mode, parts without a mode are absent.
+        :class:`~torchpose.core.types.Track` ``(B, 10)`` in the order of :data:`~torchpose.core.body.PARTS`; ``score``
+        is the support fraction of each mode, parts without a mode are absent.
     """
     if samples.dim() != 3 or samples.shape[-1] != len(tree.nodes) or samples.is_floating_point():
         raise ValueError(f"samples must be an int tensor (B, S, {len(tree.nodes)}), got {tuple(samples.shape)}")
@@ -698,7 +713,9 @@ def modes_from_samples(
         if n not in rects_by:
             raise ValueError(f"cand_rects has no entry for tree node {PARTS[n]}")
         if len(rects_by[n].shape) != 2 or rects_by[n].shape[0] != B:
-            raise ValueError(f"cand_rects[{PARTS[n]}] must be Rects (B, K) with B = {B}, got {tuple(rects_by[n].shape)}")
+            raise ValueError(
+                f"cand_rects[{PARTS[n]}] must be Rects (B, K) with B = {B}, got {tuple(rects_by[n].shape)}"
+            )
     if index is None:
         index = torch.arange(B, device=samples.device)
     if index.shape != (B,):
@@ -716,8 +733,7 @@ def modes_from_samples(
         h_rows = _bandwidth(bandwidth, B, like).repeat(N)
     in_tree = set(tree.nodes)
     second = {
-        n: (part_type(PARTS[n]) in _LIMB_TYPES and PARTNER[n] != n and PARTNER[n] not in in_tree)
-        for n in tree.nodes
+        n: (part_type(PARTS[n]) in _LIMB_TYPES and PARTNER[n] != n and PARTNER[n] not in in_tree) for n in tree.nodes
     }
     rs, ps, ids, tots, fr = [], [], [], [], []
     for i, n in enumerate(tree.nodes):
@@ -734,14 +750,22 @@ def modes_from_samples(
         f = _fraction_for(PARTS[n], second_mode_fractions) if second[n] else math.inf
         fr.append(torch.full((B,), f, dtype=dt, device=dev))
     res = find_modes(
-        Rects.cat(rs, 0), torch.cat(ps, 0), h_rows,
+        Rects.cat(rs, 0),
+        torch.cat(ps, 0),
+        h_rows,
         torch.cat(fr, 0) if any(second.values()) else None,
-        first_mode_fraction=first_mode_fraction, num_samples=torch.cat(tots, 0), ids=torch.cat(ids, 0),
-        snap=snap, max_iter=max_iter, tol=tol,
+        first_mode_fraction=first_mode_fraction,
+        num_samples=torch.cat(tots, 0),
+        ids=torch.cat(ids, 0),
+        snap=snap,
+        max_iter=max_iter,
+        tol=tol,
     )
     # per tree node: (B, 2) slots
-    slot = {n: (res.rects[i * B:(i + 1) * B], res.support[i * B:(i + 1) * B], res.present[i * B:(i + 1) * B])
-            for i, n in enumerate(tree.nodes)}
+    slot = {
+        n: (res.rects[i * B : (i + 1) * B], res.support[i * B : (i + 1) * B], res.present[i * B : (i + 1) * B])
+        for i, n in enumerate(tree.nodes)
+    }
     parent_of = dict(zip(tree.nodes, tree.parent))
     for n in tree.nodes:  # topological: parents are final before their children
         p = parent_of[n]

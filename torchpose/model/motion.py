@@ -136,7 +136,12 @@ class MotionParams:
         scaled = {}
         if PART_CLASS[t] in ("arm", "leg") and not (isinstance(self.limb_scale, (int, float)) and self.limb_scale == 1):
             s = self.limb_scale
-            scaled = {"v_max": self.v_max * s, "sigma_x": self.sigma_x * s, "sigma_y": self.sigma_y * s, "limb_scale": 1.0}
+            scaled = {
+                "v_max": self.v_max * s,
+                "sigma_x": self.sigma_x * s,
+                "sigma_y": self.sigma_y * s,
+                "limb_scale": 1.0,
+            }
         changes = {**scaled, **self.per_part.get(PART_CLASS[t], {}), **self.per_part.get(t, {})}
         out = self if not changes and not self.per_part else dataclasses.replace(self, per_part={}, **changes)
         if cache is not None:
@@ -150,8 +155,9 @@ def motion_params(cfg: Mapping | MotionConfig | MotionParams | None) -> MotionPa
     (``model=none``). Unknown keys and out-of-range values raise :class:`ConfigError` (one line).
 
     Example:
-        >>> motion_params({"model": "bounded_velocity", "v_max": 8, "per_part": {"arm": {"v_max": 12}}}).for_part("upper_arm").v_max
-        12
+        >>> p = motion_params({"model": "bounded_velocity", "v_max": 8.0, "per_part": {"arm": {"v_max": 12.0}}})
+        >>> p.for_part("upper_arm").v_max, p.for_part("torso").v_max
+        (12.0, 8.0)
     """
     if cfg is None:
         return MotionParams(model="none")
@@ -186,14 +192,16 @@ def motion_log_potential(prev: Rects, cur: Rects, params: MotionParams, part_typ
     Example:
         >>> z = torch.zeros(1, 1)
         >>> prev = Rects(torch.zeros(1, 1, 2), z, z + 10, z + 4)
-        >>> cur = Rects(torch.tensor([[[3.0, 4.0], [9.0, 0.0]]]), torch.zeros(1, 2), torch.full((1, 2), 10.0), torch.full((1, 2), 4.0))
+        >>> centre = torch.tensor([[[3.0, 4.0], [9.0, 0.0]]])
+        >>> cur = Rects(centre, torch.zeros(1, 2), torch.full((1, 2), 10.0), torch.full((1, 2), 4.0))
         >>> motion_log_potential(prev, cur, MotionParams("bounded_velocity", v_max=5.0, epsilon=0.5), "torso").exp()
         tensor([[[1.0000],
                  [0.5000]]])
     """
     if len(prev.shape) != 2 or len(cur.shape) != 2 or prev.shape[0] != cur.shape[0]:
         raise ValueError(
-            f"prev and cur must be Rects (B, Kp) and (B, Kc) with the same B, got {tuple(prev.shape)} and {tuple(cur.shape)}"
+            "prev and cur must be Rects (B, Kp) and (B, Kc) with the same B, "
+            f"got {tuple(prev.shape)} and {tuple(cur.shape)}"
         )
     p = params.for_part(part_type)
     c0 = prev.center.to(cur.center)[:, None, :, :]  # (B, 1, Kp, 2)

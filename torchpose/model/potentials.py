@@ -119,9 +119,17 @@ class StylisedParams:
         """From the ``build.constraints`` config (degrees -> radians; ``leg_order`` is the stylised detector's)."""
         deg = lambda k: math.radians(float(getattr(c, k)))
         return StylisedParams(
-            joint_tol=float(c.joint_tol), torso_tol=deg("torso_tol"), head_tol=deg("head_tol"), elbow_tol=deg("elbow_tol"),
-            upper_leg_max=deg("upper_leg_max"), lower_leg_max=deg("lower_leg_max"), same_side_tol=deg("same_side_tol"),
-            knee_sep=float(c.knee_sep), ankle_sep=float(c.ankle_sep), side_margin=deg("side_margin"))
+            joint_tol=float(c.joint_tol),
+            torso_tol=deg("torso_tol"),
+            head_tol=deg("head_tol"),
+            elbow_tol=deg("elbow_tol"),
+            upper_leg_max=deg("upper_leg_max"),
+            lower_leg_max=deg("lower_leg_max"),
+            same_side_tol=deg("same_side_tol"),
+            knee_sep=float(c.knee_sep),
+            ankle_sep=float(c.ankle_sep),
+            side_margin=deg("side_margin"),
+        )
 
 
 @dataclass(frozen=True)
@@ -160,10 +168,15 @@ class GeneralParams:
     def from_config(c: GeneralConstraints) -> "GeneralParams":
         """From the ``detect.constraints`` config (degrees -> radians)."""
         return GeneralParams(
-            joint_tol=float(c.joint_tol), joint_weight=float(c.joint_weight), head_tol=math.radians(float(c.head_tol)),
-            head_weight=float(c.head_weight), away_weight=float(c.away_weight),
-            lower_leg_away_weight=float(c.lower_leg_away_weight), wrist_radius=float(c.wrist_radius),
-            wrist_weight=float(c.wrist_weight))
+            joint_tol=float(c.joint_tol),
+            joint_weight=float(c.joint_weight),
+            head_tol=math.radians(float(c.head_tol)),
+            head_weight=float(c.head_weight),
+            away_weight=float(c.away_weight),
+            lower_leg_away_weight=float(c.lower_leg_away_weight),
+            wrist_radius=float(c.wrist_radius),
+            wrist_weight=float(c.wrist_weight),
+        )
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -35,8 +35,15 @@ from torch import Tensor
 from torchpose.core.body import PART_TYPES
 from torchpose.core.types import Candidates, Rects
 
-__all__ = ["local_maxima", "extract_candidates", "expand_directions", "find_peaks", "sparse_candidates",
-           "sample_peak_blocks", "cat_candidates"]
+__all__ = [
+    "local_maxima",
+    "extract_candidates",
+    "expand_directions",
+    "find_peaks",
+    "sparse_candidates",
+    "sample_peak_blocks",
+    "cat_candidates",
+]
 
 
 def local_maxima(score: Tensor, radius: int = 1) -> Tensor:
@@ -67,7 +74,7 @@ def local_maxima(score: Tensor, radius: int = 1) -> Tensor:
         for dx in range(-r, r + 1):
             if dy == 0 and dx == 0:
                 continue
-            nb = s[:, r + dy:r + dy + H, r + dx:r + dx + W]
+            nb = s[:, r + dy : r + dy + H, r + dx : r + dx + W]
             if dy < 0 or (dy == 0 and dx < 0):
                 torch.maximum(before, nb, out=before)
             else:
@@ -187,10 +194,18 @@ def expand_directions(cands: Candidates) -> Candidates:
     )
 
 
-def sparse_candidates(score: Tensor, angles: Tensor, threshold: Tensor, lengths: Tensor, widths: Tensor,
-                      max_candidates: int, generator: torch.Generator | None = None,
-                      scale: float = 1.0, blocks: int = 1,
-                      stride: int = 1) -> dict[str, Candidates] | list[dict[str, Candidates]]:
+def sparse_candidates(
+    score: Tensor,
+    angles: Tensor,
+    threshold: Tensor,
+    lengths: Tensor,
+    widths: Tensor,
+    max_candidates: int,
+    generator: torch.Generator | None = None,
+    scale: float = 1.0,
+    blocks: int = 1,
+    stride: int = 1,
+) -> dict[str, Candidates] | list[dict[str, Candidates]]:
     """Candidates of every part type and orientation from scores ``scale * score`` ``(t, P, O, H, W)`` (higher
     is better; ``threshold`` ``(P,)`` is in the same units as ``scale * score``).
 
@@ -216,12 +231,24 @@ def sparse_candidates(score: Tensor, angles: Tensor, threshold: Tensor, lengths:
     n = len(PART_TYPES)
     if int(blocks) < 1 or P != int(blocks) * n:
         raise ValueError(f"sparse_candidates: score must have blocks x {n} = {int(blocks) * n} parts, got {P}")
-    out = sample_peak_blocks(find_peaks(score, threshold, scale), int(blocks), (t, O, H, W), angles, lengths, widths,
-                         max_candidates, generator, score.dtype, stride)
+    out = sample_peak_blocks(
+        find_peaks(score, threshold, scale),
+        int(blocks),
+        (t, O, H, W),
+        angles,
+        lengths,
+        widths,
+        max_candidates,
+        generator,
+        score.dtype,
+        stride,
+    )
     return out if blocks > 1 else out[0]
 
-def sample_peak_blocks(peaks, blocks: int, shape, angles, lengths, widths, max_candidates, generator,
-                   dtype, stride: int = 1) -> list[dict[str, Candidates]]:
+
+def sample_peak_blocks(
+    peaks, blocks: int, shape, angles, lengths, widths, max_candidates, generator, dtype, stride: int = 1
+) -> list[dict[str, Candidates]]:
     """:func:`find_peaks`'s ``(frame, part, orientation, y, x, score)`` over ``blocks x 6`` parts -> one dict of
     sampled candidates per block, each sampled as a call on that block alone would be (same random stream).
     ``shape`` = ``(t, O, H, W)``; ``lengths``, ``widths`` ``(blocks x 6,)``."""
@@ -231,10 +258,26 @@ def sample_peak_blocks(peaks, blocks: int, shape, angles, lengths, widths, max_c
     out = []
     for bi in range(blocks):
         m = (pi // n) == bi if blocks > 1 else slice(None)
-        out.append(_sample_peaks(ti[m], pi[m] - bi * n, oi[m], yi[m], xi[m], s[m], (t, n, O, H, W), angles,
-                                 lengths[bi * n:(bi + 1) * n], widths[bi * n:(bi + 1) * n], max_candidates, generator,
-                                 dtype, stride))
+        out.append(
+            _sample_peaks(
+                ti[m],
+                pi[m] - bi * n,
+                oi[m],
+                yi[m],
+                xi[m],
+                s[m],
+                (t, n, O, H, W),
+                angles,
+                lengths[bi * n : (bi + 1) * n],
+                widths[bi * n : (bi + 1) * n],
+                max_candidates,
+                generator,
+                dtype,
+                stride,
+            )
+        )
     return out
+
 
 def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Tensor, ...]:
     """The local maxima of :func:`sparse_candidates` in ``scale * score`` ``(t, P, O, H, W)`` that pass
@@ -261,12 +304,14 @@ def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Te
     flat = score.as_strided((span,), (1,), score.storage_offset())  # the storage under score, gaps included
     # Rows first: only the image rows whose best value passes the threshold are compared pixel by pixel
     # (a row reduction reads the array once, 4x faster than the broadcast compare; on stage-2 potentials
-    # about 1 row in 8 passes). Rows holding a NaN are kept, so they are treated as before.
+    # about 1 row in 8 passes). Rows holding a NaN are kept, so a NaN is compared as in the full scan.
     best = score.amax(-1) if scale > 0 else score.amin(-1)  # (t, P, O, H)
     row_thr = thr_raw.view(1, P, 1, 1)
     keep = (best >= row_thr) if scale > 0 else (best <= row_thr)
     r = (keep | best.isnan()).nonzero()  # (rows, 4), in flat order
-    roff = (r * torch.tensor(st[:4], device=r.device)).sum(1)  # storage offset of each kept row (no integer matmul on CUDA)
+    roff = (r * torch.tensor(st[:4], device=r.device)).sum(
+        1
+    )  # storage offset of each kept row (no integer matmul on CUDA)
     # the row offsets are multiples of st[3] (the outer strides are), so the kept rows are copied whole
     rows = score.as_strided(((span + st[3] - 1) // st[3], W), (st[3], 1), score.storage_offset())
     sel = rows.index_select(0, roff // st[3])  # (rows, W)
@@ -294,6 +339,7 @@ def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Te
     pi = (lin % st[0]) // st[1]
     return lin // st[0], pi, oi, yi, xi, s
 
+
 def _row_major_strides(x: Tensor) -> list[int] | None:
     """Strides of ``x`` ``(t, P, O, H, W)`` as a row-major layout with gaps, so that index ``i`` of a storage
     offset ``lin`` is ``(lin % st[i - 1]) // st[i]``: unit stride along ``W``, each non-singleton dim's stride a
@@ -316,8 +362,10 @@ def _row_major_strides(x: Tensor) -> list[int] | None:
     out[4] = 1
     return out
 
-def _sample_peaks(ti, pi, oi, yi, xi, s, shape, angles, lengths, widths, max_candidates, generator,
-                  dtype, stride: int = 1) -> dict[str, Candidates]:
+
+def _sample_peaks(
+    ti, pi, oi, yi, xi, s, shape, angles, lengths, widths, max_candidates, generator, dtype, stride: int = 1
+) -> dict[str, Candidates]:
     """The peaks of one block (frame ``ti``, part ``pi`` < 6, orientation, y, x, score ``s``, on a grid of
     ``stride`` pixels) -> sampled candidates, centres ``stride x (x, y)``."""
     t, P, O, H, W = shape
@@ -335,8 +383,17 @@ def _sample_peaks(ti, pi, oi, yi, xi, s, shape, angles, lengths, widths, max_can
     rows[g, pos] = s
     lin = torch.zeros((G, M), dtype=torch.long, device=device)
     lin[g, pos] = (oi * H + yi) * W + xi
-    c = extract_candidates(rows[:, None, :], torch.zeros_like(rows)[:, None, :], 1.0, 1.0, max_candidates=max_candidates,
-                           sample=True, generator=generator, radius=0, trim=False)
+    c = extract_candidates(
+        rows[:, None, :],
+        torch.zeros_like(rows)[:, None, :],
+        1.0,
+        1.0,
+        max_candidates=max_candidates,
+        sample=True,
+        generator=generator,
+        radius=0,
+        trim=False,
+    )
     K = c.shape[1]
     j = c.rects.center[..., 0].long().clamp(0, M - 1)  # position within the row
     li = lin.gather(1, j)
@@ -354,12 +411,17 @@ def _sample_peaks(ti, pi, oi, yi, xi, s, shape, angles, lengths, widths, max_can
         if stride != 1:
             centre = centre * stride
         centre = torch.where(v[..., None], centre, z)
-        rects = Rects(centre, torch.where(v, ang[sl], z), torch.where(v, lengths[n].to(dtype), z),
-                      torch.where(v, widths[n].to(dtype), z))
+        rects = Rects(
+            centre,
+            torch.where(v, ang[sl], z),
+            torch.where(v, lengths[n].to(dtype), z),
+            torch.where(v, widths[n].to(dtype), z),
+        )
         kk = max(int(v.sum(1).max()) if v.numel() else 0, 1)
         cand = Candidates(rects[:, :kk], c.logscore[sl][:, :kk], v[:, :kk])
         out[tname] = expand_directions(cand)
     return out
+
 
 def cat_candidates(items: list[Candidates]) -> Candidates:
     """Concatenate per-chunk candidates over frames, padding ``K`` to the largest."""
@@ -370,8 +432,14 @@ def cat_candidates(items: list[Candidates]) -> Candidates:
         if p:
             r = c.rects
             pad2 = lambda x, v=0.0: F.pad(x, (0, p), value=v)
-            c = Candidates(Rects(F.pad(r.center, (0, 0, 0, p)), pad2(r.angle), pad2(r.length), pad2(r.width)),
-                           pad2(c.logscore, -math.inf), F.pad(c.valid, (0, p), value=False))
+            c = Candidates(
+                Rects(F.pad(r.center, (0, 0, 0, p)), pad2(r.angle), pad2(r.length), pad2(r.width)),
+                pad2(c.logscore, -math.inf),
+                F.pad(c.valid, (0, p), value=False),
+            )
         padded.append(c)
-    return Candidates(Rects.cat([c.rects for c in padded], 0), torch.cat([c.logscore for c in padded]),
-                      torch.cat([c.valid for c in padded]))
+    return Candidates(
+        Rects.cat([c.rects for c in padded], 0),
+        torch.cat([c.logscore for c in padded]),
+        torch.cat([c.valid for c in padded]),
+    )

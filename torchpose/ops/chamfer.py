@@ -37,10 +37,10 @@ import torch
 from torch import Tensor
 
 from torchpose.core.config import ChamferConfig, EdgesConfig
+from torchpose.core.types import Rects, TensorData
 from torchpose.ops.conv import FilterBank, out_size
 from torchpose.ops.edges import Edges
 from torchpose.ops.templates import canvas_size, orientations, rect_outline, rotate_bank
-from torchpose.core.types import Rects, _TensorData
 
 __all__ = [
     "select_bins",
@@ -61,8 +61,9 @@ _EXACT_SQRT = 1024.0  # _edt_cv2 recomputes distances below this from their (int
 _BACKENDS = ("auto", "cv2", "torch")
 
 
-def select_bins(template_angles: Tensor, num_bins: int = EdgesConfig.num_bins,
-                tolerance_bins: int = ChamferConfig.tolerance_bins) -> Tensor:
+def select_bins(
+    template_angles: Tensor, num_bins: int = EdgesConfig.num_bins, tolerance_bins: int = ChamferConfig.tolerance_bins
+) -> Tensor:
     """Which edge orientation bins each template orientation keeps.
 
     Args:
@@ -92,7 +93,9 @@ def select_bins(template_angles: Tensor, num_bins: int = EdgesConfig.num_bins,
     return sel
 
 
-def orientation_masks(edges: Edges, template_angles: Tensor, tolerance_bins: int = ChamferConfig.tolerance_bins) -> Tensor:
+def orientation_masks(
+    edges: Edges, template_angles: Tensor, tolerance_bins: int = ChamferConfig.tolerance_bins
+) -> Tensor:
     """``(T, O, H, W)`` bool: the edge pixels each template orientation keeps (see :func:`select_bins`)."""
     _check_edges(edges)
     sel = select_bins(template_angles, edges.num_bins, tolerance_bins).to(edges.bins.device)
@@ -147,7 +150,7 @@ def _edt_torch(features: Tensor, reach: int, dtype: torch.dtype, max_elements: i
     x = torch.arange(W, device=features.device)
     chunk = max(1, max_elements // max(1, H * W))
     for b0 in range(0, B, chunk):
-        f = features[b0:b0 + chunk]
+        f = features[b0 : b0 + chunk]
         last = torch.where(f, x, torch.full_like(x, -(W + big))).cummax(dim=-1).values
         first = torch.where(f, x, torch.full_like(x, 2 * W + big)).flip(-1).cummin(dim=-1).values.flip(-1)
         g = torch.minimum(x - last, first - x).clamp_(max=big).to(dtype)
@@ -157,12 +160,16 @@ def _edt_torch(features: Tensor, reach: int, dtype: torch.dtype, max_elements: i
             c = float(dy * dy)
             torch.minimum(d[:, dy:], g2[:, :-dy] + c, out=d[:, dy:])
             torch.minimum(d[:, :-dy], g2[:, dy:] + c, out=d[:, :-dy])
-        out[b0:b0 + chunk] = d.sqrt_()
+        out[b0 : b0 + chunk] = d.sqrt_()
     return out
 
 
-def distance_transform(features: Tensor, max_distance: float | None = DEFAULT_MAX_DISTANCE, backend: str = "auto",
-                       dtype: torch.dtype = torch.float32) -> Tensor:
+def distance_transform(
+    features: Tensor,
+    max_distance: float | None = DEFAULT_MAX_DISTANCE,
+    backend: str = "auto",
+    dtype: torch.dtype = torch.float32,
+) -> Tensor:
     """Exact Euclidean distance of every pixel to the nearest ``True`` pixel, truncated at ``max_distance``.
 
     Args:
@@ -226,7 +233,7 @@ def orientation_distance_maps(
 
 
 @dataclass(frozen=True)
-class ChamferResult(_TensorData):
+class ChamferResult(TensorData):
     """Chamfer costs of ``N`` part templates (lower is better).
 
     Attributes:
@@ -266,7 +273,8 @@ class ChamferMatcher:
         backend: distance transform backend (``"auto"`` | ``"cv2"`` | ``"torch"``).
         device, dtype: of the templates and spectra (use the edges' device).
         stride: the costs at every ``stride``-th pixel only, ``(..., ceil(H / s), ceil(W / s))`` (exact there: the
-            distance maps stay full size, the correlation's spectrum is folded; :class:`~torchpose.ops.conv.FilterBank`).
+            distance maps stay full size, the correlation's spectrum is folded;
+            :class:`~torchpose.ops.conv.FilterBank`).
 
     Attributes:
         templates: ``(N, O, k, k)`` the long-side outlines (plus the short sides' in ``short_templates``).
@@ -321,13 +329,17 @@ class ChamferMatcher:
         self.backend = backend
         self.angles = orientations(int(num_orient), half_turn=True, device=device, dtype=dtype)
         size = max(canvas_size(l, w, 1.0 + 0.5 * thickness) for l, w in zip(L, Wd))
-        long_ = torch.stack([rect_outline(l, w, thickness, False, size, device=device, dtype=dtype) for l, w in zip(L, Wd)])
+        long_ = torch.stack(
+            [rect_outline(l, w, thickness, False, size, device=device, dtype=dtype) for l, w in zip(L, Wd)]
+        )
         self.templates = rotate_bank(long_, self.angles, supersample=supersample)  # (N, O, k, k)
         N, O, k = self.templates.shape[0], self.templates.shape[1], self.templates.shape[-1]
         self.short_templates = None
         mass = self.templates.sum(dim=(-1, -2))
         if self.short_sides:
-            full = torch.stack([rect_outline(l, w, thickness, True, size, device=device, dtype=dtype) for l, w in zip(L, Wd)])
+            full = torch.stack(
+                [rect_outline(l, w, thickness, True, size, device=device, dtype=dtype) for l, w in zip(L, Wd)]
+            )
             self.short_templates = rotate_bank((full - long_).clamp_min(0), self.angles, supersample=supersample)
             mass = mass + self.short_templates.sum(dim=(-1, -2))
         self.mass = mass  # (N, O)
@@ -351,8 +363,9 @@ class ChamferMatcher:
         self._kern, self._channels, self._method = kern, channels, method
         self.banks = None
         if self.active is None:
-            self.bank = FilterBank(kern, (H, W), channels=channels, method=method, stride=self.stride,
-                                   pad_value=self.fill)
+            self.bank = FilterBank(
+                kern, (H, W), channels=channels, method=method, stride=self.stride, pad_value=self.fill
+            )
         else:
             self._make_banks()
 
@@ -363,9 +376,18 @@ class ChamferMatcher:
         self.banks = []
         for o in range(O):
             idx = torch.arange(N, device=kern.device) if self.active is None else self.active[:, o].nonzero().squeeze(1)
-            bank = FilterBank(kern[o, idx], self.image_size, channels=self._channels // O, method=self._method,
-                              stride=self.stride, pad_value=self.fill) \
-                if idx.numel() else None
+            bank = (
+                FilterBank(
+                    kern[o, idx],
+                    self.image_size,
+                    channels=self._channels // O,
+                    method=self._method,
+                    stride=self.stride,
+                    pad_value=self.fill,
+                )
+                if idx.numel()
+                else None
+            )
             self.banks.append((idx, bank))
 
     def orientation_costs(self, edges: Edges):
@@ -377,7 +399,9 @@ class ChamferMatcher:
         ``W`` entries, not contiguous), so no copy is made; a new buffer for every orientation."""
         _check_edges(edges)
         if tuple(edges.bins.shape[-2:]) != self.image_size:
-            raise ValueError(f"chamfer: matcher built for {self.image_size} images, got edges of {tuple(edges.bins.shape[-2:])}")
+            raise ValueError(
+                f"chamfer: matcher built for {self.image_size} images, got edges of {tuple(edges.bins.shape[-2:])}"
+            )
         yield from self._stream(self.distance_maps(edges))
 
     def _stream(self, dist: Tensor):
@@ -388,7 +412,7 @@ class ChamferMatcher:
         C = dist.shape[1] // O  # distance maps per orientation (2 with short sides)
         for o, (idx, bank) in enumerate(self.banks):
             if bank is not None:
-                yield o, idx, bank(dist[:, o * C:(o + 1) * C], crop=False)  # (T, n_o, H, W)
+                yield o, idx, bank(dist[:, o * C : (o + 1) * C], crop=False)  # (T, n_o, H, W)
 
     @property
     def num_parts(self) -> int:
@@ -401,7 +425,9 @@ class ChamferMatcher:
             angles = torch.stack([angles, angles + math.pi / 2], dim=1).reshape(-1)
         return orientation_distance_maps(edges, angles, self.tolerance_bins, self.max_distance, self.backend)
 
-    def __call__(self, edges: Edges, reduce: bool = True, frame_chunk: int = ChamferConfig.frame_chunk) -> ChamferResult:
+    def __call__(
+        self, edges: Edges, reduce: bool = True, frame_chunk: int = ChamferConfig.frame_chunk
+    ) -> ChamferResult:
         """Chamfer costs of every part template at every pixel.
 
         Args:
@@ -423,9 +449,9 @@ class ChamferMatcher:
         step = T if not reduce else max(1, int(frame_chunk))
         for t0 in range(0, T, max(1, step)):
             if self.active is None:
-                c = self.bank(dist[t0:t0 + step]).view(-1, O, N, H, W)  # (t, O, N, H, W)
+                c = self.bank(dist[t0 : t0 + step]).view(-1, O, N, H, W)  # (t, O, N, H, W)
             else:  # inactive (part, orientation) pairs cost +inf: never a candidate, never the best orientation
-                d = dist[t0:t0 + step]
+                d = dist[t0 : t0 + step]
                 c = d.new_full((d.shape[0], O, N, H, W), math.inf)
                 for o, idx, cost in self._stream(d):
                     c[:, o, idx] = cost
@@ -470,7 +496,9 @@ def chamfer_cost(
     kwargs.setdefault("device", edges.bins.device)
     if edges.magnitude.is_floating_point():
         kwargs.setdefault("dtype", edges.magnitude.dtype)
-    m = ChamferMatcher(lengths, widths, tuple(edges.bins.shape[-2:]), num_orient, tolerance_bins, max_distance, **kwargs)
+    m = ChamferMatcher(
+        lengths, widths, tuple(edges.bins.shape[-2:]), num_orient, tolerance_bins, max_distance, **kwargs
+    )
     return m(edges, reduce=reduce)
 
 

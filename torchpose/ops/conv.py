@@ -32,7 +32,6 @@ and its inverse FFT is ``s^2`` times smaller. The direct path uses ``conv2d(stri
 
 from __future__ import annotations
 
-
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -42,8 +41,8 @@ from torch import Tensor
 
 __all__ = ["correlate", "FilterBank", "fft_size", "AUTO_FFT_MIN_TAPS"]
 
-#: ``method="auto"`` uses the FFT when a kernel has at least this many taps (``kh * kw``); measured crossover
-#: on a 2-core CPU at 240x320 (direct ``conv2d`` wins for small kernels, FFT for large ones).
+#: ``method="auto"`` uses the FFT when a kernel has at least this many taps (``kh * kw``): direct ``conv2d`` wins
+#: for small kernels, the FFT for large ones.
 AUTO_FFT_MIN_TAPS = 13 * 13
 
 _METHODS = ("auto", "fft", "direct")
@@ -68,7 +67,10 @@ def fft_size(image_size: tuple[int, int], kernel_size: tuple[int, int], stride: 
     so a strided output folds the spectrum exactly."""
     (H, W), (kh, kw) = image_size, kernel_size
     ch, cw = (kh - 1) // 2, (kw - 1) // 2
-    return (_good_size(max(H + max(ch, kh - 1 - ch), kh), stride), _good_size(max(W + max(cw, kw - 1 - cw), kw), stride))
+    return (
+        _good_size(max(H + max(ch, kh - 1 - ch), kh), stride),
+        _good_size(max(W + max(cw, kw - 1 - cw), kw), stride),
+    )
 
 
 def out_size(image_size: tuple[int, int], stride: int = 1) -> tuple[int, int]:
@@ -109,7 +111,7 @@ def fold_plan(P: int, Q: int, s: int, device=None) -> FoldPlan:
     Ps, Qs = P // s, Q // s
     n = Qs // 2 + 1  # columns of the folded half spectrum
     blocks = []
-    for a in range(s):
+    for _ in range(s):
         for b in range(s):
             c0 = b * Qs  # source column of v = 0
             direct = max(0, min(n, Q // 2 - c0 + 1))  # columns c <= Q/2 are read as they are
@@ -130,9 +132,9 @@ def fold_spectrum(X: Tensor, plan: FoldPlan) -> Tensor:
     for k, ((c0, nd), (m0, nm)) in enumerate(plan.blocks):
         a = k // s
         if nd:
-            out[..., k, :, :nd] = X[..., a * Ps:(a + 1) * Ps, c0:c0 + nd]
+            out[..., k, :, :nd] = X[..., a * Ps : (a + 1) * Ps, c0 : c0 + nd]
         if nm:
-            out[..., k, :, nd:] = X[..., m0:m0 + nm].index_select(-2, rows[a]).flip(-1).conj()
+            out[..., k, :, nd:] = X[..., m0 : m0 + nm].index_select(-2, rows[a]).flip(-1).conj()
     return out
 
 
@@ -196,7 +198,9 @@ def _layout(kernels: Tensor, C: int) -> tuple[Tensor, int, int]:
 
 def _check_images(images: Tensor) -> None:
     if not isinstance(images, Tensor) or images.dim() != 4:
-        raise ValueError(f"correlate: images must be a (T, C, H, W) tensor, got {getattr(images, 'shape', type(images))}")
+        raise ValueError(
+            f"correlate: images must be a (T, C, H, W) tensor, got {getattr(images, 'shape', type(images))}"
+        )
     if not images.is_floating_point():
         raise TypeError(f"correlate: images must be floating point, got {images.dtype}")
 
@@ -269,8 +273,10 @@ class FilterBank:
         if used is not None:
             u = [int(v) for v in used]
             if len(u) != self.groups or any(not 0 <= v <= self.per_group for v in u):
-                raise ValueError(f"correlate: used must give 0..{self.per_group} filters for each of the {self.groups} "
-                                 f"groups, got {list(used)}")
+                raise ValueError(
+                    f"correlate: used must give 0..{self.per_group} filters for each of the {self.groups} "
+                    f"groups, got {list(used)}"
+                )
             self.used = None if all(v == self.per_group for v in u) else u
         self.spectra: Tensor | None = None
         if method == "fft":
@@ -292,17 +298,17 @@ class FilterBank:
             a, b = kh - ch, kw - cw
             step = max(1, (1 << 22) // (Cg * P * Q))
             for f0 in range(0, F_, step):
-                kc = k[f0:f0 + step]
+                kc = k[f0 : f0 + step]
                 rows = kc.new_zeros(kc.shape[:2] + (kh, Q))  # canvas rows [0, a), then rows [P - ch, P)
                 rows[..., :a, :b] = kc[..., ch:, cw:]
-                rows[..., :a, Q - cw:] = kc[..., ch:, :cw]
+                rows[..., :a, Q - cw :] = kc[..., ch:, :cw]
                 rows[..., a:, :b] = kc[..., :ch, cw:]
-                rows[..., a:, Q - cw:] = kc[..., :ch, :cw]
+                rows[..., a:, Q - cw :] = kc[..., :ch, :cw]
                 r = torch.fft.rfft(rows, dim=-1)
                 sp = _empty_spectral(kc.shape[:2] + (P, Q // 2 + 1), ctype, k.device)
                 sp[..., :a, :] = r[..., :a, :]
-                sp[..., a:P - ch, :] = 0
-                sp[..., P - ch:, :] = r[..., a:, :]
+                sp[..., a : P - ch, :] = 0
+                sp[..., P - ch :, :] = r[..., a:, :]
                 sp = torch.fft.fft(sp, dim=-2)
                 torch.view_as_real(sp)[..., 1].neg_()  # the conjugate, in place
                 if st > 1:
@@ -312,10 +318,16 @@ class FilterBank:
                     # smaller inverse FFT
                     sp = fold_spectrum(sp, self.fold).reshape(sp.shape[0], Cg * st * st, P // st, (Q // st) // 2 + 1)
                     sp = sp / float(st * st)
-                self.spectra[f0:f0 + sp.shape[0]] = sp
+                self.spectra[f0 : f0 + sp.shape[0]] = sp
 
-    def __call__(self, images: Tensor, out: Tensor | None = None, crop: bool = True, shift: Tensor | None = None,
-                 divide: Tensor | None = None) -> Tensor:
+    def __call__(
+        self,
+        images: Tensor,
+        out: Tensor | None = None,
+        crop: bool = True,
+        shift: Tensor | None = None,
+        divide: Tensor | None = None,
+    ) -> Tensor:
         """Correlate ``images`` ``(T, C, H, W)`` with the bank: ``(T, F, H, W)`` (written into ``out`` if given);
         with ``stride`` s, the correlation at every s-th pixel, ``(T, F, ceil(H / s), ceil(W / s))``
         (``out[..., y, x]`` = the full output at ``(s y, s x)``).
@@ -339,8 +351,11 @@ class FilterBank:
         Ho, Wo = self.out_size
         epilogue = None
         if shift is not None or divide is not None:
-            vec = lambda v: None if v is None else v.to(device=images.device, dtype=images.dtype).reshape(
-                self.groups, self.per_group, 1, 1)
+            vec = lambda v: (
+                None
+                if v is None
+                else v.to(device=images.device, dtype=images.dtype).reshape(self.groups, self.per_group, 1, 1)
+            )
             epilogue = (vec(shift), vec(divide))
         if not crop and self.method == "fft":
             if out is not None or epilogue is not None:
@@ -351,7 +366,9 @@ class FilterBank:
         if out is None:
             out = images.new_empty(T, self.num_filters, Ho, Wo)
         elif out.shape != (T, self.num_filters, Ho, Wo) or not out.is_contiguous():
-            raise ValueError(f"correlate: out must be contiguous {(T, self.num_filters, Ho, Wo)}, got {tuple(out.shape)}")
+            raise ValueError(
+                f"correlate: out must be contiguous {(T, self.num_filters, Ho, Wo)}, got {tuple(out.shape)}"
+            )
         if T == 0 or self.num_filters == 0:
             return out
         kernels = self.kernels.to(device=images.device, dtype=images.dtype)
@@ -386,12 +403,12 @@ class FilterBank:
         for g in range(self.groups):  # one plain conv2d per channel group (never groups=G with large kernels)
             n = Fg if self.used is None else self.used[g]
             if n:
-                dst = out[:, g * Fg:g * Fg + n]
-                dst.copy_(F.conv2d(x[:, g * Cg:(g + 1) * Cg], kernels[g * Fg:g * Fg + n], stride=self.stride))
+                dst = out[:, g * Fg : g * Fg + n]
+                dst.copy_(F.conv2d(x[:, g * Cg : (g + 1) * Cg], kernels[g * Fg : g * Fg + n], stride=self.stride))
                 if epilogue is not None:
                     self._finish(dst, dst, epilogue, g, slice(0, n))
             if n < Fg:
-                out[:, g * Fg + n:(g + 1) * Fg] = self.fill
+                out[:, g * Fg + n : (g + 1) * Fg] = self.fill
         return out
 
     def _fft(self, images: Tensor, out: Tensor | None, epilogue=None) -> Tensor:
@@ -423,7 +440,7 @@ class FilterBank:
             for a in range(t0, t1) if padded else (t0,):  # frames [a, b) per product
                 b = a + 1 if padded else t1
                 nt = b - a
-                Xa = X[a - t0:b - t0]
+                Xa = X[a - t0 : b - t0]
                 # Chunks of (groups x filters) within the budget; buffers reused across chunks.
                 if Fg * nt * per_map <= budget:
                     g_chunk, f_chunk = max(1, min(G, budget // (Fg * nt * per_map))), Fg
@@ -444,8 +461,11 @@ class FilterBank:
                         shape = (nt, g1 - g0, f1 - f0)
                         n = nt * (g1 - g0) * (f1 - f0)
                         # the products in the spectra's layout (column-major on the CPU, see _spectral_layout)
-                        y = (ybuf[: n * per_map].view(*shape, Q2, Ps).transpose(-1, -2) if cols
-                             else ybuf[: n * per_map].view(*shape, Ps, Q2))
+                        y = (
+                            ybuf[: n * per_map].view(*shape, Q2, Ps).transpose(-1, -2)
+                            if cols
+                            else ybuf[: n * per_map].view(*shape, Ps, Q2)
+                        )
                         torch.mul(Xa[:, g0:g1, None, 0], S[None, g0:g1, f0:f1, 0], out=y)
                         for c in range(1, Cm):  # channel-group members (e.g. 3 colours) x spectrum aliases
                             y.addcmul_(Xa[:, g0:g1, None, c], S[None, g0:g1, f0:f1, c])
@@ -455,15 +475,13 @@ class FilterBank:
                                 torch.fft.irfft(z, n=Qs, dim=-1, out=dst[:, g0:g1, f0:f1])
                             else:  # torch's out= costs one more copy; the result is copied out below anyway
                                 r = torch.fft.irfft(z, n=Qs, dim=-1)
-                                self._finish(dst[:, g0:g1, f0:f1], r[..., :Wo], epilogue, slice(g0, g1),
-                                             slice(f0, f1))
+                                self._finish(dst[:, g0:g1, f0:f1], r[..., :Wo], epilogue, slice(g0, g1), slice(f0, f1))
                         elif padded:  # a contiguous block: one frame, and one group or all its filters
                             torch.fft.irfft2(y, s=(Ps, Qs), out=dst[:, g0:g1, f0:f1])
                         else:
                             r = rbuf[: n * Ps * Qs].view(*shape, Ps, Qs)
                             torch.fft.irfft2(y, s=(Ps, Qs), out=r)
-                            self._finish(dst[:, g0:g1, f0:f1], r[..., :Ho, :Wo], epilogue, slice(g0, g1),
-                                         slice(f0, f1))
+                            self._finish(dst[:, g0:g1, f0:f1], r[..., :Ho, :Wo], epilogue, slice(g0, g1), slice(f0, f1))
         return buf.view(T, G * Fg, rows, Qs)[..., :Ho, :Wo] if padded else out
 
     def _prepare_fft(self, images: Tensor) -> Tensor:

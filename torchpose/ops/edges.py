@@ -16,8 +16,9 @@ Pipeline of :func:`oriented_edges` for frames ``(T, C, H, W)``:
 3. The maximum magnitude over channels, and the direction of that channel.
 4. Non-maximum suppression along the gradient direction: a pixel is kept when its magnitude is ``>=`` the
    neighbour ahead and ``>`` the neighbour behind (the strict side breaks the tie of a 2-px plateau, so ideal
-   steps give 1-px edges, on the darker side; ties within a relative 1e-5). ``interpolate=True`` (default, as in Martin's ``nonmax``) linearly interpolates the
-   two pixels of the 8-neighbourhood straddling the gradient direction; ``False`` compares with the nearest of
+   steps give 1-px edges, on the darker side; ties within a relative 1e-5). ``interpolate=True`` (default, as in
+   Martin's ``nonmax``) linearly interpolates the two pixels of the 8-neighbourhood straddling the gradient direction;
+   ``False`` compares with the nearest of
    the 8 neighbours. Neighbours outside the image count as 0.
 5. ``weight`` (e.g. a foreground probability ``(T, H, W)``) multiplies the magnitude after NMS; then the
    threshold, absolute (default; contrast units) or ``relative`` to each frame's largest weighted magnitude.
@@ -43,7 +44,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from torchpose.core.config import EdgesConfig
-from torchpose.core.types import _TensorData
+from torchpose.core.types import TensorData
 
 __all__ = [
     "Edges",
@@ -57,7 +58,7 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class Edges(_TensorData):
+class Edges(TensorData):
     """Oriented edges of ``T`` frames.
 
     Attributes:
@@ -81,7 +82,9 @@ class Edges(_TensorData):
         return self.mask.shape
 
 
-def derivative_kernels(sigma: float, elongation: float = EdgesConfig.elongation, device=None, dtype=torch.float32) -> tuple[Tensor, Tensor]:
+def derivative_kernels(
+    sigma: float, elongation: float = EdgesConfig.elongation, device=None, dtype=torch.float32
+) -> tuple[Tensor, Tensor]:
     """1-D taps of the elongated derivative filter, both of one odd length ``2 R + 1``.
 
     Returns:
@@ -115,7 +118,9 @@ def frames_per_block(num_frames: int, height: int, width: int, device) -> int:
     return max(1, FRAME_BLOCK_PIXELS // max(1, int(height) * int(width)))
 
 
-def image_gradients(frames: Tensor, sigma: float = EdgesConfig.sigma, elongation: float = EdgesConfig.elongation) -> tuple[Tensor, Tensor]:
+def image_gradients(
+    frames: Tensor, sigma: float = EdgesConfig.sigma, elongation: float = EdgesConfig.elongation
+) -> tuple[Tensor, Tensor]:
     """Elongated Gaussian ``x`` and ``y`` derivatives of every channel.
 
     Args:
@@ -138,16 +143,16 @@ def image_gradients(frames: Tensor, sigma: float = EdgesConfig.sigma, elongation
     step = max(1, _PLANE_BUDGET // x[0].numel()) if x.device.type == "cpu" else T * C
     along_x = x.new_empty(2, min(step, T * C), H + 2 * R, W)  # [derivative, smoothing] along x
     for p0 in range(0, T * C, step):
-        xp = x[p0:p0 + step]
-        ax = along_x[:, :xp.shape[0]].zero_()
+        xp = x[p0 : p0 + step]
+        ax = along_x[:, : xp.shape[0]].zero_()
         for j in range(L):
-            sl = xp[:, :, j:j + W]
+            sl = xp[:, :, j : j + W]
             ax[0].add_(sl, alpha=dx[j])
             ax[1].add_(sl, alpha=sx[j])
-        ox, oy = gx[p0:p0 + step], gy[p0:p0 + step]
+        ox, oy = gx[p0 : p0 + step], gy[p0 : p0 + step]
         for j in range(L):  # then smoothing (for gx) / derivative (for gy) along y
-            ox.add_(ax[0, :, j:j + H], alpha=sx[j])
-            oy.add_(ax[1, :, j:j + H], alpha=dx[j])
+            ox.add_(ax[0, :, j : j + H], alpha=sx[j])
+            oy.add_(ax[1, :, j : j + H], alpha=dx[j])
     return gx.reshape(T, C, H, W), gy.reshape(T, C, H, W)
 
 
@@ -212,7 +217,9 @@ def nonmax_suppression(magnitude: Tensor, orientation: Tensor, interpolate: bool
     T, H, W = magnitude.shape
     p = F.pad(magnitude, (1, 1, 1, 1))
     # nbrs[:, (oy + 1) * 3 + (ox + 1)] = magnitude at (x + ox, y + oy)
-    nbrs = torch.stack([p[:, 1 + oy:1 + oy + H, 1 + ox:1 + ox + W] for oy in (-1, 0, 1) for ox in (-1, 0, 1)], dim=1)
+    nbrs = torch.stack(
+        [p[:, 1 + oy : 1 + oy + H, 1 + ox : 1 + ox + W] for oy in (-1, 0, 1) for ox in (-1, 0, 1)], dim=1
+    )
     c, s = torch.cos(orientation), torch.sin(orientation)
 
     def at(ox: Tensor, oy: Tensor) -> Tensor:
@@ -292,11 +299,24 @@ def oriented_edges(
         raise ValueError(f"oriented_edges: weight must be (T, H, W) = {(T, H, W)}, got {tuple(weight.shape)}")
     step = frames_per_block(T, H, W, frames.device)
     if step < T:  # every step is per frame: a few frames at a time keep the temporaries in the cache
-        parts = [oriented_edges(frames[t0:t0 + step], sigma, elongation, threshold, num_bins,
-                                None if weight is None else weight[t0:t0 + step], relative, correct, interpolate)
-                 for t0 in range(0, T, step)]
-        return Edges(*(torch.cat([getattr(e, k) for e in parts]) for k in ("magnitude", "orientation", "bins", "mask")),
-                     num_bins=int(num_bins))
+        parts = [
+            oriented_edges(
+                frames[t0 : t0 + step],
+                sigma,
+                elongation,
+                threshold,
+                num_bins,
+                None if weight is None else weight[t0 : t0 + step],
+                relative,
+                correct,
+                interpolate,
+            )
+            for t0 in range(0, T, step)
+        ]
+        return Edges(
+            *(torch.cat([getattr(e, k) for e in parts]) for k in ("magnitude", "orientation", "bins", "mask")),
+            num_bins=int(num_bins),
+        )
     gx, gy = image_gradients(frames, sigma, elongation)
     mag, ori = gradient_polar(gx, gy, elongation if correct else 1.0)  # (T, C, H, W)
     mag, best = mag.max(dim=1)

@@ -5,8 +5,9 @@ Conventions:
 * A template is a ``(k, k)`` canvas (``k`` odd) whose centre pixel ``((k - 1) / 2, (k - 1) / 2)`` is the
   template's centre. Its long axis at angle 0 lies along ``+x``.
 * An angle ``theta`` (radians) turns the long axis to the direction ``(cos theta, sin theta)`` in image
-  coordinates (``y`` down), i.e. positive angles turn **clockwise on screen**, as in :class:`torchpose.core.types.Rects`.
-  (kornia's :func:`kornia.geometry.rotate` turns counter-clockwise on screen for positive degrees; we pass
+  coordinates (``y`` down), i.e. positive angles turn **clockwise on screen**, as in
+  :class:`torchpose.core.types.Rects`. (kornia's :func:`kornia.geometry.rotate` turns counter-clockwise on screen for
+  positive degrees; we pass
   ``-degrees(theta)``.)
 * Rectangles are symmetric under a half turn, so ``theta`` and ``theta + pi`` give the same template;
   :func:`orientations` defaults to ``num`` angles over a half turn.
@@ -66,7 +67,7 @@ def _subpixel_grid(size: int, samples: int, device, dtype) -> tuple[Tensor, Tens
     c = (size - 1) / 2.0
     offs = (torch.arange(samples, device=device, dtype=dtype) + 0.5) / samples - 0.5
     pix = torch.arange(size, device=device, dtype=dtype) - c
-    coord = (pix[:, None] + offs[None, :])  # (size, samples)
+    coord = pix[:, None] + offs[None, :]  # (size, samples)
     v = coord[:, :, None, None].expand(size, samples, size, samples)  # rows (y)
     u = coord[None, None, :, :].expand(size, samples, size, samples)  # columns (x)
     return u, v

@@ -12,8 +12,10 @@ from torchpose.core.config import BuildConfig, ForegroundConfig
 from torchpose.io.video import to_float
 from torchpose.model.foreground import Background, background_model, local_foreground, neighbour_homographies
 
-def clip_background(read: Callable[[list[int]], Tensor], num_searched: int, b: BuildConfig,
-                    device: torch.device | str = "cpu") -> Background | None:
+
+def clip_background(
+    read: Callable[[list[int]], Tensor], num_searched: int, b: BuildConfig, device: torch.device | str = "cpu"
+) -> Background | None:
     """Model building's background model (``build.foreground``): the median of ``foreground.num_frames`` of the
     ``num_searched`` searched frames, spread evenly; None when the model is off or fewer than 3 frames are searched.
 
@@ -22,9 +24,13 @@ def clip_background(read: Callable[[list[int]], Tensor], num_searched: int, b: B
     if not b.foreground.enabled or num_searched < 3:
         return None
     pos = torch.linspace(0, num_searched - 1, min(num_searched, int(b.foreground.num_frames))).round().long().tolist()
-    return background_model(to_float(read(pos), device), moving_threshold=float(b.foreground.moving_threshold),
-                            align=b.foreground.align,
-                            max_shift=b.foreground.max_shift)
+    return background_model(
+        to_float(read(pos), device),
+        moving_threshold=float(b.foreground.moving_threshold),
+        align=b.foreground.align,
+        max_shift=b.foreground.max_shift,
+    )
+
 
 def neighbour_indices(index: list[int], offsets: list[int], num_frames: int) -> list[list[int]]:
     """The neighbours ``t + o`` of each frame index ``t``; an offset that leaves the clip is mirrored (``t - o``),
@@ -38,8 +44,16 @@ def neighbour_indices(index: list[int], offsets: list[int], num_frames: int) -> 
         out.append(row)
     return out
 
-def local_weight(frames_u8: Tensor, index: list[int], lookup: Callable[[list[int]], dict[int, Tensor]],
-                 num_frames: int, g: ForegroundConfig, device: torch.device | str = "cpu", cache: dict | None = None) -> Tensor:
+
+def local_weight(
+    frames_u8: Tensor,
+    index: list[int],
+    lookup: Callable[[list[int]], dict[int, Tensor]],
+    num_frames: int,
+    g: ForegroundConfig,
+    device: torch.device | str = "cpu",
+    cache: dict | None = None,
+) -> Tensor:
     """``build.foreground.moving_camera=local``: the foreground probability ``(T, H, W)`` of the frames
     ``frames_u8`` (``(T, 3, H, W)`` uint8, video frames ``index``) against their own neighbours
     (``g.local_offsets``, mirrored at the clip's ends) registered onto them
@@ -55,22 +69,32 @@ def local_weight(frames_u8: Tensor, index: list[int], lookup: Callable[[list[int
     neighbours = torch.stack([torch.stack([got.get(j, blank) for j in row]) for row in nb])  # (T, N, 3, H, W)
     usable = torch.tensor([[j != t and j in got for j in row] for t, row in zip(index, nb)])
     keys = [[t] + row for t, row in zip(index, nb)]
-    hom, ok = neighbour_homographies(frames_u8, neighbours, min_inliers=int(g.local_min_inliers), keys=keys,
-                                     cache=cache)
-    return local_foreground(to_float(frames_u8, device), neighbours, hom, ok & usable,
-                            radius=int(g.local_radius), sigma=float(g.local_sigma))
+    hom, ok = neighbour_homographies(
+        frames_u8, neighbours, min_inliers=int(g.local_min_inliers), keys=keys, cache=cache
+    )
+    return local_foreground(
+        to_float(frames_u8, device),
+        neighbours,
+        hom,
+        ok & usable,
+        radius=int(g.local_radius),
+        sigma=float(g.local_sigma),
+    )
+
 
 def read_lookup(source, scale: float) -> Callable[[list[int]], dict[int, Tensor]]:
     """A :func:`local_weight` lookup that reads the frames from ``source`` (unreadable ones left out)."""
+
     def lookup(indices: list[int]) -> dict[int, Tensor]:
         got = source.read(indices, scale)
         return {int(i): f for i, f in zip(got.index, got.frames)}
+
     return lookup
+
 
 def local_foreground_on(b: BuildConfig, background: Background | None) -> bool:
     """Whether stage 1 (and stage 2's fusion) use :func:`local_weight`: ``build.foreground`` on,
     ``moving_camera=local``, and the clip's background model finds the camera moving (a clip with fewer than 3
     searched frames has no model, and no foreground of either kind)."""
     g = b.foreground
-    return bool(g.enabled) and g.moving_camera == "local" and (
-        background is not None and background.camera_moving)
+    return bool(g.enabled) and g.moving_camera == "local" and (background is not None and background.camera_moving)

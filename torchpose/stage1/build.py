@@ -20,16 +20,16 @@ from dataclasses import dataclass, field
 
 import torch
 
-from torchpose.model.appearance import AppearanceModel, fit_appearance, frame_score
 from torchpose.core.body import Body
 from torchpose.core.config import ForegroundConfig, PipelineConfig, typed
 from torchpose.core.errors import NotFoundError
+from torchpose.core.types import Pose
+from torchpose.io.video import to_float
+from torchpose.model.appearance import AppearanceModel, fit_appearance, frame_score
 from torchpose.model.foreground import (
     Background,
     foreground_weight,
 )
-from torchpose.core.types import Pose
-from torchpose.io.video import to_float
 from torchpose.stage1.background import (
     clip_background,
     local_foreground_on,
@@ -73,20 +73,6 @@ class BuildResult:
     local_foreground: ForegroundConfig | None = None
 
 
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.device | str = "cpu") -> BuildResult:
     """Run stage 1 on a :class:`~torchpose.io.video.VideoSource` at the processing ``scale``.
 
@@ -110,8 +96,11 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
     T, _, H, W = frames_u8.shape
     background = clip_background(lambda pos: frames_u8[pos], T, b, device)
     if background is not None:
-        log.info("background model: motion score %.3f, camera %s", background.motion_score,
-                 "moving (foreground off)" if background.camera_moving else "still (foreground on)")
+        log.info(
+            "background model: motion score %.3f, camera %s",
+            background.motion_score,
+            "moving (foreground off)" if background.camera_moving else "still (foreground on)",
+        )
     base = float(cfg.body.person_height)
     heights = [base * float(f) for f in b.scale_factors]
     bodies = [Body.from_config(cfg.body, person_height=h) for h in heights]
@@ -122,7 +111,9 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
     if local:  # every searched frame's neighbours in one pass over the video (not one pass per chunk)
         log.info("moving camera: foreground from each searched frame's neighbours %s", list(b.foreground.local_offsets))
         offsets = [int(o) for o in b.foreground.local_offsets]
-        want = sorted({j for row in neighbour_indices([int(i) for i in index], offsets, source.num_frames) for j in row})
+        want = sorted(
+            {j for row in neighbour_indices([int(i) for i in index], offsets, source.num_frames) for j in row}
+        )
         near = read_lookup(source, scale)(want)
         lookup, cache = (lambda ids: {i: near[i] for i in ids if i in near}), {}
 
@@ -130,12 +121,13 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
         """``det_`` on the searched frames at ``positions``, a chunk at a time: one detection per height."""
         parts: list[list[StylisedDetection]] = []
         for c0 in range(0, len(positions), cs):
-            pos = positions[c0:c0 + cs]
+            pos = positions[c0 : c0 + cs]
             fr = to_float(frames_u8[pos], device)
             w = foreground_weight(fr, background)
             if local:
-                w = local_weight(frames_u8[pos], [int(index[p]) for p in pos], lookup, source.num_frames,
-                                 b.foreground, device, cache)
+                w = local_weight(
+                    frames_u8[pos], [int(index[p]) for p in pos], lookup, source.num_frames, b.foreground, device, cache
+                )
             parts.append(det_(fr, w, gen))
         return [cat_stylised([p[hi] for p in parts]) for hi in range(len(heights))]
 
@@ -148,13 +140,23 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
                 row = {"index": int(index[t]), "person_height": h, "found": bool(det.found[j]), "stride": stride}
                 if row["found"]:
                     pose = det.track[j]
-                    frac, per_part, tested = frame_score(to_float(frames_u8[t], device), pose.rects, pose.present,
-                                                         normalised=True, return_tested=True)
-                    row.update(misclassified=round(frac * tested), fraction=float(frac),
-                               part_mean=float(per_part[pose.present].mean()), loglik=float(det.loglik[j]))
+                    frac, per_part, tested = frame_score(
+                        to_float(frames_u8[t], device), pose.rects, pose.present, normalised=True, return_tested=True
+                    )
+                    row.update(
+                        misclassified=round(frac * tested),
+                        fraction=float(frac),
+                        part_mean=float(per_part[pose.present].mean()),
+                        loglik=float(det.loglik[j]),
+                    )
                 rows.append(row)
-            log.info("person height %.1f px: stylised pose found in %d of %d frames (chamfer stride %d)", h,
-                     int(det.found.sum()), len(positions), stride)
+            log.info(
+                "person height %.1f px: stylised pose found in %d of %d frames (chamfer stride %d)",
+                h,
+                int(det.found.sum()),
+                len(positions),
+                stride,
+            )
         return rows
 
     everything = list(range(T))
@@ -184,7 +186,8 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
         raise NotFoundError(
             f"no stylised (lateral walking) pose found in {T} searched frames; relax build.chamfer.thresholds "
             f"(torso={th.torso}, arm={th.arm}, leg={th.leg}, head={th.head}), build.constraints, or set "
-            f"body.person_height / processing.input_person_height to the person's real height")
+            f"body.person_height / processing.input_person_height to the person's real height"
+        )
     h, row = best
     j = [i for i, t in enumerate(positions) if int(index[t]) == row["index"]][0]
     t = positions[j]
@@ -193,20 +196,16 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
     pose = Pose(pose.rects, pose.score, pose.present, int(index[t]))
     fr = to_float(frames_u8[t], device)
     ap = b.appearance
-    model = fit_appearance(fr, pose.rects, pose.present, space=ap.space, negatives=ap.negatives,
-                           max_negatives=int(ap.max_negatives), generator=gen)
+    model = fit_appearance(
+        fr,
+        pose.rects,
+        pose.present,
+        space=ap.space,
+        negatives=ap.negatives,
+        max_negatives=int(ap.max_negatives),
+        generator=gen,
+    )
     log.info("best frame %d (person height %.1f px, %.3f misclassified)", row["index"], h, row["fraction"])
-    return BuildResult(int(index[t]), h, scale, pose, model, body, rows, background, detections,
-                       b.foreground if local else None)
-
-
-
-
-
-
-
-
-
-
-
-
+    return BuildResult(
+        int(index[t]), h, scale, pose, model, body, rows, background, detections, b.foreground if local else None
+    )

@@ -9,15 +9,18 @@ import torch
 
 from torchpose.core.config import BuildConfig
 
+
 def search_indices(num_frames: int, cfg: BuildConfig) -> list[int]:
     """The frames stage 1 searches: every ``build.frame_stride``-th, or evenly so that at most
     ``build.max_frames`` are."""
     stride = cfg.frame_stride or max(1, math.ceil(num_frames / int(cfg.max_frames)))
     return list(range(0, num_frames, int(stride)))
 
+
 def _score_key(b: BuildConfig) -> str:
     """The frame-score row field that ``build.score_normalised`` ranks by (lower is better)."""
     return {"True": "fraction", "False": "misclassified", "part_mean": "part_mean"}[str(b.score_normalised)]
+
 
 def shortlist_frames(rows: list[dict], b: BuildConfig) -> list[int]:
     """The frame indices that a strided stage 1 searches again at every pixel: the ``build.chamfer.refine_frames``
@@ -31,6 +34,7 @@ def shortlist_frames(rows: list[dict], b: BuildConfig) -> list[int]:
         if r["index"] not in out:
             out.append(r["index"])
     return out
+
 
 def choose_frame(rows: list[dict], detections: dict, b: BuildConfig) -> tuple[float, dict] | None:
     """The (person height, frame row) that model building keeps, per ``build.scale_by`` (see the config)."""
@@ -54,6 +58,7 @@ def choose_frame(rows: list[dict], detections: dict, b: BuildConfig) -> tuple[fl
                 fits[hh] = float(ch.median())
         h = min(fits, key=fits.get)
     return h, min((r for r in found if r["person_height"] == h), key=lambda r: r[key])
+
 
 def _rank_sum(found: list[dict], key: str) -> tuple[float, dict]:
     """The found (frame, height) row whose rank by frame score (``key``, lower is better) plus its rank by the

@@ -26,13 +26,20 @@ from torchpose.core.config import BuildConfig, typed
 from torchpose.core.types import Candidates, Rects, Track
 from torchpose.model.inference import best_sample, sample_posterior
 from torchpose.model.potentials import StylisedParams, stylised_pairwise, stylised_sibling
-from torchpose.ops.candidates import cat_candidates, expand_directions, extract_candidates, find_peaks, sample_peak_blocks
+from torchpose.ops.candidates import (
+    cat_candidates,
+    expand_directions,
+    extract_candidates,
+    find_peaks,
+    sample_peak_blocks,
+)
 from torchpose.ops.chamfer import ChamferMatcher
 from torchpose.ops.edges import oriented_edges
 from torchpose.ops.templates import orientations
 
 #: index in PARTS of the first part of each part type (sizes are per type)
 TYPE_PART = {t: PARTS.index(t if t in ("torso", "head") else f"{t}_1") for t in PART_TYPES}
+
 
 @dataclass(frozen=True)
 class StylisedDetection:
@@ -54,6 +61,7 @@ class StylisedDetection:
     cost: Tensor | None = None
     chamfer: Tensor | None = None
 
+
 def stylised_orientations(params: StylisedParams, angles: Tensor) -> Tensor:
     """``(6, O)`` bool: the template orientations ``angles`` (a half turn) at which each part type (PART_TYPES
     order) can be in a stylised pose at all, from its absolute hard constraints: the torso within ``torso_tol`` of
@@ -64,10 +72,16 @@ def stylised_orientations(params: StylisedParams, angles: Tensor) -> Tensor:
     a = torch.remainder(torch.as_tensor(angles, dtype=torch.float64), math.pi)
     dev = (a - math.pi / 2).abs()  # from vertical, of the downward direction of the undirected template
     eps = 1e-6
-    lim = {"torso": params.torso_tol, "head": params.torso_tol + params.head_tol if params.head_oriented else math.inf,
-           "upper_arm": math.inf, "lower_arm": math.inf, "upper_leg": params.upper_leg_max,
-           "lower_leg": params.lower_leg_max}
+    lim = {
+        "torso": params.torso_tol,
+        "head": params.torso_tol + params.head_tol if params.head_oriented else math.inf,
+        "upper_arm": math.inf,
+        "lower_arm": math.inf,
+        "upper_leg": params.upper_leg_max,
+        "lower_leg": params.lower_leg_max,
+    }
     return torch.stack([dev <= lim[t] + eps for t in PART_TYPES])
+
 
 class StylisedDetector:
     """Finds the stylised pose on chunks of frames of one size, for one or more bodies (person heights).
@@ -84,8 +98,14 @@ class StylisedDetector:
         stride: the chamfer costs' stride; None = ``cfg.chamfer.stride``.
     """
 
-    def __init__(self, bodies: Body | list[Body], image_size: tuple[int, int] | None, cfg: BuildConfig | None = None,
-                 device: torch.device | str = "cpu", stride: int | None = None):
+    def __init__(
+        self,
+        bodies: Body | list[Body],
+        image_size: tuple[int, int] | None,
+        cfg: BuildConfig | None = None,
+        device: torch.device | str = "cpu",
+        stride: int | None = None,
+    ):
         self.bodies = [bodies] if isinstance(bodies, Body) else list(bodies)
         self.cfg = cfg = typed(cfg, BuildConfig, "build.")
         self.device = torch.device(device)
@@ -105,13 +125,25 @@ class StylisedDetector:
             angles = orientations(int(ch.num_orient), half_turn=True)
             active = stylised_orientations(self.params, angles).repeat(len(self.bodies), 1)
         self.matcher = ChamferMatcher(
-            self.lengths, self.widths, image_size, num_orient=int(ch.num_orient), tolerance_bins=int(ch.tolerance_bins),
-            max_distance=float(ch.max_distance), short_sides=bool(ch.short_sides), device=self.device, active=active,
+            self.lengths,
+            self.widths,
+            image_size,
+            num_orient=int(ch.num_orient),
+            tolerance_bins=int(ch.tolerance_bins),
+            max_distance=float(ch.max_distance),
+            short_sides=bool(ch.short_sides),
+            device=self.device,
+            active=active,
             stride=self.stride,
         )
 
-    def __call__(self, frames: Tensor, weight: Tensor | None = None, generator: torch.Generator | None = None,
-                 keep_cost: bool = False) -> list[StylisedDetection]:
+    def __call__(
+        self,
+        frames: Tensor,
+        weight: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        keep_cost: bool = False,
+    ) -> list[StylisedDetection]:
         """``frames`` ``(T, 3, H, W)`` float in [0, 1] (on the detector's device); ``weight`` ``(T, H, W)``.
 
         Returns one :class:`StylisedDetection` per body.
@@ -119,25 +151,34 @@ class StylisedDetector:
         if self.matcher is None or self.matcher.image_size != tuple(frames.shape[-2:]):
             self._make_matcher(tuple(frames.shape[-2:]))
         e = self.cfg.edges
-        edges = oriented_edges(frames, sigma=float(e.sigma), elongation=float(e.elongation), threshold=float(e.threshold),
-                               num_bins=int(e.num_bins), weight=weight)
+        edges = oriented_edges(
+            frames,
+            sigma=float(e.sigma),
+            elongation=float(e.elongation),
+            threshold=float(e.threshold),
+            num_bins=int(e.num_bins),
+            weight=weight,
+        )
         per_o = self.cfg.chamfer.per_orientation
         T = frames.shape[0]
         step = self.cfg.chamfer.frame_chunk if per_o else T
         cands_all: list[list[dict[str, Candidates]]] = [[] for _ in self.bodies]
         costs = [[] for _ in self.bodies]
         for t0 in range(0, T, step):
-            per_body, best = self.candidates(edges[t0:t0 + step], generator, keep_cost)
+            per_body, best = self.candidates(edges[t0 : t0 + step], generator, keep_cost)
             for bi in range(len(self.bodies)):
                 cands_all[bi].append(per_body[bi])
                 if keep_cost:
-                    costs[bi].append(best[:, bi * self.num_types:(bi + 1) * self.num_types])
+                    costs[bi].append(best[:, bi * self.num_types : (bi + 1) * self.num_types])
         out = []
         for bi, body in enumerate(self.bodies):
             cands = {t: cat_candidates([c[t] for c in cands_all[bi]]) for t in PART_TYPES}
             cost = torch.cat(costs[bi]) if keep_cost else None
-            out.append(self._detect(frames, body, cands, self.widths[bi * self.num_types:(bi + 1) * self.num_types],
-                                    generator, cost))
+            out.append(
+                self._detect(
+                    frames, body, cands, self.widths[bi * self.num_types : (bi + 1) * self.num_types], generator, cost
+                )
+            )
         return out
 
     def candidates(self, edges, generator=None, keep_cost: bool = False):
@@ -151,9 +192,16 @@ class StylisedDetector:
             return self._sparse(edges, generator, keep_cost)
         res = self.matcher(edges, reduce=True)  # cost (t, B*6, H, W)
         n = self.num_types
-        out = [self._candidates(res.cost[:, bi * n:(bi + 1) * n], res.angle[:, bi * n:(bi + 1) * n],
-                                self.lengths[bi * n:(bi + 1) * n], self.widths[bi * n:(bi + 1) * n], generator)
-               for bi in range(len(self.bodies))]
+        out = [
+            self._candidates(
+                res.cost[:, bi * n : (bi + 1) * n],
+                res.angle[:, bi * n : (bi + 1) * n],
+                self.lengths[bi * n : (bi + 1) * n],
+                self.widths[bi * n : (bi + 1) * n],
+                generator,
+            )
+            for bi in range(len(self.bodies))
+        ]
         return out, (res.cost if keep_cost else None)
 
     def _sparse(self, edges, generator, keep_cost: bool = False):
@@ -167,7 +215,9 @@ class StylisedDetector:
         cfg = self.cfg
         k = float(cfg.k)
         B, n = len(self.bodies), self.num_types
-        thr = torch.tensor([float(getattr(cfg.chamfer.thresholds, PART_CLASS[t])) for t in PART_TYPES], device=edges.bins.device)
+        thr = torch.tensor(
+            [float(getattr(cfg.chamfer.thresholds, PART_CLASS[t])) for t in PART_TYPES], device=edges.bins.device
+        )
         thr = (-thr / k).repeat(B)  # score units
         found, best = [], None
         for o, idx, cost in self.matcher.orientation_costs(edges):  # cost (t, n_o, H, W)
@@ -183,8 +233,18 @@ class StylisedDetector:
             z = torch.zeros(0, dtype=torch.long, device=thr.device)
             peaks = (z, z, z, z, z, torch.zeros(0, device=thr.device))
         shape = (edges.bins.shape[0], int(self.matcher.angles.shape[0]), *self.matcher.out_size)
-        out = sample_peak_blocks(peaks, B, shape, self.matcher.angles, self.lengths, self.widths,
-                             int(cfg.chamfer.max_candidates), generator, peaks[-1].dtype, self.matcher.stride)
+        out = sample_peak_blocks(
+            peaks,
+            B,
+            shape,
+            self.matcher.angles,
+            self.lengths,
+            self.widths,
+            int(cfg.chamfer.max_candidates),
+            generator,
+            peaks[-1].dtype,
+            self.matcher.stride,
+        )
         return out, best
 
     def _candidates(self, cost, angle, lengths, widths, generator) -> dict[str, Candidates]:
@@ -192,16 +252,27 @@ class StylisedDetector:
         thesis's step 3, ``chamfer.per_orientation=false``; the per-orientation search is :meth:`_sparse`)."""
         cfg = self.cfg
         k = float(cfg.k)
-        thr = torch.tensor([float(getattr(cfg.chamfer.thresholds, PART_CLASS[t])) for t in PART_TYPES], device=cost.device)
+        thr = torch.tensor(
+            [float(getattr(cfg.chamfer.thresholds, PART_CLASS[t])) for t in PART_TYPES], device=cost.device
+        )
         N = int(cfg.chamfer.max_candidates)
         out = {}
         for n, t in enumerate(PART_TYPES):
-            c = extract_candidates(-cost[:, n] / k, angle[:, n], lengths[n], widths[n], threshold=float(-thr[n] / k),
-                                   max_candidates=N, sample=True, generator=generator)
+            c = extract_candidates(
+                -cost[:, n] / k,
+                angle[:, n],
+                lengths[n],
+                widths[n],
+                threshold=float(-thr[n] / k),
+                max_candidates=N,
+                sample=True,
+                generator=generator,
+            )
             st = self.matcher.stride
             if st != 1:  # costs at every st-th pixel: centres back in image pixels
-                c = Candidates(Rects(c.rects.center * st, c.rects.angle, c.rects.length, c.rects.width), c.logscore,
-                               c.valid)
+                c = Candidates(
+                    Rects(c.rects.center * st, c.rects.angle, c.rects.length, c.rects.width), c.logscore, c.valid
+                )
             out[t] = expand_directions(c)
         return out
 
@@ -216,17 +287,25 @@ class StylisedDetector:
         sibling = stylised_sibling(body, node_rects, self.params)
         sibling = self._add_leg_order(node_rects, sibling)
         if cfg.leg_colour_similarity:
-            sibling = self._add_colour_similarity(frames, node_rects, sibling, float(widths[PART_TYPES.index("upper_leg")]))
-        samples, root, _ = sample_posterior(tree, unary, pairwise, int(cfg.num_samples),
-                                            sibling_pairwise=sibling, generator=generator)
+            sibling = self._add_colour_similarity(
+                frames, node_rects, sibling, float(widths[PART_TYPES.index("upper_leg")])
+            )
+        samples, root, _ = sample_posterior(
+            tree, unary, pairwise, int(cfg.num_samples), sibling_pairwise=sibling, generator=generator
+        )
         # a stylised pose has every part: samples missing one (nothing survived the leg coupling) never win
         idx, score = best_sample(tree, samples, unary, absent_score=-math.inf)
         found = torch.isfinite(root.logp).any(dim=1) & torch.isfinite(score)
         track = self._to_track(tree, node_rects, unary, idx, found)
         loglik = torch.where(found, score, torch.full_like(score, -math.inf))
         k = float(cfg.k)
-        raw = torch.stack([cands[part_type(PARTS[p])].logscore.gather(1, idx[:, i:i + 1].clamp(min=0)).squeeze(1)
-                           for i, p in enumerate(tree.nodes)], 1)  # (T, nodes) = -cost / k
+        raw = torch.stack(
+            [
+                cands[part_type(PARTS[p])].logscore.gather(1, idx[:, i : i + 1].clamp(min=0)).squeeze(1)
+                for i, p in enumerate(tree.nodes)
+            ],
+            1,
+        )  # (T, nodes) = -cost / k
         chamfer = torch.where(found, -raw.mean(1) * k, torch.full_like(score, math.inf))
         return StylisedDetection(track, found, loglik, cands, cost, chamfer)
 
@@ -268,6 +347,7 @@ class StylisedDetector:
         a, b = PARTS.index("upper_leg_1"), PARTS.index("upper_leg_2")
         w = max(3, int(leg_width) | 1)
         mean = F.avg_pool2d(frames, w, stride=1, padding=w // 2, count_include_pad=False)  # (T,3,H,W)
+
         def colours(r: Rects):
             T, K = r.shape
             xy = r.center.round().long()
@@ -276,6 +356,7 @@ class StylisedDetector:
             flat = mean.flatten(2)  # (T,3,HW)
             lin = xy[..., 1] * frames.shape[-1] + xy[..., 0]
             return flat.gather(2, lin[:, None, :].expand(-1, 3, -1)).transpose(1, 2)  # (T,K,3)
+
         ca, cb = colours(node_rects[a]), colours(node_rects[b])
         d = torch.cdist(cb, ca)  # (T, Kb, Ka)
         term = torch.where(d <= float(self.cfg.leg_colour_max_distance), 0.0, -math.inf).to(d)
@@ -284,8 +365,13 @@ class StylisedDetector:
         sibling[key] = sibling[key] + term if key in sibling else term
         return sibling
 
+
 def cat_stylised(parts: list[StylisedDetection]) -> StylisedDetection:
     tr = Track.cat([p.track for p in parts])
     tr = Track(tr.rects, tr.score, tr.present, torch.arange(len(tr), device=tr.index.device))
-    return StylisedDetection(tr, torch.cat([p.found for p in parts]), torch.cat([p.loglik for p in parts]),
-                             chamfer=torch.cat([p.chamfer for p in parts]))
+    return StylisedDetection(
+        tr,
+        torch.cat([p.found for p in parts]),
+        torch.cat([p.loglik for p in parts]),
+        chamfer=torch.cat([p.chamfer for p in parts]),
+    )

@@ -33,15 +33,15 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from torchpose.model.appearance import AppearanceModel, part_probability_maps
 from torchpose.core.body import PART_TYPES, PARTS, Body, part_type
 from torchpose.core.config import DetectConfig, typed
-from torchpose.stage2.filters import PartFilters, candidates_from_potentials
+from torchpose.core.types import Candidates, Rects, Track
+from torchpose.model.appearance import AppearanceModel, part_probability_maps
 from torchpose.model.inference import RootPosterior, sample_posterior
 from torchpose.model.modes import modes_from_samples
-from torchpose.ops.candidates import cat_candidates
 from torchpose.model.potentials import GeneralParams, general_pairwise
-from torchpose.core.types import Candidates, Rects, Track
+from torchpose.ops.candidates import cat_candidates
+from torchpose.stage2.filters import PartFilters, candidates_from_potentials
 
 __all__ = ["Detection", "Detector", "Prepared", "detect_unary", "cat_detections", "frame_generators", "pick"]
 
@@ -106,8 +106,16 @@ def cat_detections(dets: list[Detection]) -> Detection:
     K = max(d.root.logp.shape[1] for d in dets)
     logp = torch.cat([F.pad(d.root.logp, (0, K - d.root.logp.shape[1]), value=-math.inf) for d in dets])
     pots = None if dets[0].potentials is None else torch.cat([d.potentials for d in dets])
-    return Detection(track, samples, cands, unary, RootPosterior(logp), torch.cat([d.scale for d in dets]), pots,
-                     torch.cat([d.evidence for d in dets]))
+    return Detection(
+        track,
+        samples,
+        cands,
+        unary,
+        RootPosterior(logp),
+        torch.cat([d.scale for d in dets]),
+        pots,
+        torch.cat([d.evidence for d in dets]),
+    )
 
 
 def detect_unary(cands: Candidates, k: float, units: str) -> Tensor:
@@ -138,8 +146,14 @@ class Detector:
     runs the same pieces frame by frame with a motion prior (5.2.2).
     """
 
-    def __init__(self, body: Body, appearance: AppearanceModel, image_size: tuple[int, int],
-                 cfg: DetectConfig | None = None, device: torch.device | str = "cpu"):
+    def __init__(
+        self,
+        body: Body,
+        appearance: AppearanceModel,
+        image_size: tuple[int, int],
+        cfg: DetectConfig | None = None,
+        device: torch.device | str = "cpu",
+    ):
         self.cfg = cfg = typed(cfg, DetectConfig, "detect.")
         self.device = torch.device(device)
         self.appearance = appearance.to(device=self.device)
@@ -157,10 +171,20 @@ class Detector:
         self.bodies = [body if f == 1.0 else _scaled_body(body, f) for f in self.factors]
         # one filter bank (kernels and FFT spectra) per factor, built on first use: with the gated search a clip
         # that the learned size fits never builds the other factors' banks (time and memory)
-        self.filters = _Lazy(lambda b: PartFilters(
-            b, self.image_size, num_orient=cfg.num_orient, flank_weight=cfg.flank_weight,
-            k=(self.k if self.units == "thesis" else 1.0), spread=cfg.spread,
-            binarize=cfg.binarize, device=self.device, stride=cfg.stride), self.bodies)
+        self.filters = _Lazy(
+            lambda b: PartFilters(
+                b,
+                self.image_size,
+                num_orient=cfg.num_orient,
+                flank_weight=cfg.flank_weight,
+                k=(self.k if self.units == "thesis" else 1.0),
+                spread=cfg.spread,
+                binarize=cfg.binarize,
+                device=self.device,
+                stride=cfg.stride,
+            ),
+            self.bodies,
+        )
         self.filters[self.base]  # noqa: B018 - the learned size's bank now (every frame uses it)
         thr = torch.tensor([float(getattr(cfg.thresholds, t)) for t in PART_TYPES], device=self.device)
         self.log_thresholds = thr if self.units == "thesis" else -thr / self.k
@@ -184,8 +208,13 @@ class Detector:
             d = pf.constant.to(prob).clamp_min(1e-12) * self.k  # (6, O)
         return pf(prob, divide=d)
 
-    def begin(self, frames: Tensor, foreground: Tensor | None = None, generator: torch.Generator | None = None,
-              keep_potentials: bool = False) -> tuple[Tensor, list["Prepared | None"], int | None]:
+    def begin(
+        self,
+        frames: Tensor,
+        foreground: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        keep_potentials: bool = False,
+    ) -> tuple[Tensor, list["Prepared | None"], int | None]:
         """The batched part of a chunk: ``(prob, preps, seed)`` = the part maps ``(T, 6, H, W)``, the
         :meth:`prepare` of each scale factor (with the gated search only the base factor's; the others are
         ``None``) and the chunk's seed of the per-frame generators (:func:`frame_generators`)."""
@@ -194,17 +223,27 @@ class Detector:
         prob = self.probability_maps(frames, foreground)
         gated = self.search_below is not None
         # gated: only the base factor's potentials for every frame; the others per frame, where needed
-        preps = [self.prepare(prob, i, generator, keep_potentials) if (not gated or i == self.base) else None
-                 for i in range(len(self.factors))]
+        preps = [
+            self.prepare(prob, i, generator, keep_potentials) if (not gated or i == self.base) else None
+            for i in range(len(self.factors))
+        ]
         # One seed per chunk; each frame's (and scale's) samples get a generator of their own from it, so the
         # single-frame and the temporal variants (frame by frame) draw the same numbers for the same frame:
         # without a motion model they give identical tracks, and a difference is the motion prior's.
-        seed = None if generator is None else int(torch.randint(0, 2 ** 62, (1,), generator=generator,
-                                                                device=generator.device))
+        seed = (
+            None
+            if generator is None
+            else int(torch.randint(0, 2**62, (1,), generator=generator, device=generator.device))
+        )
         return prob, preps, seed
 
-    def __call__(self, frames: Tensor, foreground: Tensor | None = None, generator: torch.Generator | None = None,
-                 keep_potentials: bool = False) -> Detection:
+    def __call__(
+        self,
+        frames: Tensor,
+        foreground: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        keep_potentials: bool = False,
+    ) -> Detection:
         """Detect the person in ``frames`` ``(T, 3, H, W)`` float in [0, 1] (on the detector's device), every
         frame on its own; ``foreground`` ``(T, H, W)`` is fused into the part maps (``detect.fuse_foreground``)."""
         prob, preps, seed = self.begin(frames, foreground, generator, keep_potentials)
@@ -218,8 +257,11 @@ class Detector:
                 for i in range(len(self.factors)):
                     if i != b:
                         prep = self.prepare(low, i, generator)
-                        sub = pick(sub, self.infer(prep, i, slice(None), frame_generators(seed, i, idx, generator)),
-                                   self.scale_prior)
+                        sub = pick(
+                            sub,
+                            self.infer(prep, i, slice(None), frame_generators(seed, i, idx, generator)),
+                            self.scale_prior,
+                        )
                 best = _set_rows(best, rows, sub)
             return best
         best = None
@@ -237,10 +279,18 @@ class Detector:
         step = cfg.frame_chunk
         cands_parts, pots = [], []
         for t0 in range(0, T, step):  # bounds the (t, 6, O, H, W) potentials
-            pot = self.potentials(prob[t0:t0 + step], i)
-            cands_parts.append(candidates_from_potentials(pot, self.filters[i].angles, body, self.log_thresholds,
-                                                          int(cfg.max_candidates), generator,
-                                                          stride=self.filters[i].stride))
+            pot = self.potentials(prob[t0 : t0 + step], i)
+            cands_parts.append(
+                candidates_from_potentials(
+                    pot,
+                    self.filters[i].angles,
+                    body,
+                    self.log_thresholds,
+                    int(cfg.max_candidates),
+                    generator,
+                    stride=self.filters[i].stride,
+                )
+            )
             if keep_potentials:
                 pots.append(pot)
         cands = {t: cat_candidates([c[t] for c in cands_parts]) for t in PART_TYPES}
@@ -250,8 +300,15 @@ class Detector:
         pairwise = general_pairwise(body, rects, self.params, tree)
         return Prepared(cands, rects, unary, pairwise, torch.cat(pots) if keep_potentials else None)
 
-    def infer(self, prep: "Prepared", i: int, rows: slice, generator=None,
-              extra_unary: dict[int, Tensor] | None = None, pool: bool | None = None) -> Detection:
+    def infer(
+        self,
+        prep: "Prepared",
+        i: int,
+        rows: slice,
+        generator=None,
+        extra_unary: dict[int, Tensor] | None = None,
+        pool: bool | None = None,
+    ) -> Detection:
         """Root posterior (mixture), samples and modes of the frames ``rows`` of ``prep`` (scale factor ``i``);
         ``extra_unary`` ``{part: (rows, K)}`` adds log terms to the tree's nodes (a motion prior), ``pool`` pools
         the neighbouring frames' samples into mode finding (None = ``detect.temporal_smoothing``)."""
@@ -262,15 +319,19 @@ class Detector:
         pairwise = {p: w[rows] for p, w in prep.pairwise.items()}
         cands = {t: c[rows] for t, c in prep.candidates.items()}
         mixture = [{_UL, _HEAD}, {_UL, _HEAD, _UA}] if cfg.mixture else None
-        samples, root, _ = sample_posterior(tree, unary, pairwise, int(cfg.num_samples), mixture=mixture,
-                                            extra_unary=extra_unary, generator=generator)
+        samples, root, _ = sample_posterior(
+            tree, unary, pairwise, int(cfg.num_samples), mixture=mixture, extra_unary=extra_unary, generator=generator
+        )
         bw = float(cfg.bandwidth)
         if cfg.bandwidth_unit == "torso":  # thesis 5.3: the torso length, every part
             bandwidth: Any = bw * float(body.length[_TORSO])
         else:  # each part's own length: limbs sharing a joint (two thighs at the hip) stay apart
             bandwidth = {p: bw * float(body.length[p]) for p in tree.nodes}
         track = modes_from_samples(
-            tree, samples, rects, bandwidth,
+            tree,
+            samples,
+            rects,
+            bandwidth,
             {"arm": float(cfg.second_mode.arm), "leg": float(cfg.second_mode.leg)},
             pool=cfg.temporal_smoothing if pool is None else pool,
             first_mode_fraction=float(cfg.first_mode),
@@ -279,8 +340,10 @@ class Detector:
         evidence = _sample_evidence(tree, samples, raw)
         T = samples.shape[0]
         pots = None if prep.potentials is None else prep.potentials[rows]
-        return Detection(track, samples, cands, unary, root, torch.full((T,), self.factors[i], device=samples.device),
-                         pots, evidence)
+        return Detection(
+            track, samples, cands, unary, root, torch.full((T,), self.factors[i], device=samples.device), pots, evidence
+        )
+
 
 class _Lazy:
     """A read-only sequence whose item ``i`` is ``make(args[i])``, computed on first access and kept."""
@@ -310,13 +373,14 @@ def frame_generators(seed: int | None, scale: int, frames, generator) -> list[to
     out = []
     for t in frames:
         g = torch.Generator(device=generator.device)
-        g.manual_seed((seed + 7919 * int(scale) + int(t)) % 2 ** 63)
+        g.manual_seed((seed + 7919 * int(scale) + int(t)) % 2**63)
         out.append(g)
     return out
 
 
 def _scaled_body(body: Body, f: float) -> Body:
     import dataclasses
+
     return dataclasses.replace(body, person_height=body.person_height * f, length=body.length * f, width=body.width * f)
 
 
@@ -338,8 +402,16 @@ def _sample_evidence(tree, samples: Tensor, raw: dict[int, Tensor]) -> Tensor:
 def _rows_of(det: Detection, rows: Tensor) -> Detection:
     """The track, scale and evidence of the frames ``rows`` of ``det`` (what :func:`pick` merges); the
     per-candidate fields stay ``det``'s (whole chunk)."""
-    return Detection(det.track[rows], det.samples, det.candidates, det.unary, det.root, det.scale[rows], det.potentials,
-                     det.evidence[rows])
+    return Detection(
+        det.track[rows],
+        det.samples,
+        det.candidates,
+        det.unary,
+        det.root,
+        det.scale[rows],
+        det.potentials,
+        det.evidence[rows],
+    )
 
 
 def _set_rows(det: Detection, rows: Tensor, sub: Detection) -> Detection:
@@ -351,11 +423,24 @@ def _set_rows(det: Detection, rows: Tensor, sub: Detection) -> Detection:
         a[rows] = b
         return a
 
-    rects = Rects(put(t.rects.center, u.rects.center), put(t.rects.angle, u.rects.angle),
-                  put(t.rects.length, u.rects.length), put(t.rects.width, u.rects.width))
+    rects = Rects(
+        put(t.rects.center, u.rects.center),
+        put(t.rects.angle, u.rects.angle),
+        put(t.rects.length, u.rects.length),
+        put(t.rects.width, u.rects.width),
+    )
     track = Track(rects, put(t.score, u.score), put(t.present, u.present), t.index)
-    return Detection(track, det.samples, det.candidates, det.unary, det.root, put(det.scale, sub.scale),
-                     det.potentials, put(det.evidence, sub.evidence), det.state)
+    return Detection(
+        track,
+        det.samples,
+        det.candidates,
+        det.unary,
+        det.root,
+        put(det.scale, sub.scale),
+        det.potentials,
+        put(det.evidence, sub.evidence),
+        det.state,
+    )
 
 
 def pick(a: Detection, b: Detection, scale_prior: float = DetectConfig.scale_prior) -> Detection:
@@ -366,9 +451,21 @@ def pick(a: Detection, b: Detection, scale_prior: float = DetectConfig.scale_pri
     win = b.evidence - scale_prior * b.scale.log().abs() > a.evidence - scale_prior * a.scale.log().abs()  # (T,)
     ta, tb = a.track, b.track
     w2 = win[:, None]
-    rects = Rects(torch.where(w2[..., None], tb.rects.center, ta.rects.center), torch.where(w2, tb.rects.angle, ta.rects.angle),
-                  torch.where(w2, tb.rects.length, ta.rects.length), torch.where(w2, tb.rects.width, ta.rects.width))
+    rects = Rects(
+        torch.where(w2[..., None], tb.rects.center, ta.rects.center),
+        torch.where(w2, tb.rects.angle, ta.rects.angle),
+        torch.where(w2, tb.rects.length, ta.rects.length),
+        torch.where(w2, tb.rects.width, ta.rects.width),
+    )
     track = Track(rects, torch.where(w2, tb.score, ta.score), torch.where(w2, tb.present, ta.present), ta.index)
     major = b if int(win.sum()) * 2 > win.numel() else a
-    return Detection(track, major.samples, major.candidates, major.unary, major.root,
-                     torch.where(win, b.scale, a.scale), major.potentials, torch.maximum(a.evidence, b.evidence))
+    return Detection(
+        track,
+        major.samples,
+        major.candidates,
+        major.unary,
+        major.root,
+        torch.where(win, b.scale, a.scale),
+        major.potentials,
+        torch.maximum(a.evidence, b.evidence),
+    )

@@ -1,7 +1,8 @@
 """Colour-based part potentials of the detection stage (thesis 5.1, eqs. 5.1.2-5.1.7).
 
-Each part type ``i`` has a probability map ``I_i = P(part i | colour)`` (:func:`torchpose.model.appearance.part_probability_maps`,
-eq. 5.1.1). A candidate ``x_i = (x, y, theta)`` is scored by an **interior** filter ``H_i1`` acting on ``1 - I_i``
+Each part type ``i`` has a probability map ``I_i = P(part i | colour)``
+(:func:`torchpose.model.appearance.part_probability_maps`, eq. 5.1.1). A candidate ``x_i = (x, y, theta)`` is scored
+by an **interior** filter ``H_i1`` acting on ``1 - I_i``
 (part pixels missing inside the part) and an **exterior** filter ``H_i2`` acting on ``I_i`` (part pixels in the
 two flanking rectangles), both rotated to ``theta``:
 
@@ -10,7 +11,8 @@ two flanking rectangles), both rotated to ``theta``:
     \\Phi_i(x_i) = \\exp\\Big(-\\frac{[(1 - I_i) \\star H_{i1}(\\theta)](x, y) + [I_i \\star H_{i2}(\\theta)](x, y)}
                                   {\\mathrm{length}_i \\cdot \\mathrm{width}_i \\cdot k}\\Big)           \\quad (5.1.3)
 
-    \\Phi_{head}(x) = \\exp\\Big(-\\frac{[(1 - I_{head}) \\star f_1](x, y) + [I_{head} \\star f_2](x, y)}{k}\\Big)  \\quad (5.1.7)
+    \\Phi_{head}(x) = \\exp\\Big(-\\frac{[(1 - I_{head}) \\star f_1](x, y) + [I_{head} \\star f_2](x, y)}
+                                  {k}\\Big)                                               \\quad (5.1.7)
 
 **Limb filters** (torso, arms, legs; 5.1.2), on an odd canvas, long axis along ``+x`` at angle 0:
 
@@ -42,7 +44,7 @@ Readings of the thesis's text (documented choices, each switchable):
    (``~0.68 L W``). (Reading "white" as 1 while the Gaussian peaks at ``L W`` would make the exterior filter
    negligible, ~0.5% of the interior for a torso, contrary to its stated purpose; pass per-type floats to
    ``flank_weight`` to try it.) ``flank_weight="balanced"``
-   (/work/shared/notes/appearance-upper-bound.md) scales each exterior filter so that its total weight equals
+   scales each exterior filter so that its total weight equals
    its interior filter's total: same-coloured neighbours (leg beside leg, arm on the torso) fill a part's flanks
    and, weighted as written, bury correct limbs. For the head, "balanced" scales ``f_2`` to ``sum f_1`` (a small
    correction of the canvas truncation: the DoG is balanced by construction).
@@ -93,12 +95,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from torchpose.core.config import DetectConfig
 from torchpose.core.body import PART_TYPES, PARTS, Body
+from torchpose.core.config import DetectConfig
+from torchpose.core.types import Candidates, Rects
 from torchpose.ops.candidates import sparse_candidates
 from torchpose.ops.conv import FilterBank, fold_spectrum
 from torchpose.ops.templates import canvas_size, orientations, rect_filled, rotate_bank
-from torchpose.core.types import Candidates, Rects
 
 __all__ = [
     "LIMB_VARIANCE",
@@ -205,8 +207,9 @@ def limb_filters(
     return interior, exterior.clamp_(min=0.0)
 
 
-def head_filters(width: float, size: int | None = None, spread: str = DetectConfig.spread, device=None,
-                 dtype=torch.float32) -> tuple[Tensor, Tensor]:
+def head_filters(
+    width: float, size: int | None = None, spread: str = DetectConfig.spread, device=None, dtype=torch.float32
+) -> tuple[Tensor, Tensor]:
     """The head's interior ``f_1`` and exterior ``f_2`` (eqs. 5.1.4-5.1.6), sampled at pixel centres.
 
     Args:
@@ -285,9 +288,13 @@ def _check_flank_weight(flank_weight) -> str | Tensor:
     try:
         w = torch.as_tensor(flank_weight, dtype=torch.float64).reshape(-1)
     except (TypeError, ValueError, RuntimeError) as err:
-        raise ValueError(f"flank_weight must be 'thesis', 'balanced', a number or 6 numbers, got {flank_weight!r}") from err
+        raise ValueError(
+            f"flank_weight must be 'thesis', 'balanced', a number or 6 numbers, got {flank_weight!r}"
+        ) from err
     if w.numel() not in (1, len(PART_TYPES)) or not bool(torch.isfinite(w).all() & (w >= 0).all()):
-        raise ValueError(f"flank_weight must be 'thesis', 'balanced' or 1 or 6 finite numbers >= 0, got {flank_weight!r}")
+        raise ValueError(
+            f"flank_weight must be 'thesis', 'balanced' or 1 or 6 finite numbers >= 0, got {flank_weight!r}"
+        )
     return w
 
 
@@ -317,8 +324,8 @@ def part_filter_bank(
     Args:
         body: part sizes (``body.length[i]``, ``body.width[i]`` per type, see :func:`type_sizes`).
         num_orient: orientations over a half turn (thesis: 12, ``theta = a 15 deg``, ``a = 1 .. 12``; the same set
-            as ``0, 15, .., 165`` modulo the half turn, which is what :func:`~torchpose.ops.templates.orientations` gives).
-        flank_weight: ``"thesis"`` (flank pixels weigh as the interior's peak; see the module docstring),
+            as ``0, 15, .., 165`` modulo the half turn, which is what :func:`~torchpose.ops.templates.orientations`
+        gives). flank_weight: ``"thesis"`` (flank pixels weigh as the interior's peak; see the module docstring),
             ``"balanced"`` (each exterior filter's total = its interior's total, per orientation), or a number /
             6 numbers (per type in PART_TYPES order) multiplying the thesis's exterior (``1.0`` = thesis).
         k: annealing constant (> 0; the thesis gives no value).
@@ -341,7 +348,9 @@ def part_filter_bank(
     size = max(sizes + [f1.shape[-1]])
     bases = []
     for n in limbs:
-        inner, outer = limb_filters(float(lengths[n]), float(widths[n]), size=size, spread=spread, device=device, dtype=dtype)
+        inner, outer = limb_filters(
+            float(lengths[n]), float(widths[n]), size=size, spread=spread, device=device, dtype=dtype
+        )
         bases += [inner, outer]
     rot = rotate_bank(torch.stack(bases), angles, supersample=supersample)  # (2 x 5, O, k, k)
     rot = rot.clamp_(min=0.0).reshape(len(limbs), 2, -1, size, size)
@@ -352,8 +361,14 @@ def part_filter_bank(
     interior[_HEAD] = _pad_to(f1, size).expand(O, size, size)
     exterior[_HEAD] = _pad_to(f2, size).expand(O, size, size)
     exterior = _flank_scale(flank_weight, interior, exterior)
-    return PartFilterBank(interior, exterior, angles, lengths.to(device=rot.device, dtype=dtype),
-                          widths.to(device=rot.device, dtype=dtype), float(k))
+    return PartFilterBank(
+        interior,
+        exterior,
+        angles,
+        lengths.to(device=rot.device, dtype=dtype),
+        widths.to(device=rot.device, dtype=dtype),
+        float(k),
+    )
 
 
 class PartFilters:
@@ -367,8 +382,8 @@ class PartFilters:
             (the thesis's binary indicator, eq. 5.1.1: 0.5).
         method: :class:`~torchpose.ops.conv.FilterBank` method (``"auto"`` picks the FFT for these kernel sizes).
         stride: compute the potentials at every ``stride``-th pixel only (exact there; ``detect.stride``).
-        max_elements: FFT chunking budget of :class:`~torchpose.ops.conv.FilterBank` (``2^19``: on this 2-core CPU,
-            faster than ``2^18`` and ``2^20`` for 72 kernels at 240x320, 267x474 and 480x640).
+        max_elements: FFT chunking budget of :class:`~torchpose.ops.conv.FilterBank` (elements per batch of
+            spectra products; larger batches need more memory, smaller ones more calls).
         device, dtype: where the filters and spectra live.
 
     Attributes:
@@ -410,8 +425,16 @@ class PartFilters:
         self.constant = self.bank.constant  # (6, O)
         # the head is defined at orientation 0 only: its other 11 correlations are never run (-inf there)
         used = [1 if i == _HEAD else self.num_orient for i in range(len(PART_TYPES))]
-        self.conv = FilterBank(comb.reshape(-1, *comb.shape[-2:]), (H, W), channels=len(PART_TYPES), method=method,
-                               max_elements=max_elements, used=used, fill=-math.inf, stride=stride)
+        self.conv = FilterBank(
+            comb.reshape(-1, *comb.shape[-2:]),
+            (H, W),
+            channels=len(PART_TYPES),
+            method=method,
+            max_elements=max_elements,
+            used=used,
+            fill=-math.inf,
+            stride=stride,
+        )
         self.stride = self.conv.stride
         self.out_size = self.conv.out_size
 
@@ -456,14 +479,16 @@ def part_potentials(prob_maps: Tensor, bank: PartFilters, divide: Tensor | None 
 
     Returns:
         ``(T, 6, O, H, W)`` (``bank.out_size`` = ``(ceil(H / s), ceil(W / s))`` for a bank of ``stride`` s: the
-        values at pixels ``(s y, s x)``), higher is better, ``0`` = perfect match; candidates of type ``i`` pass the thesis's
-        threshold ``Phi >= thresh_i`` where ``log Phi >= log(thresh_i)``. The head (index 1) is defined at
+        values at pixels ``(s y, s x)``), higher is better, ``0`` = perfect match; candidates of type ``i`` pass the
+        thesis's threshold ``Phi >= thresh_i`` where ``log Phi >= log(thresh_i)``. The head (index 1) is defined at
         orientation 0 only; ``[:, 1, 1:]`` is ``-inf``.
     """
     if not isinstance(bank, PartFilters):
         raise TypeError(f"part_potentials: bank must be a PartFilters, got {type(bank).__name__}")
     if not isinstance(prob_maps, Tensor) or prob_maps.dim() != 4 or prob_maps.shape[1] != len(PART_TYPES):
-        raise ValueError(f"part_potentials: prob_maps must be (T, 6, H, W), got {getattr(prob_maps, 'shape', type(prob_maps))}")
+        raise ValueError(
+            f"part_potentials: prob_maps must be (T, 6, H, W), got {getattr(prob_maps, 'shape', type(prob_maps))}"
+        )
     if not prob_maps.is_floating_point():
         raise TypeError(f"part_potentials: prob_maps must be floating point, got {prob_maps.dtype}")
     T, P, H, W = prob_maps.shape
@@ -500,8 +525,8 @@ def candidates_from_potentials(
 ) -> dict[str, Candidates]:
     """Candidates of every part type from :func:`part_potentials` (thesis 5.1: ``Phi_i >= thresh_i``).
 
-    Uses :func:`torchpose.ops.candidates.sparse_candidates`: local maxima in position within each orientation's map, at or
-    above the type's threshold, at most ``max_candidates`` per frame and type, drawn with replacement from
+    Uses :func:`torchpose.ops.candidates.sparse_candidates`: local maxima in position within each orientation's map,
+    at or above the type's threshold, at most ``max_candidates`` per frame and type, drawn with replacement from
     ``exp(log Phi)`` (duplicates removed) when more survive; ``logscore = log Phi``.
 
     The head keeps the thesis's single orientation: only ``pot[:, 1, 0]`` is searched (other orientations are
@@ -526,7 +551,9 @@ def candidates_from_potentials(
         ``{part_type: Candidates (T, K)}``.
     """
     if not isinstance(pot, Tensor) or pot.dim() != 5 or pot.shape[1] != len(PART_TYPES):
-        raise ValueError(f"candidates_from_potentials: pot must be (T, 6, O, H, W), got {getattr(pot, 'shape', type(pot))}")
+        raise ValueError(
+            f"candidates_from_potentials: pot must be (T, 6, O, H, W), got {getattr(pot, 'shape', type(pot))}"
+        )
     T, P, O, H, W = pot.shape
     angles = torch.as_tensor(angles, device=pot.device, dtype=pot.dtype).reshape(-1)
     if angles.shape[0] != O:
@@ -540,8 +567,9 @@ def candidates_from_potentials(
         pot = pot.clone()
         pot[:, _HEAD, 1:] = -math.inf
     lengths, widths = type_sizes(body)
-    out = sparse_candidates(pot, angles, thr, lengths.to(pot), widths.to(pot), int(max_candidates), generator,
-                            stride=int(stride))
+    out = sparse_candidates(
+        pot, angles, thr, lengths.to(pot), widths.to(pot), int(max_candidates), generator, stride=int(stride)
+    )
     head = out["head"]
     K = head.shape[1] // 2  # sparse_candidates appends the reversed copies after the first K
     r = head.rects[:, :K]

@@ -50,9 +50,9 @@ from torch import Tensor
 from torchpose.core.body import PARTNER, PARTS, Tree, part_type
 from torchpose.core.config import VARIANTS
 from torchpose.core.errors import ConfigError
+from torchpose.core.types import Rects, Track
 from torchpose.model.inference import logsumexp_safe
 from torchpose.model.motion import MotionParams, motion_log_potential
-from torchpose.core.types import Rects, Track
 
 __all__ = ["VARIANTS", "CHUNK_ELEMENTS", "check_variant", "mode_parent_prior", "sample_marginal_prior"]
 
@@ -152,7 +152,8 @@ def _pooled(
         w = prev_logw.get(k) if isinstance(prev_logw, Mapping) else prev_logw
         if w is None or tuple(w.shape) != tuple(r.shape):
             raise ValueError(
-                f"prev_logw{'[' + PARTS[k] + ']' if isinstance(prev_logw, Mapping) else ''} must have shape {tuple(r.shape)}"
+                f"prev_logw{'[' + PARTS[k] + ']' if isinstance(prev_logw, Mapping) else ''} must have shape "
+                f"{tuple(r.shape)}"
             )
         rects.append(r)
         pres.append(prev_present[k].bool())

@@ -56,8 +56,13 @@ class SequentialDetector:
             one's (:func:`floored`); ``None`` = ``detect.motion_floor`` of the detector's config.
     """
 
-    def __init__(self, detector: Detector, motion: MotionConfig | MotionParams | Any = None,
-                 variant: str = "mode_parent", motion_floor: float | None = None):
+    def __init__(
+        self,
+        detector: Detector,
+        motion: MotionConfig | MotionParams | Any = None,
+        variant: str = "mode_parent",
+        motion_floor: float | None = None,
+    ):
         if check_variant(str(variant)) == "single_frame":
             raise ValueError("SequentialDetector runs mode_parent or sample_marginal; single_frame is the Detector")
         self.detector = detector
@@ -69,16 +74,23 @@ class SequentialDetector:
     def cfg(self) -> DetectConfig:
         return self.detector.cfg
 
-    def __call__(self, frames: Tensor, foreground: Tensor | None = None, generator: torch.Generator | None = None,
-                 keep_potentials: bool = False, state: TemporalState | None = None) -> Detection:
+    def __call__(
+        self,
+        frames: Tensor,
+        foreground: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        keep_potentials: bool = False,
+        state: TemporalState | None = None,
+    ) -> Detection:
         """Detect the person in ``frames`` ``(T, 3, H, W)`` in order. ``state``: the carry from the previous chunk
         (:attr:`Detection.state`); ``None`` starts a new sequence (its first frame is detected by the
         single-frame structure). The result's ``state`` is the carry into the next chunk."""
         prob, preps, seed = self.detector.begin(frames, foreground, generator, keep_potentials)
         return self._sequential(preps, generator, state, seed, prob)
 
-    def _sequential(self, preps: list, generator, state: TemporalState | None, seed: int | None,
-                    prob: Tensor) -> Detection:
+    def _sequential(
+        self, preps: list, generator, state: TemporalState | None, seed: int | None, prob: Tensor
+    ) -> Detection:
         """Frames in order, each frame's tree given the previous frame's modes (Algorithm 1) or samples
         (Algorithm 2) as a motion prior (``extra_unary``). A ``None`` entry of ``preps`` (gated scale search) is
         prepared from ``prob`` for a frame only when the base factor's evidence there is below
@@ -96,7 +108,7 @@ class SequentialDetector:
                 if prep is None:
                     if float(best.evidence[0]) >= d.search_below:
                         break  # the base factor is good enough here (base first in order)
-                    prep, r = d.prepare(prob[t:t + 1], i, generator), slice(0, 1)
+                    prep, r = d.prepare(prob[t : t + 1], i, generator), slice(0, 1)
                 extra = None
                 if state is not None and self.motion.model != "none":
                     cand = {p: v[r] for p, v in prep.rects.items()}
@@ -104,8 +116,9 @@ class SequentialDetector:
                     if self.variant == "mode_parent":
                         extra = mode_parent_prior(prev.modes, cand, self.motion, tree)
                     else:
-                        extra = sample_marginal_prior(prev.sample_rects, prev.sample_present, prev.sample_logw,
-                                                      cand, self.motion, tree)
+                        extra = sample_marginal_prior(
+                            prev.sample_rects, prev.sample_present, prev.sample_logw, cand, self.motion, tree
+                        )
                     extra = {p: floored(v, self.motion_floor) for p, v in extra.items()}
                 det = d.infer(prep, i, r, frame_generators(seed, i, [t], generator), extra, pool=False)
                 best = det if best is None else pick(best, det, d.scale_prior)
@@ -119,9 +132,15 @@ class SequentialDetector:
         return out
 
 
-def make_detector(body: Body, appearance: AppearanceModel, image_size: tuple[int, int], detect: Any = None,
-                  device: torch.device | str = "cpu", motion: Any = None,
-                  variant: str | VariantConfig = "mode_parent") -> Detector | SequentialDetector:
+def make_detector(
+    body: Body,
+    appearance: AppearanceModel,
+    image_size: tuple[int, int],
+    detect: Any = None,
+    device: torch.device | str = "cpu",
+    motion: Any = None,
+    variant: str | VariantConfig = "mode_parent",
+) -> Detector | SequentialDetector:
     """Stage 2 as the config asks: the single-frame :class:`~torchpose.stage2.detect.Detector` for
     ``variant=single_frame``, else a :class:`SequentialDetector` around it (``motion``: the ``motion`` config)."""
     name = variant.name if isinstance(variant, VariantConfig) else check_variant(str(variant))
@@ -137,8 +156,12 @@ def state_of(det: Detection, tree) -> TemporalState:
         c = det.candidates[part_type(PARTS[n])]
         g = idx.clamp(min=0)
         r = c.rects
-        rects[n] = Rects(r.center.gather(1, g[..., None].expand(-1, -1, 2)), r.angle.gather(1, g),
-                         r.length.gather(1, g), r.width.gather(1, g))
+        rects[n] = Rects(
+            r.center.gather(1, g[..., None].expand(-1, -1, 2)),
+            r.angle.gather(1, g),
+            r.length.gather(1, g),
+            r.width.gather(1, g),
+        )
         present[n] = idx >= 0
         logw[n] = torch.where(idx >= 0, det.unary[n].gather(1, g), torch.full_like(g, -math.inf, dtype=r.angle.dtype))
     return TemporalState(det.track, rects, present, logw)
@@ -152,8 +175,9 @@ def predicted(state: TemporalState) -> TemporalState:
         return state
     v = state.velocity  # (1, 2)
     m = state.modes
-    modes = Track(Rects(m.rects.center + v[:, None], m.rects.angle, m.rects.length, m.rects.width),
-                  m.score, m.present, m.index)
+    modes = Track(
+        Rects(m.rects.center + v[:, None], m.rects.angle, m.rects.length, m.rects.width), m.score, m.present, m.index
+    )
     rects = {n: Rects(r.center + v[:, None], r.angle, r.length, r.width) for n, r in state.sample_rects.items()}
     return TemporalState(modes, rects, state.sample_present, state.sample_logw, state.velocity)
 

@@ -8,7 +8,8 @@ study:
   # reference: an oracle fitted on the MediaPipe reference pose of one frame, part sizes from the reference.
   appearance: build
   # Every part type's detect.thresholds value (relative units, candidate needs score >= -threshold);
-  # null = the config's per-part thresholds (conf/detect/default.yaml), reported as setting "default".
+  # null = the config's per-part thresholds (detect.thresholds, torchpose/core/config.py), reported as
+  # setting "default".
   threshold: null
   # Frames per clip, spread over the frames where the reference sees the torso.
   frames: 10
@@ -18,7 +19,8 @@ study:
   parts: [torso, head, upper_arm, lower_arm, upper_leg, lower_leg]
   threads: 1
   synthetic_frames: 48
-# Count every candidate that passes the threshold (the tracker keeps at most 300 per frame and type).
+# Count every candidate that passes the threshold (the tracker keeps at most detect.max_candidates per frame
+# and type).
 detect:
   max_candidates: 1000000
 hydra:

@@ -6,7 +6,8 @@ study:
   name: table6_2
   kind: chamfer
   # Every build.chamfer.thresholds value (torso, head, arm, leg; largest mean chamfer distance in pixels);
-  # null = the config's (conf/build/default.yaml), reported as setting "default".
+  # null = the config's (build.chamfer.thresholds, torchpose/core/config.py), reported as setting
+  # "default".
   threshold: null
   # Frames per clip: the widest strides by the reference (ankles apart), at least min_gap frames apart.
   frames: 5
@@ -18,7 +19,8 @@ study:
   synthetic_frames: 48
 build:
   chamfer:
-    # Count every candidate that passes the threshold (model building samples at most 200 per frame and part).
+    # Count every candidate that passes the threshold (model building samples at most
+    # build.chamfer.max_candidates per frame and part).
     max_candidates: 1000000
 hydra:
   sweeper:
