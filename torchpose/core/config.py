@@ -582,7 +582,7 @@ class GeneralConstraints:
     joint_tol: float = 0.4
     #: the soft joint term ``-w (d / (tol L))^2``: ``-joint_weight`` at the largest gap; candidates are sparse
     #: (local maxima per orientation), so a wide hard limit with a steep soft term keeps frames where no pair of
-    #: maxima meets exactly (docs/studies.md, "Joint tolerance of the general pose")
+    #: maxima meets exactly (docs/results.md, "Constraint tolerances of the defaults")
     joint_weight: float = 2.56
     #: the head axis within this of the torso axis reversed
     head_tol: float = 60.0
