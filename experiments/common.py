@@ -34,7 +34,6 @@ docs/, such as README.md, is read as ``DIR/../README.md``), so that trial runs l
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import dataclasses
 import datetime
@@ -54,6 +53,9 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from torchpose.core.config import DemoConfig, SynthConfig
+from torchpose.io.atomic import atomic_path, write_text
 
 REPO = Path(__file__).resolve().parents[1]
 #: ../shared/data (``TORCHPOSE_DATA`` moves it, as for the tests).
@@ -98,14 +100,16 @@ def available(names: Iterable[str]) -> list[str]:
     return out
 
 
-def clip_input(name: str, tmp: Path, num_frames: int = 48, min_visible: float = 0.5):
+def clip_input(
+    name: str, tmp: Path, num_frames: int = SynthConfig.num_frames, min_visible: float = DemoConfig().synth.min_visible
+):
     """``(video path, reference, input person height or None)`` of a clip name.
 
     ``name`` is a file of ../shared/data/clips, or ``synthetic:<motion>[:<distractor>[:<seed>]]`` (rendered into
     ``tmp``, ``num_frames`` long, its truth with :attr:`SynthConfig.min_visible` ``min_visible``; the person
     height is the synthetic one)."""
     from torchpose.eval.datasets import find_reference, load_reference
-    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
+    from torchpose.eval.synth import render_clip, write_clip
 
     if name.startswith("synthetic:"):
         parts = name.split(":")[1:]
@@ -375,15 +379,21 @@ def make_detector(clip: Clip, cfg, detector_cls=None, **kw):
     temporal variants. ``detector_cls``: a :class:`~torchpose.stage2.detect.Detector` subclass (e.g. with
     learned potentials), ``kw`` its extra arguments."""
     from torchpose.stage2.detect import Detector
-    from torchpose.temporal.sequential import SequentialDetector
+    from torchpose.temporal import sequential
     from torchpose.tracker import resolve_device
 
-    c = pipeline(cfg)
-    b = clip.build
-    det = (detector_cls or Detector)(
-        b.body, b.appearance, tuple(clip.frames.shape[-2:]), c.detect, resolve_device(c.device), **kw
+    c, b = pipeline(cfg), clip.build
+    return sequential.make_detector(
+        b.body,
+        b.appearance,
+        tuple(clip.frames.shape[-2:]),
+        c.detect,
+        resolve_device(c.device),
+        c.motion,
+        c.variant,
+        detector_cls or Detector,
+        **kw,
     )
-    return det if c.variant.name == "single_frame" else SequentialDetector(det, c.motion, c.variant.name)
 
 
 def detect_clip(clip: Clip, cfg, detector=None):
@@ -519,33 +529,6 @@ def markdown_table(rows: Sequence[dict], keys: Sequence[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-@contextlib.contextmanager
-def _atomic(path: Path) -> Iterator[str]:
-    """A temporary file beside ``path`` (same suffix) to write; renamed over ``path`` (with the permissions a new
-    file gets) when the block succeeds, removed otherwise."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".part{path.suffix}", dir=path.parent)
-    os.close(fd)
-    try:
-        yield tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def write_atomic(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and :func:`os.replace`."""
-    with _atomic(path) as tmp:
-        with open(tmp, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
-    return Path(path)
-
-
 def replace_section(path: Path, name: str, body: str) -> bool:
     """Replace what stands between the lines ``<!-- begin: NAME -->`` and ``<!-- end: NAME -->`` of ``path`` by
     ``body`` (every such pair); False (the file untouched) when the file or its markers are absent."""
@@ -569,7 +552,7 @@ def replace_section(path: Path, name: str, body: str) -> bool:
         return False
     text = "".join(out)
     if text != "".join(lines):
-        write_atomic(path, text)
+        write_text(path, text)
     return True
 
 
@@ -578,7 +561,7 @@ def _publish(
 ) -> Path:
     line = provenance(command)
     md = (Path(folder) if folder is not None else results_dir()) / f"{name}.md"
-    write_atomic(md, f"{line}\n\n{section.rstrip()}\n" + (f"\n{notes.rstrip()}\n" if notes and notes.strip() else ""))
+    write_text(md, f"{line}\n\n{section.rstrip()}\n" + (f"\n{notes.rstrip()}\n" if notes and notes.strip() else ""))
     for target in docs:
         replace_section(doc_path(target), name, f"{line}\n\n{section.rstrip()}")
     return md
@@ -614,7 +597,7 @@ def publish(
     w.writeheader()
     w.writerows(rows)
     folder = Path(folder) if folder is not None else results_dir()
-    write_atomic(folder / f"{name}.csv", buf.getvalue())
+    write_text(folder / f"{name}.csv", buf.getvalue())
     print(table, end="", flush=True)
     return _publish(name, table, notes, command, docs, folder)
 
@@ -641,7 +624,7 @@ def save_figure(fig, name: str, folder: Path | None = None, dpi: int = 120) -> P
 
     path = figure_path(name, folder)
     try:
-        with _atomic(path) as tmp:
+        with atomic_path(path) as tmp:
             fig.savefig(tmp, dpi=dpi)
     finally:
         plt.close(fig)
@@ -683,7 +666,7 @@ def write_still(img, name: str) -> Path:
     import numpy as np
 
     path = figure_path(name)
-    with _atomic(path) as tmp:
-        if not cv2.imwrite(tmp, np.ascontiguousarray(np.asarray(img)[..., ::-1])):
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(np.asarray(img)[..., ::-1])):
             raise OSError(f"could not write {path}")
     return path

@@ -69,8 +69,8 @@ from experiments.common import (
     score,
     sub_reference,
     track_config,
-    write_atomic,
 )
+from torchpose.io.atomic import write_text
 from torchpose.stage2.detect import Detector
 
 
@@ -464,7 +464,7 @@ def main(argv=None):
     rows.append({"clip": "mean", **{k: mean((r.get(k) for r in scored), 4) for k in CONFIGS}})
     params = {t: full[t].table() for t in TARGETS}
     params["motion"] = full["motion"].config()
-    write_atomic(results_dir() / f"{a.name}_params.json", json.dumps(params, indent=1))
+    write_text(results_dir() / f"{a.name}_params.json", json.dumps(params, indent=1))
     lines = notes(params, full_diag, data, track_config(list(a.base)))
     lines += ["", f"Run time: {time.perf_counter() - t_start:.0f} s ({a.frames} frames per clip, 1 torch thread)."]
     publish(

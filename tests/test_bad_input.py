@@ -417,9 +417,9 @@ def test_video_one_frame_short_of_its_count_is_no_notice(tmp_path, capfd):
     assert _lines(capfd.readouterr().err) == []
 
 
-@pytest.mark.parametrize("override", ["motion.v_max=-1", "detect.tresholds.torso=0.5"])
+@pytest.mark.parametrize("override", ["motion.vmax=4", "detect.tresholds.torso=0.5"])
 def test_override_of_a_key_the_config_lacks_is_one_line(tmp_path, override):
-    """``motion.v_max`` with ``motion=none`` (or a typo) is refused in one line with exit 2, not Hydra's block."""
+    """A key the config does not have (a typo) is refused in one line with exit 2, not Hydra's block."""
     r = subprocess.run(
         [
             sys.executable,

@@ -43,7 +43,7 @@ def test_detector_finds_walking_pose(walk_clip, stride):
     te, tv = sticks_from_track(clip.truth[:6])
     # Whether one frame yields a pose depends on the candidates drawn (with replacement, from the score
     # distribution) and on the samples, so a single seed's count moves with the last bits of the templates
-    # (kornia 0.8 -> 0.9 moved it by one frame): the floors hold over four seeds pooled.
+    # (kornia's rotation, for one): the floors hold over four seeds pooled.
     found, est, pres, true, vis = 0, [], [], [], []
     for seed in range(4):
         det = detector(frames, None, torch.Generator().manual_seed(seed))[0]

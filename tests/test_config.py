@@ -7,12 +7,14 @@
 - every invalid value is one ConfigError line naming the key (and exit status 2 on the command line).
 """
 
+import ast
 import dataclasses
 import inspect
 import math
 import os
 import subprocess
 import sys
+import typing
 from pathlib import Path
 
 import pytest
@@ -252,6 +254,102 @@ def _signature_mismatches(table) -> list[str]:
 
 def test_function_defaults_are_the_configs():
     assert _signature_mismatches(_signature_defaults()) == []
+
+
+#: Literal defaults named like a config key that are not that key's value: an op's own meaning of the name.
+LITERAL_DEFAULTS_ALLOWED = {
+    # strides of the ops: 1 = every pixel (the stages pass build.chamfer.stride / detect.stride)
+    **{
+        (f, "stride"): "every pixel"
+        for f in ("ops/candidates.py", "ops/conv.py", "stage2/filters.py", "model/learn.py")
+    },
+    # the annealing of the ops: 1 = none (the stages pass build.k / detect.k)
+    ("model/inference.py", "k"): "no annealing",
+    ("stage2/filters.py", "k"): "no annealing",
+    # the device of the stages' pieces when called on their own (the config's "auto" is resolved by the Tracker)
+    **{
+        (f, "device"): "cpu"
+        for f in (
+            "stage1/background.py",
+            "stage1/build.py",
+            "stage1/stylised.py",
+            "stage2/detect.py",
+            "temporal/sequential.py",
+        )
+    },
+    # metadata of files and records, names in messages
+    **{("io/poses.py", k): "file metadata" for k in ("width", "height", "fps", "truth", "name")},
+    **{("eval/datasets.py", k): "file metadata" for k in ("width", "height", "fps", "name")},
+    ("model/appearance.py", "name"): "message",
+    ("model/foreground.py", "name"): "message",
+    ("model/foreground.py", "max_shift"): "the shift a background model found (a record, not the option)",
+    # the ops' own units: mean shift's bandwidth in pixels, a candidate cap of the dense extractor, the raw
+    # gradient's elongation, the stylised tree's soft joint term (no config key: hard joints), the learned
+    # kinematics' initial angle concentration
+    ("model/modes.py", "bandwidth"): "pixels",
+    ("ops/candidates.py", "max_candidates"): "dense extractor",
+    ("ops/edges.py", "elongation"): "gradient_polar's raw filters",
+    ("model/potentials.py", "joint_weight"): "stylised",
+    ("model/learn.py", "kappa"): "LearnedKinematics' initial value",
+    ("model/learn.py", "length"): "a choice of lengths ('body' or the reference's), not a proportion",
+}
+
+
+def _literal_config_defaults() -> list[tuple[str, str, int, object]]:
+    """``(file, name, line, value)`` of every literal default (a function parameter or a dataclass field) in
+    torchpose/ whose name is the name of a config key, outside torchpose/core/config.py."""
+    names = set()
+
+    def fields(cls):
+        for f in dataclasses.fields(cls):
+            names.add(f.name)
+            hint = typing.get_type_hints(cls)[f.name]
+            for h in (hint, *typing.get_args(hint)):
+                if dataclasses.is_dataclass(h):
+                    fields(h)
+
+    for cls in COMMANDS.values():
+        fields(cls)
+    out = []
+    root = Path(C.__file__).resolve().parents[1]
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        if rel == "core/config.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            pairs = []
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                a = node.args
+                pos = a.posonlyargs + a.args
+                pairs = [(x.arg, d) for x, d in zip(pos[len(pos) - len(a.defaults) :], a.defaults)]
+                pairs += [(x.arg, d) for x, d in zip(a.kwonlyargs, a.kw_defaults) if d is not None]
+            elif isinstance(node, ast.ClassDef):
+                pairs = [
+                    (b.target.id, b.value)
+                    for b in node.body
+                    if isinstance(b, ast.AnnAssign) and isinstance(b.target, ast.Name) and b.value is not None
+                ]
+            for name, d in pairs:
+                if name in names and isinstance(d, ast.Constant) and d.value is not None:
+                    out.append((rel, name, d.lineno, d.value))
+    return out
+
+
+def test_no_literal_default_restates_a_config_key():
+    """A function or dataclass default named like a config key references the config (``EdgesConfig.sigma``)
+    rather than writing a number again, except where the name means something else there (listed above)."""
+    bad = [
+        f"torchpose/{f}:{line} {name}={value!r}"
+        for f, name, line, value in _literal_config_defaults()
+        if (f, name) not in LITERAL_DEFAULTS_ALLOWED
+    ]
+    assert bad == []
+
+
+def test_the_literal_default_scan_sees_one():
+    """The scan above finds the literal defaults it is meant to (it is not vacuous)."""
+    found = {(f, name) for f, name, _, _ in _literal_config_defaults()}
+    assert ("ops/conv.py", "stride") in found and ("io/poses.py", "fps") in found
 
 
 def test_the_signature_check_can_fail():
@@ -515,3 +613,36 @@ def test_cli_help_still_shows_the_config(tmp_path):
 
 def test_missing_is_the_marker_of_a_mandatory_value():
     assert C.TrackConfig.__dataclass_fields__["video"].default is MISSING
+
+
+PRECHECK = [  # (the command line after `torchpose track`, the one line or None = left to Hydra to run)
+    (["-m", "video=x.mp4", "seed=range(2)"], None),
+    (["-m", "video=x.mp4", "seed=choice(0,1)"], None),
+    (["-m", "video=x.mp4", "detect.scale_factors=[1.0],[1.0,1.2]"], None),
+    (["-m", "video='a,b.mp4',c.mp4"], None),
+    (["-m", "video=x.mp4", "detect.k=interval(0.1,1)"], None),  # a sweeper plugin's: left to it
+    (["-m", "video=x.mp4", "detect.k=0,0.5"], "detect.k must be > 0, got 0.0"),  # the first value is checked
+    (["video=x.mp4", "seed=1,2"], "seed=1,2 is a sweep: add --multirun (-m) to run one job per value"),
+    (["video=x.mp4", "~detect.k"], "cannot delete detect.k: every key has a default"),
+    (["video=x.mp4", "motion.per_part.arm.v_max=3"], "motion.per_part.arm is not set; add it with +motion.per_part"),
+    (["video=x.mp4", "+motion.per_part.arm.v_max=3"], None),
+    (["video=x.mp4", "hydra/launcher=ray_torchpose", "hydra.job.chdir=true"], None),
+    (["--version"], None),
+    (["--cfg=job"], None),
+    (["--cfg", "job"], None),
+    (["--config-name", "mine"], None),
+    (["video=x.mp4", "detect.k=["], "no viable alternative"),
+]
+
+
+@pytest.mark.parametrize("argv,message", PRECHECK, ids=[" ".join(a) for a, _ in PRECHECK])
+def test_the_command_lines_precheck(argv, message):
+    """torchpose/cli.py checks the config before Hydra starts: one line for what would fail, nothing for what
+    Hydra runs or shows (sweeps with --multirun, its flags, another config)."""
+    from torchpose.cli import _config_error
+
+    got = _config_error("track", argv)
+    if message is None:
+        assert got is None
+    else:
+        assert got is not None and "\n" not in got and got.startswith(message), got

@@ -19,7 +19,7 @@ from torchpose.stage2.detect import Detector, detect_unary
 from torchpose.stage2.filters import PartFilters
 from torchpose.temporal.sequential import SequentialDetector, TemporalState, make_detector, predicted
 
-#: The hand-set values these tests were written against (preset=hand_set): its detect section and motion models.
+#: The hand-set values of preset=hand_set: the detect section and motion models of these tests.
 HAND = load("track", ["video=x", "preset=hand_set"])
 
 
@@ -35,7 +35,7 @@ def _motion(name: str):
     return load("track", ["video=x", "preset=hand_set", f"motion={name}"]).motion
 
 
-def check_detect_config(cfg):
+def _typed(cfg):
     """The stage-2 config as Detector takes it (typed and checked)."""
     return typed(cfg, DetectConfig, "detect.")
 
@@ -150,7 +150,7 @@ def test_thesis_units_and_threshold_signs(oracle):
     )
     torch.testing.assert_close(pot, ref)
     with pytest.raises(ConfigError, match="thresholds.torso"):
-        check_detect_config(_detect_cfg(units="thesis"))  # relative (positive) thresholds in thesis units
+        _typed(_detect_cfg(units="thesis"))  # relative (positive) thresholds in thesis units
 
 
 def test_detect_unary_is_normalised_softmax():
@@ -181,7 +181,7 @@ def test_detect_unary_is_normalised_softmax():
 )
 def test_bad_detect_config(key, value, match):
     with pytest.raises(ConfigError, match=match):
-        check_detect_config(_detect_cfg(**{key: value}))
+        _typed(_detect_cfg(**{key: value}))
 
 
 def test_scale_search_picks_the_true_size(clip, oracle):
@@ -221,8 +221,8 @@ def test_scale_prior_favours_the_learned_scale(clip, oracle):
 
 def test_gated_scale_search_needs_factor_one():
     with pytest.raises(ConfigError, match="to contain 1.0 when detect.scale_search_below is set"):
-        check_detect_config(_detect_cfg(scale_factors=[0.8, 1.25], scale_search_below=-1.0))
-    check_detect_config(_detect_cfg(scale_factors=[0.8, 1.0, 1.25], scale_search_below=-1.0))
+        _typed(_detect_cfg(scale_factors=[0.8, 1.25], scale_search_below=-1.0))
+    _typed(_detect_cfg(scale_factors=[0.8, 1.0, 1.25], scale_search_below=-1.0))
 
 
 class _CountingDetector(Detector):

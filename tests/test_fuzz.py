@@ -429,7 +429,7 @@ def _fuzz(base, capfd, tmp_path, verbose: bool):
     assert sum(v for k, v in stats.items() if isinstance(k, tuple) and k[1] == "ok") >= 1, stats
 
 
-# -- what the fuzzing found: each of these crashed, or printed more than one stderr line, before its fix -------
+# -- inputs that reach the deep ends of the pipeline: each must end in one stderr line --------------------------
 
 FOUND = [
     # frames smaller than the part templates: RuntimeError in conv.FilterBank (cli._check_frame_size)
@@ -437,7 +437,7 @@ FOUND = [
     (("odd_size", {"size": (3, 1000), "container": "avi", "frames": 2, "flat": False, "seed": 1}), 2, "too small"),
     (("odd_size", {"size": (31, 9), "container": "mp4", "frames": 1, "flat": False, "seed": 425}), 2, "too small"),
     # NaN / infinite person heights: ValueError / OverflowError in templates.canvas_size, a NaN processing scale
-    # (cli._check_track_config; the other NaN values tried are rejected by the stages themselves)
+    # (rejected by the config's range checks, torchpose/core/config.py)
     (("odd_config", {"container": "mp4", "overrides": ["body.person_height=nan"]}), 2, "body.person_height must be"),
     (("odd_config", {"container": "avi", "overrides": ["body.person_height=inf"]}), 2, "body.person_height must be"),
     (
@@ -453,10 +453,10 @@ FOUND = [
         2,
         "processing.input_person_height must be",
     ),
-    # a seed beyond 64 bits: ValueError in torch.Generator.manual_seed (cli._check_track_config)
+    # a seed beyond 64 bits: ValueError in torch.Generator.manual_seed (the config's range check)
     (("odd_config", {"container": "mp4", "overrides": ["seed=18446744073709551617"]}), 2, "seed must be"),
     # native messages on stderr besides torchpose's line (io/video.native_stderr_to_log):
-    # libpng "bad adaptive filter value" (now: that frame is skipped with a notice, the others tracked)
+    # libpng "bad adaptive filter value": that frame is skipped with a notice, the others tracked
     (
         (
             "mangled",

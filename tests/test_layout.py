@@ -9,21 +9,25 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "torchpose"
-#: The layers, lowest first: a module may import its own layer and the layers before it.
-LAYERS = [
-    ("core",),
-    ("io",),
-    ("ops",),
-    ("model",),
-    ("stage1",),
-    ("stage2",),
-    ("temporal",),
-    ("eval",),
-    ("tracker", "batch", "runtime", "bench", "cli", "__init__"),
-]
+#: What each sub-package may import besides itself: the layers of the pipeline, lowest first. Model building
+#: and detection are peers (neither imports the other); the evaluation tools stand beside the pipeline.
+APP = "app"  # tracker, batch, runtime, cli, bench and the package's __init__: the application on top
+DEPENDS = {
+    "core": set(),
+    "io": {"core"},
+    "ops": {"core", "io"},
+    "model": {"core", "io", "ops"},
+    "stage1": {"core", "io", "ops", "model"},
+    "stage2": {"core", "io", "ops", "model"},
+    "temporal": {"core", "io", "ops", "model", "stage2"},
+    "eval": {"core", "io", "ops"},
+}
+APP_MODULES = ("tracker", "batch", "runtime", "bench", "cli", "__init__")
 
 
 def _module_name(path: Path) -> str:
+    if not path.is_relative_to(ROOT):
+        return path.stem
     parts = list(path.relative_to(ROOT).with_suffix("").parts)
     if parts[-1] == "__init__":
         parts = parts[:-1]
@@ -57,13 +61,25 @@ def _imports(path: Path, modules: dict[str, Path]) -> list[tuple[str, str, int]]
     return out
 
 
-def _layer(module: str) -> int:
+def _layer(module: str) -> str:
     parts = module.split(".")
     top = parts[1] if len(parts) > 1 else "__init__"
-    for i, names in enumerate(LAYERS):
-        if top in names:
-            return i
-    raise AssertionError(f"{module} is in no layer of tests/test_layout.py: add its sub-package to LAYERS")
+    if top in DEPENDS:
+        return top
+    if top in APP_MODULES:
+        return APP
+    raise AssertionError(f"{module} is in no layer of tests/test_layout.py: add its sub-package to DEPENDS")
+
+
+def _layer_violations(graph: dict[str, set[str]]) -> list[str]:
+    bad = []
+    for m, targets in graph.items():
+        lm = _layer(m)
+        for t in targets:
+            lt = _layer(t)
+            if lm != APP and lt != lm and (lt == APP or lt not in DEPENDS[lm]):
+                bad.append(f"{m} imports {t}")
+    return sorted(bad)
 
 
 def _graph() -> dict[str, set[str]]:
@@ -121,34 +137,72 @@ def test_the_cycle_check_can_fail():
 
 
 def test_a_lower_layer_never_imports_a_higher_one():
-    bad = [f"{m} imports {t}" for m, targets in _graph().items() for t in targets if _layer(t) > _layer(m)]
-    assert bad == []
+    assert _layer_violations(_graph()) == []
+
+
+def test_the_layer_check_can_fail():
+    graph = {
+        "torchpose.stage2.detect": {"torchpose.stage1.build"},
+        "torchpose.core.body": {"torchpose.io.poses"},
+        "torchpose.tracker": {"torchpose.stage1.build"},
+        "torchpose.temporal.priors": {"torchpose.stage2.detect"},
+    }
+    assert _layer_violations(graph) == [
+        "torchpose.core.body imports torchpose.io.poses",
+        "torchpose.stage2.detect imports torchpose.stage1.build",
+    ]
+
+
+def _private_imports(path: Path, modules: dict[str, Path]) -> list[str]:
+    where = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path.name
+    out = []
+    for mod, name, line in _imports(path, modules):
+        leaf = name or mod.rsplit(".", 1)[-1]
+        if leaf.startswith("_") and not leaf.startswith("__"):
+            out.append(f"{where}:{line} imports {mod}{'.' + name if name else ''}")
+    return out
 
 
 @pytest.mark.parametrize("folder", ["torchpose", "experiments"])
 def test_no_module_imports_a_private_name_of_another(folder):
     modules = _modules()
-    bad = []
-    for path in sorted((ROOT / folder).rglob("*.py")):
-        for mod, name, line in _imports(path, modules):
-            leaf = name or mod.rsplit(".", 1)[-1]
-            if leaf.startswith("_") and not leaf.startswith("__"):
-                bad.append(f"{path.relative_to(ROOT)}:{line} imports {mod}{'.' + name if name else ''}")
+    bad = [b for path in sorted((ROOT / folder).rglob("*.py")) for b in _private_imports(path, modules)]
     assert bad == []
+
+
+def test_the_private_name_check_can_fail(tmp_path):
+    f = tmp_path / "probe.py"
+    f.write_text("from torchpose.ops.conv import _good_size\nfrom torchpose.ops import conv\n")
+    assert [b.split(" imports ")[1] for b in _private_imports(f, _modules())] == ["torchpose.ops.conv._good_size"]
+
+
+def _sys_path_edits(path: Path) -> list[int]:
+    """Lines of ``path`` that change ``sys.path`` (``insert``/``append``/``extend``, or an assignment to it or to
+    a slice of it)."""
+
+    def is_sys_path(n):
+        return (
+            isinstance(n, ast.Attribute) and n.attr == "path" and isinstance(n.value, ast.Name) and n.value.id == "sys"
+        )
+
+    lines = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Attribute) and node.attr in ("insert", "append", "extend") and is_sys_path(node.value):
+            lines.append(node.lineno)
+        elif isinstance(node, ast.Assign | ast.AugAssign):
+            for t in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                if is_sys_path(t) or (isinstance(t, ast.Subscript) and is_sys_path(t.value)):
+                    lines.append(node.lineno)
+    return sorted(lines)
 
 
 @pytest.mark.parametrize("folder", ["experiments", "tests"])
 def test_no_sys_path_edits(folder):
-    bad = []
-    for path in sorted((ROOT / folder).rglob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if (
-                isinstance(node, ast.Attribute)
-                and node.attr in ("insert", "append", "extend")
-                and isinstance(node.value, ast.Attribute)
-                and node.value.attr == "path"
-                and isinstance(node.value.value, ast.Name)
-                and node.value.value.id == "sys"
-            ):
-                bad.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    bad = [f"{p.relative_to(ROOT)}:{n}" for p in sorted((ROOT / folder).rglob("*.py")) for n in _sys_path_edits(p)]
     assert bad == []
+
+
+def test_the_sys_path_check_can_fail(tmp_path):
+    f = tmp_path / "probe.py"
+    f.write_text("import sys\nsys.path.insert(0, 'x')\nsys.path[:0] = ['y']\nsys.path += ['z']\n")
+    assert _sys_path_edits(f) == [2, 3, 4]

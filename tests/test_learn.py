@@ -249,7 +249,7 @@ def test_fit_recovers_motion_parameters():
         torch.full((B, K), 6.0),
     )
     logw = torch.zeros(B, K)
-    true = MotionParams("gaussian_von_mises", sigma_x=6.0, sigma_y=12.0, kappa=3.0)
+    true = MotionParams("gaussian_von_mises", sigma_x=6.0, sigma_y=12.0, kappa=3.0, limb_scale=1.0)  # the leg's own
     from torchpose.model.motion import motion_log_potential
 
     with torch.no_grad():
@@ -270,6 +270,14 @@ def test_fit_recovers_motion_parameters():
     cfg = m.config(scale=2.0)
     assert cfg["per_part"]["upper_leg"]["sigma_x"] == pytest.approx(2 * float(s[0]), rel=1e-3)
     assert cfg["per_part"]["torso"]["sigma_x"] == pytest.approx(20.0, rel=1e-3)  # untouched: the initial 10 x 2
+    # the exported config is the model that was fitted, limbs included (no limb_scale on the learned values)
+    from torchpose.model.motion import motion_params
+
+    for t in ("torso", "upper_leg", "lower_arm"):
+        with torch.no_grad():
+            fitted = motion_log_potential(prev, cur, m.params(t), t)
+        exported = motion_log_potential(prev, cur, motion_params(m.config(scale=1.0)), t)
+        torch.testing.assert_close(exported, fitted, rtol=1e-3, atol=1e-3)
 
 
 def test_reference_rects_and_potential_at():

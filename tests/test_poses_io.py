@@ -63,3 +63,20 @@ def test_bad_files(tmp_path, text):
         read_poses(p)
     with pytest.raises(InputError):
         read_poses(tmp_path / "missing.json")
+
+
+def test_atomic_writes_give_a_new_files_permissions(tmp_path):
+    """The temporary file of an atomic write is private (0o600); the file it becomes has the mode open() would
+    give a new file (0o666 less the umask), so outputs are readable on a shared machine."""
+    import os
+
+    from torchpose.io.atomic import write_text
+
+    umask = os.umask(0o022)
+    try:
+        write_text(tmp_path / "a.json", "{}")
+        plain = tmp_path / "b.json"
+        plain.write_text("{}")
+    finally:
+        os.umask(umask)
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == plain.stat().st_mode & 0o777 == 0o644

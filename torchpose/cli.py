@@ -112,7 +112,7 @@ def _track_one(cfg, output_dir: Path, stats: bool = False):
 
 
 def _check_frame_size(cfg) -> None:
-    """Stop-gap (found by tests/test_fuzz.py): frames smaller than half the person at the processing scale
+    """Frames smaller than half the person at the processing scale
     (a 1x1 or 3x1000 video) end in one InputError instead of a crash of the FFT filter banks (conv.fft_size
     gives a padded size below the kernel's when the image is less than about half the template)."""
     from torchpose.core.errors import InputError
@@ -267,21 +267,59 @@ def _unknown_group_option(overrides: list[str]) -> str | None:
     return None
 
 
-def _config_error(cmd: str, overrides: list[str]) -> str | None:
-    """The one-line message for a config the command would reject (an unknown key, a value of the wrong type or
-    out of range, a missing mandatory value), else None: composes the command's config with the overrides (a
-    ``--multirun`` sweep's first value) and checks it (:func:`torchpose.core.config.load`), before Hydra starts
-    (whose own messages span several lines and exit with status 1)."""
+#: Hydra's flags that show something instead of running (the pre-check leaves them to Hydra).
+_SHOW_FLAGS = {
+    "-h",
+    "--help",
+    "--hydra-help",
+    "--version",
+    "-c",
+    "--cfg",
+    "-i",
+    "--info",
+    "-sc",
+    "--shell-completion",
+    "-p",
+    "--package",
+    "--resolve",
+}
+#: Hydra's flags that pick another config (the pre-check cannot know it).
+_CONFIG_FLAGS = {"-cp", "--config-path", "-cn", "--config-name", "-cd", "--config-dir", "--experimental-rerun"}
+
+
+def _config_error(cmd: str, argv: list[str]) -> str | None:
+    """The one-line message for a config the command would reject (an unknown key or group option, a value of
+    the wrong type or out of range, a missing mandatory value, a deletion, a sweep without ``--multirun``), else
+    None. It parses the overrides as Hydra does, composes the command's config with them (a sweep's first
+    value) and checks it (:func:`torchpose.core.config.load`), before Hydra starts (whose own messages span
+    several lines and exit with status 1). Hydra's own overrides (``hydra.*``, ``hydra/launcher=...``) and
+    sweeps a sweeper plugin expands (``interval(...)``) are left to Hydra."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
     from torchpose.core.errors import ConfigError
 
+    flags = {a.split("=", 1)[0] for a in argv if a.startswith("-")}
+    if flags & (_SHOW_FLAGS | _CONFIG_FLAGS):
+        return None
+    multirun = bool(flags & {"-m", "--multirun"})
+    try:
+        parsed = OverridesParser.create().parse_overrides([a for a in argv if not a.startswith("-")])
+    except HydraException as e:  # a syntax error
+        return " ".join(str(e).split())
     ov = []
-    for arg in overrides:
-        if arg.startswith("-") or "=" not in arg or arg.lstrip("+~").startswith("hydra"):
+    for o in parsed:
+        if o.is_hydra_override():
             continue
-        key, value = arg.split("=", 1)
-        if "," in value and value[:1] not in "[{'\"" and "(" not in value:
-            value = value.split(",", 1)[0]  # a sweep a,b,c: its first value
-        ov.append(f"{key}={value}")
+        if o.is_sweep_override():
+            if not multirun:
+                return f"{o.input_line} is a sweep: add --multirun (-m) to run one job per value"
+            try:
+                ov.append(f"{o.get_key_element()}={next(iter(o.sweep_string_iterator()))}")
+            except HydraException:  # interval(...): the sweeper plugin samples it
+                continue
+        else:
+            ov.append(o.input_line)
     try:
         load(cmd, ov)
     except ConfigError as e:
@@ -299,8 +337,7 @@ def main(argv: list[str] | None = None) -> None:
     if cmd not in COMMANDS:
         print(f"torchpose: error: unknown command {cmd!r}; choose one of {', '.join(COMMANDS)}", file=sys.stderr)
         sys.exit(2)
-    help_flags = {"-h", "--help", "--hydra-help", "-c", "--cfg", "-i", "--info", "--shell-completion", "-sc"}
-    bad = _unknown_group_option(argv[1:]) or (None if help_flags & set(argv[1:]) else _config_error(cmd, argv[1:]))
+    bad = _unknown_group_option(argv[1:]) or _config_error(cmd, argv[1:])
     if bad:
         print(f"torchpose: error: {bad}", file=sys.stderr)
         sys.exit(2)

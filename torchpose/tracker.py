@@ -177,7 +177,7 @@ class Tracker:
         detector, state = None, None
         bg = build.background
         chunks = source.chunks(self.cfg.chunk_size, scale)
-        g = getattr(build, "local_foreground", None)  # a moving camera: the foreground of local_weight
+        g = build.local_foreground  # a moving camera: the foreground of local_weight
         d = self.cfg.detect
         if d.fuse_foreground == "off" or not d.fuse_moving_foreground:
             g = None

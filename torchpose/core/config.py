@@ -93,6 +93,8 @@ SCALE_BY: tuple[str, ...] = ("frame_score", "chamfer", "consensus", "rank_sum")
 COLOUR_SPACES: tuple[str, ...] = ("rgb", "lab", "chroma")
 #: ``synth.motion``: what the synthetic person does.
 SYNTH_MOTIONS: tuple[str, ...] = ("walk", "arm_swing", "jump", "turn", "fast", "mixed")
+#: ``format`` of ``torchpose export``: COCO keypoint results, a DeepLabCut CSV.
+EXPORT_FORMATS: tuple[str, ...] = ("coco", "dlc_csv")
 #: ``synth.distractor``: what else the synthetic clip shows.
 SYNTH_DISTRACTORS: tuple[str, ...] = ("none", "puppet", "torso_arms", "lookalike")
 _PART_CLASSES: tuple[str, ...] = tuple(sorted(set(PART_CLASS.values()) - set(PART_TYPES)))
@@ -271,7 +273,7 @@ class BodyConfig:
     person_height: float = 120.0
     proportions: ProportionsConfig = field(default_factory=ProportionsConfig)
     #: explicit sizes in pixels that override the proportions: ``{part_type: {length?, width?}}``,
-    #: e.g. ``body.sizes.torso.length=40``
+    #: e.g. ``+body.sizes.torso.length=40``
     sizes: Dict[str, Any] = field(default_factory=dict)
     hinges: HingesConfig = field(default_factory=HingesConfig)
     #: ``{stylised: [[child, parent], ...], single: [...]}``, root first: stylised = the lateral walking pose
@@ -738,7 +740,7 @@ class MotionConfig:
     sigma_y: float = 10.0
     #: von Mises concentration of the angle change (0 = any rotation; the thesis chose values between 1 and 4)
     kappa: float = 2.0
-    #: overrides by part type or class (arm, leg), type before class, e.g. ``{lower_arm: {v_max: 14.0}}``
+    #: overrides by part type or class (arm, leg), type before class, e.g. ``+motion.per_part.lower_arm.v_max=14``
     per_part: Optional[Dict[str, Any]] = field(default_factory=dict)
     #: where the previous frame's placements are compared: none (at the previous placement, the thesis) or
     #: torso_velocity (moved by the torso's last displacement)
@@ -1052,6 +1054,9 @@ class ExportConfig:
     #: DeepLabCut: the scorer row's value
     scorer: str = "torchpose"
 
+    def __post_init__(self):
+        _choice("format", self.format, EXPORT_FORMATS)
+
 
 #: Each command's config.
 COMMANDS: dict[str, type] = {
@@ -1149,25 +1154,31 @@ def compose(command: str, overrides: Sequence[str] = ()) -> DictConfig:
 
 def compose_error(e: BaseException, schema: type) -> str:
     """One line for a Hydra / OmegaConf composition error: the key, what it allows and the value where the
-    error names them (an unknown key, a value of the wrong type), else the error's first line."""
+    error names them (an unknown key, a value of the wrong type, a deletion), else the error's text on one line."""
     cause: BaseException | None = e
     while cause is not None and not isinstance(cause, OmegaConfBaseException):
         cause = cause.__cause__ or cause.__context__
     text = " ".join(ln.strip() for ln in str(e).splitlines() if ln.strip())
-    override = re.search(
-        r"Could not (?:override|append to config)\. An item is already at '([^']+)'|"
-        r"Could not override '([^']+)'",
-        text,
-    )
-    wanted = next((g for g in (override.groups() if override else ()) if g), None)
+    override = re.search(r"Could not override '([^']+)'", text)
     msg = str(cause).splitlines()[0] if isinstance(cause, OmegaConfBaseException) and str(cause) else ""
     key = (getattr(cause, "full_key", None) or "") if cause is not None else ""
+    if "does not support deletion" in msg:
+        return f"cannot delete {key}: every key has a default (torchpose/core/config.py); set it instead"
+    if "Ambiguous value for argument" in text:
+        arg = re.search(r"Ambiguous value for argument '([^']+)'", text)
+        return (
+            f"ambiguous value {arg.group(1) if arg else ''}: add --multirun to sweep over it, write "
+            "key=[a,b] for a list or quote it for a string"
+        )
     if re.search(r"Key '[^']+' (?:is )?not in", msg) or "not in struct" in text:
         m = re.search(r"Key '([^']+)' (?:is )?not in", msg)
         missing = key or (m.group(1) if m else "")
-        full = wanted or missing or "?"
+        full = override.group(1) if override else (missing or "?")
         parent = missing.rsplit(".", 1)[0] if "." in missing else ""
         node = _hint_at(schema, _path(parent)) if parent else schema
+        if typing.get_origin(_optional(node)) in (dict, Dict):  # a free mapping (motion.per_part): add with +
+            plus = re.search(r"To append to your config use (\S+)", text)
+            return f"{missing} is not set; add it with {plus.group(1) if plus else '+' + full + '=...'}"
         keys = [f.name for f in dataclasses.fields(node)] if dataclasses.is_dataclass(node) else []
         has = f" ({parent or 'the top level'} has: {', '.join(keys)})" if keys else ""
         return f"unknown config key {full}{has}"
@@ -1181,6 +1192,14 @@ def compose_error(e: BaseException, schema: type) -> str:
             return f"{key} must be {_describe(hint)}, got {_show(value)}"
         return f"config value {key}: {msg}"
     return text or type(e).__name__
+
+
+def _optional(hint: Any) -> Any:
+    """``X`` of ``Optional[X]``; other hints as they are."""
+    if typing.get_origin(hint) is typing.Union:
+        rest = [a for a in typing.get_args(hint) if a is not type(None)]
+        return rest[0] if len(rest) == 1 else hint
+    return hint
 
 
 def _describe(hint: Any) -> str:
@@ -1286,8 +1305,9 @@ def _plain(cfg: Any, prefix: str) -> Any:
 
 def typed(cfg: Any, schema: type = PipelineConfig, prefix: str = "") -> Any:
     """``cfg`` (a composed DictConfig, a partial mapping or a dataclass) as the dataclass ``schema``: missing keys
-    take the defaults of this module, keys ``schema`` does not have are ignored when ``cfg`` has more sections
-    than it (a track config passed where a pipeline config is needed), and every value is checked.
+    take the defaults of this module, and every value is checked. For ``PipelineConfig`` a command's own keys
+    (``video``, ``synth``, ...; those of a structured config that extends it) are left out, any other unknown
+    key is an error.
 
     Args:
         cfg: the config; ``None`` = every default.
@@ -1307,13 +1327,17 @@ def typed(cfg: Any, schema: type = PipelineConfig, prefix: str = "") -> Any:
         fast = _to_object(cfg)  # composed against this schema already: its types are checked
         if fast is not None:
             return fast
+    if not isinstance(cfg, (Mapping, DictConfig)) and not dataclasses.is_dataclass(cfg):
+        raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a mapping, got {_show(cfg)}")
     plain = _plain(cfg, prefix)
-    if not isinstance(plain, dict):
-        raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a mapping, got {_show(plain)}")
     plain.pop("hydra", None)
-    names = {f.name for f in dataclasses.fields(schema)}
-    if prefix == "" and schema is PipelineConfig:
-        plain = {k: v for k, v in plain.items() if k in names}  # a command's config: its pipeline sections
+    if prefix == "" and schema is PipelineConfig:  # a command's config: its pipeline sections
+        kind = OmegaConf.get_type(cfg) if isinstance(cfg, DictConfig) else type(cfg)
+        others = {
+            f.name for c in (*COMMANDS.values(), kind) if dataclasses.is_dataclass(c) for f in dataclasses.fields(c)
+        }
+        names = {f.name for f in dataclasses.fields(schema)}
+        plain = {k: v for k, v in plain.items() if k in names or k not in others}  # a key no command has: reported
     try:
         base = OmegaConf.structured(schema)
         _check_keys(base, plain, prefix)
@@ -1357,21 +1381,23 @@ def _to_object(cfg: DictConfig) -> Any:
     """``OmegaConf.to_object(cfg)`` (the dataclasses' range checks run); outside a Hydra job a top-level
     ``${hydra:...}`` value (``output_dir``) that nothing resolves is None. None where that fails otherwise (a
     missing value): :func:`typed`'s full path then reports it."""
-    for attempt in range(2):
+
+    def obj(c):
         try:
-            return OmegaConf.to_object(cfg)
+            return OmegaConf.to_object(c)
         except ConfigError as e:
             raise ConfigError(str(e).splitlines()[0] if str(e) else "invalid config") from None
         except OmegaConfBaseException:
-            hydra_only = [
-                k for k in cfg if OmegaConf.is_interpolation(cfg, k) and "${hydra:" in str(cfg._get_node(k)._value())
-            ]
-            if attempt or not hydra_only:
-                return None
-            cfg = cfg.copy()
-            for k in hydra_only:
-                cfg[k] = None
-    return None
+            return None
+
+    out = obj(cfg)
+    hydra_only = [k for k in cfg if OmegaConf.is_interpolation(cfg, k) and "${hydra:" in str(cfg._get_node(k)._value())]
+    if out is not None or not hydra_only:
+        return out
+    cfg = cfg.copy()
+    for k in hydra_only:
+        cfg[k] = None
+    return obj(cfg)
 
 
 def validate(cfg: Any, command: str) -> Any:

@@ -8,10 +8,14 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
+_UMASK = os.umask(0)  # read once (there is no getter): new files get the mode that open() would give them
+os.umask(_UMASK)
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; on success it is renamed to ``path``, on error removed.
+    """Yield a temporary path next to ``path``; on success it is renamed to ``path`` with the permissions a new
+    file gets (``0o666`` less the umask, not the temporary file's ``0o600``), on error removed.
 
     ``suffix`` (default: ``path``'s own) keeps writers that look at the extension (OpenCV) working.
     """
@@ -24,6 +28,7 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     tmp = Path(tmp)
     try:
         yield tmp
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
     finally:
         if tmp.exists():

@@ -47,7 +47,7 @@ import torch
 from torch import Tensor
 
 from torchpose.core.body import JOINT_NAMES, PARTS, joints_from_sticks
-from torchpose.core.config import ExportConfig
+from torchpose.core.config import EXPORT_FORMATS, ExportConfig
 from torchpose.core.errors import ConfigError
 from torchpose.io.atomic import write_text
 from torchpose.io.poses import PosesFile, read_poses
@@ -85,7 +85,7 @@ PUPPET_KEYPOINTS: tuple[str, ...] = tuple(k for k in COCO_KEYPOINTS if k == "nos
 #: Where the nose sits along the head stick, from the neck: the ear midpoint (head = 1.6 x neck->ear_mid).
 NOSE_FRACTION = 1.0 / 1.6
 #: ``format=`` value -> default output suffix (replacing the prediction's ``.json``).
-FORMATS: dict[str, str] = {"coco": ".coco.json", "dlc_csv": ".dlc.csv"}
+FORMATS: dict[str, str] = dict(zip(EXPORT_FORMATS, (".coco.json", ".dlc.csv")))
 
 
 def part_confidence(poses: PosesFile) -> Tensor:

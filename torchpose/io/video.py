@@ -81,8 +81,8 @@ def _to_rgb(img: np.ndarray) -> np.ndarray:
 @contextlib.contextmanager
 def native_stderr_to_log(what: str) -> Iterator[None]:
     """Catch what native code writes to file descriptor 2 inside the block (libpng's ``libpng error: ...``,
-    libjpeg's ``Premature end of JPEG file``, FFmpeg's and OpenCV's ``[ERROR:0@...]`` lines, found by
-    tests/test_fuzz.py on corrupt files) and log it as one warning line instead: the caller reports the
+    libjpeg's ``Premature end of JPEG file``, FFmpeg's and OpenCV's ``[ERROR:0@...]`` lines on corrupt files;
+    tests/test_fuzz.py) and log it as one warning line instead: the caller reports the
     failure itself, and a command's stderr stays one line. Python's own ``sys.stderr`` is flushed first."""
     try:
         sys.stderr.flush()

@@ -345,7 +345,7 @@ class AppearanceModel:
     """
 
     weights: Tensor
-    space: str = "rgb"
+    space: str = AppearanceConfig.space
     fitted: Tensor | None = None
 
     def __post_init__(self):

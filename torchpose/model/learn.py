@@ -265,7 +265,8 @@ def correct_candidates(rects: Rects, ref_ends: Tensor, ref_ok: Tensor, thresh: f
 # ----------------------------------------------------------------------------------------------------------
 class LearnedMotion(nn.Module):
     """``log sigma_x``, ``log sigma_y``, ``log kappa`` of the ``gaussian_von_mises`` motion model per part type
-    (:data:`PART_TYPES` order), initialised at ``conf/motion/gaussian_von_mises.yaml``'s values."""
+    (:data:`PART_TYPES` order), initialised at the ``motion`` config's shared values (every type alike: the
+    learned values are each type's own, so no ``limb_scale`` applies to them)."""
 
     def __init__(
         self, sigma: float = MotionConfig.sigma_x, kappa: float = MotionConfig.kappa, dtype: torch.dtype = torch.float32
@@ -279,11 +280,14 @@ class LearnedMotion(nn.Module):
         """The (differentiable) :class:`~torchpose.model.motion.MotionParams` of one part type."""
         i = PART_TYPES.index(part_type(ptype))
         s = self.log_sigma[i].exp()
-        return MotionParams("gaussian_von_mises", sigma_x=s[0], sigma_y=s[1], kappa=self.log_kappa[i].exp())
+        return MotionParams(
+            "gaussian_von_mises", sigma_x=s[0], sigma_y=s[1], kappa=self.log_kappa[i].exp(), limb_scale=1.0
+        )
 
     def config(self, scale: float = 1.0) -> dict[str, Any]:
-        """A ``motion`` config (``per_part`` per type) with plain floats; ``scale`` multiplies the sigmas
-        (pixels of the fit -> pixels of the processing scale)."""
+        """A ``motion`` config (``per_part`` per type, whose values are absolute: the shared values and
+        ``limb_scale`` do not apply to them) with plain floats; ``scale`` multiplies the sigmas (pixels of the fit ->
+        pixels of the processing scale). ``motion_params(config(1.0))`` gives the model :meth:`params` fits."""
         per = {}
         for i, t in enumerate(PART_TYPES):
             s = self.log_sigma[i].detach().exp() * scale
@@ -292,7 +296,7 @@ class LearnedMotion(nn.Module):
                 "sigma_y": round(float(s[1]), 3),
                 "kappa": round(float(self.log_kappa[i].detach().exp()), 4),
             }
-        return {"model": "gaussian_von_mises", "sigma_x": 10.0, "sigma_y": 10.0, "kappa": 2.0, "per_part": per}
+        return {"model": "gaussian_von_mises", "limb_scale": 1.0, "per_part": per}
 
 
 def motion_log_likelihood(

@@ -59,6 +59,7 @@ import torch
 from torch import Tensor
 
 from torchpose.core.body import PART_CLASS, PARTNER, PARTS, Tree, part_type
+from torchpose.core.config import DetectConfig
 from torchpose.core.types import Rects, Track
 
 __all__ = [
@@ -373,7 +374,7 @@ def find_modes(
     bandwidth: Tensor | float,
     second_mode_fraction: float | Tensor | None = None,
     *,
-    first_mode_fraction: float = 0.0,
+    first_mode_fraction: float = DetectConfig.first_mode,
     num_samples: int | Tensor | None = None,
     ids: Tensor | None = None,
     snap: bool = False,
@@ -660,7 +661,7 @@ def modes_from_samples(
     second_mode_fractions: Mapping[str, float],
     *,
     pool: bool = False,
-    first_mode_fraction: float = 0.0,
+    first_mode_fraction: float = DetectConfig.first_mode,
     index: Tensor | None = None,
     snap: bool = False,
     max_iter: int = 50,

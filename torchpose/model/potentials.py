@@ -326,7 +326,9 @@ def torso_upright(torso: Rects, tol: float = StylisedParams.torso_tol) -> Tensor
     return _finish(ok, None, ok.shape, torso.center)
 
 
-def away_preference(child: Rects, parent: Rects, hinge: float | Tensor, weight: float | Tensor = 1.0) -> Tensor:
+def away_preference(
+    child: Rects, parent: Rects, hinge: float | Tensor, weight: float | Tensor = _G.away_weight
+) -> Tensor:
     """``(B, Kc, Kp)`` soft preference ``weight * (1 - cos(delta)) / 2`` for a child pointing away from its
     parent (thesis 5.2, preferences 1 and 3); ``delta`` is the angle between the child's direction and the
     direction from the hinge point to the parent's centre (so a leg continuing the torso, or a lower leg
@@ -343,7 +345,7 @@ def away_preference(child: Rects, parent: Rects, hinge: float | Tensor, weight: 
 
 
 def wrist_shoulder_penalty(
-    lower_arm: Rects, upper_arm: Rects, radius: float = 0.5, weight: float | Tensor = 2.0
+    lower_arm: Rects, upper_arm: Rects, radius: float = _G.wrist_radius, weight: float | Tensor = _G.wrist_weight
 ) -> Tensor:
     """``(B, Kc, Kp)`` penalty ``-weight * max(0, 1 - d^2 / r^2)``, ``d`` the distance between the lower arm's
     distal end (wrist) and the upper arm's proximal end (shoulder), ``r = radius * upper arm length``

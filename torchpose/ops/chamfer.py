@@ -306,7 +306,7 @@ class ChamferMatcher:
         device=None,
         dtype=torch.float32,
         active: Tensor | None = None,
-        stride: int = 1,
+        stride: int = ChamferConfig.stride,
     ):
         L = [float(v) for v in torch.as_tensor(lengths, dtype=torch.float64).reshape(-1).tolist()]
         Wd = [float(v) for v in torch.as_tensor(widths, dtype=torch.float64).reshape(-1).tolist()]

@@ -75,7 +75,7 @@ class Edges(TensorData):
     orientation: Tensor
     bins: Tensor
     mask: Tensor
-    num_bins: int = 24
+    num_bins: int = EdgesConfig.num_bins
 
     @property
     def shape(self) -> torch.Size:

@@ -30,6 +30,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from torchpose.core.config import ChamferConfig
+
 __all__ = ["orientations", "canvas_size", "rect_outline", "rect_filled", "rotate_bank", "rect_bank"]
 
 
@@ -115,7 +117,7 @@ def rect_outline(
     length: float,
     width: float,
     thickness: float = 1.0,
-    short_sides: bool = False,
+    short_sides: bool = ChamferConfig.short_sides,
     size: int | None = None,
     samples: int = 4,
     device=None,

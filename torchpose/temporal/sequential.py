@@ -60,7 +60,7 @@ class SequentialDetector:
         self,
         detector: Detector,
         motion: MotionConfig | MotionParams | Any = None,
-        variant: str = "mode_parent",
+        variant: str = VariantConfig.name,
         motion_floor: float | None = None,
     ):
         if check_variant(str(variant)) == "single_frame":
@@ -139,12 +139,16 @@ def make_detector(
     detect: Any = None,
     device: torch.device | str = "cpu",
     motion: Any = None,
-    variant: str | VariantConfig = "mode_parent",
+    variant: str | VariantConfig = VariantConfig.name,
+    detector_cls: type[Detector] = Detector,
+    **kw: Any,
 ) -> Detector | SequentialDetector:
     """Stage 2 as the config asks: the single-frame :class:`~torchpose.stage2.detect.Detector` for
-    ``variant=single_frame``, else a :class:`SequentialDetector` around it (``motion``: the ``motion`` config)."""
+    ``variant=single_frame``, else a :class:`SequentialDetector` around it (``motion``: the ``motion`` config).
+    ``detector_cls``: a :class:`~torchpose.stage2.detect.Detector` subclass (e.g. with learned potentials), ``kw``
+    its extra arguments."""
     name = variant.name if isinstance(variant, VariantConfig) else check_variant(str(variant))
-    det = Detector(body, appearance, image_size, typed(detect, DetectConfig, "detect."), device)
+    det = detector_cls(body, appearance, image_size, typed(detect, DetectConfig, "detect."), device, **kw)
     return det if name == "single_frame" else SequentialDetector(det, motion, name)
 
 
