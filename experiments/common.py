@@ -403,6 +403,7 @@ def detect_clip(clip: Clip, cfg, detector=None):
     from torchpose.core.types import Track
     from torchpose.io.video import to_float
     from torchpose.temporal.sequential import SequentialDetector
+    from torchpose.temporal.video import VideoDetector
     from torchpose.tracker import resolve_device
 
     c = pipeline(cfg)
@@ -413,12 +414,22 @@ def detect_clip(clip: Clip, cfg, detector=None):
     parts = []
     for a, b in clip.runs:
         state = None
-        for t0 in range(a, b, c.chunk_size):
-            t1 = min(b, t0 + c.chunk_size)
+        spans = [(t0, min(b, t0 + c.chunk_size)) for t0 in range(a, b, c.chunk_size)]
+
+        def chunk(t0, t1):
             fg = None if clip.foreground is None else clip.foreground[t0:t1].to(dev)
-            frames = to_float(clip.frames[t0:t1], dev)
-            d = det(frames, fg, gen, state=state) if sequential else det(frames, fg, gen)
-            state = d.state
+            return to_float(clip.frames[t0:t1], dev), fg
+
+        if isinstance(det, VideoDetector):  # each run is one video
+            dets = det.run((chunk(t0, t1) for t0, t1 in spans), gen)
+        else:
+            dets = []
+            for t0, t1 in spans:
+                frames, fg = chunk(t0, t1)
+                d = det(frames, fg, gen, state=state) if sequential else det(frames, fg, gen)
+                state = d.state
+                dets.append(d)
+        for (t0, t1), d in zip(spans, dets):
             t = d.track
             parts.append(Track(t.rects, t.score, t.present, clip.frame_index[t0:t1]))
     return Track.cat(parts).to(device="cpu").scale(1.0 / clip.build.scale)

@@ -54,7 +54,7 @@ def _defaults(command: str):
 
 def test_the_groups_have_options():
     assert OPTIONS["motion"] == ["bounded_velocity", "gaussian_von_mises", "none"]
-    assert OPTIONS["variant"] == ["mode_parent", "sample_marginal", "single_frame"]
+    assert OPTIONS["variant"] == ["mode_parent", "sample_marginal", "single_frame", "video"]
     assert OPTIONS["preset"] == ["default", "hand_set", "thesis"]
     assert sorted(p.stem for p in CONF.glob("*.yaml") if p.stem != "common") == sorted(COMMANDS)
 
@@ -418,7 +418,7 @@ BAD = [
     (["build.edges.threshold=-1"], "build.edges.threshold must be >= 0, got -1.0"),
     # unknown motion model or variant
     (["motion.model=foo"], "motion.model must be one of none, bounded_velocity, gaussian_von_mises, got 'foo'"),
-    (["variant.name=bar"], "variant.name must be one of single_frame, mode_parent, sample_marginal, got 'bar'"),
+    (["variant.name=bar"], "variant.name must be one of single_frame, mode_parent, sample_marginal, video, got 'bar'"),
     (["motion=bounded_velocity", "motion.epsilon=0"], "motion.epsilon must be in (0, 1], got 0.0"),
     (["motion=gaussian_von_mises", "motion.kappa=-1"], "motion.kappa must be a finite number >= 0, got -1.0"),
     (["+motion.per_part.arm.v_max=-2"], "motion.per_part.arm.v_max must be > 0 pixels per frame"),
@@ -567,7 +567,7 @@ CLI_BAD = [
     (
         "track",
         ["variant.name=three_frame"],
-        "variant.name must be one of single_frame, mode_parent, sample_marginal, got 'three_frame'",
+        "variant.name must be one of single_frame, mode_parent, sample_marginal, video, got 'three_frame'",
     ),
     ("track", ["body.person_height=tall"], "body.person_height must be a number, got 'tall'"),
     (

@@ -32,6 +32,7 @@ from torchpose.stage1.background import local_weight
 from torchpose.stage1.build import BuildResult, build_model
 from torchpose.stage2.detect import Detection, Detector
 from torchpose.temporal.sequential import SequentialDetector, make_detector
+from torchpose.temporal.video import VideoDetector
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +140,9 @@ class Tracker:
             res = build_model(source, self.cfg, scale, self.device)
         return source, plain_tensors(res)
 
-    def detector(self, build: BuildResult, image_size: tuple[int, int]) -> Detector | SequentialDetector:
+    def detector(
+        self, build: BuildResult, image_size: tuple[int, int]
+    ) -> Detector | SequentialDetector | VideoDetector:
         """Stage 2 for a model-building result and a frame size: the single-frame
         :class:`~torchpose.stage2.detect.Detector`, or a :class:`~torchpose.temporal.sequential.SequentialDetector`
         for the temporal variants (``variant``, ``motion``)."""
@@ -173,7 +176,7 @@ class Tracker:
     def _track(self, source: VideoSource, build: BuildResult, keep_samples: bool, keep_potentials: bool) -> TrackResult:
         scale = build.scale
         gen = torch.Generator(device=self.device).manual_seed(self.cfg.seed + 1)
-        parts, kept = [], []
+        parts, kept, done, records = [], [], [], []
         detector, state = None, None
         bg = build.background
         chunks = source.chunks(self.cfg.chunk_size, scale)
@@ -202,16 +205,25 @@ class Tracker:
                         self.device,
                         cache,
                     )
+                if isinstance(detector, VideoDetector):  # pass 1 now, decoding after the last chunk
+                    records.append((chunk.index, detector.evidence(frames, fg, gen, keep_potentials)))
+                    bar.update(len(chunk.index))
+                    continue
                 if isinstance(detector, SequentialDetector):
                     det = detector(frames, fg, gen, keep_potentials=keep_potentials, state=state)
                 else:
                     det = detector(frames, fg, gen, keep_potentials=keep_potentials)
                 state = det.state
-                t = det.track
-                parts.append(Track(t.rects, t.score, t.present, chunk.index.to(t.index.device)))
-                if keep_samples or keep_potentials:
-                    kept.append(_to_cpu(det))
+                done.append((chunk.index, det))
                 bar.update(len(chunk.index))
+        if records:
+            dets = detector.decode([r for _, r in records], gen)
+            done = [(index, det) for (index, _), det in zip(records, dets)]
+        for index, det in done:
+            t = det.track
+            parts.append(Track(t.rects, t.score, t.present, index.to(t.index.device)))
+            if keep_samples or keep_potentials:
+                kept.append(_to_cpu(det))
         track = Track.cat(parts).to(device="cpu")
         stages: dict[str, Any] = {"build": build}
         if kept:

@@ -85,8 +85,9 @@ MOTION_MODELS: tuple[str, ...] = ("none", "bounded_velocity", "gaussian_von_mise
 MOTION_PREDICTIONS: tuple[str, ...] = ("none", "torso_velocity")
 #: The keys a ``motion.per_part`` entry may override.
 MOTION_OVERRIDABLE: tuple[str, ...] = ("model", "v_max", "epsilon", "sigma_x", "sigma_y", "kappa")
-#: ``variant.name``: the single-frame algorithm (thesis 5.2.1) and Algorithms 1 and 2 (5.2.2).
-VARIANTS: tuple[str, ...] = ("single_frame", "mode_parent", "sample_marginal")
+#: ``variant.name``: the single-frame algorithm (thesis 5.2.1), Algorithms 1 and 2 (5.2.2) and the video-level
+#: torso chain (:mod:`torchpose.temporal.video`).
+VARIANTS: tuple[str, ...] = ("single_frame", "mode_parent", "sample_marginal", "video")
 #: ``build.scale_by``: how the (frame, person height) is chosen among the found stylised poses.
 SCALE_BY: tuple[str, ...] = ("frame_score", "chamfer", "consensus", "rank_sum")
 #: ``build.appearance.space``: the colour features of the appearance models.
@@ -768,12 +769,25 @@ class MotionConfig:
 class VariantConfig:
     """``variant``: single_frame (thesis 5.2.1: every frame on its own), mode_parent (Algorithm 1: the previous
     frame's modes are observed parents) or sample_marginal (Algorithm 2: the motion prior averaged over the
-    previous frame's samples, weighted by their image likelihood)."""
+    previous frame's samples, weighted by their image likelihood) or video (the torso's best track over the whole
+    clip, with an absent state, then each frame's limbs given it)."""
 
     name: str = "mode_parent"
+    #: video: the absent state's cost per frame, against the log posterior of the frame's torso candidates
+    absent: float = 3.0
+    #: video: the cost of a track starting (the person entering, or found again)
+    enter: float = 3.0
+    #: video: the cost of a track ending (the person leaving, or lost)
+    leave: float = 3.0
+    #: video: a torso candidate's evidence is the posterior mass within the torso's mean-shift bandwidth
+    #: (``detect.bandwidth``) of it, the density mean shift climbs, rather than its own posterior
+    density: bool = True
 
     def __post_init__(self):
         _choice("variant.name", self.name, VARIANTS)
+        for k in ("absent", "enter", "leave"):
+            v = getattr(self, k)
+            _need(_is_num(v) and math.isfinite(v), f"variant.{k}", "a finite number", v)
 
 
 @dataclass

@@ -74,7 +74,7 @@ class Detection:
     scale: Tensor
     potentials: Tensor | None = None
     evidence: Tensor | None = field(default=None)
-    #: the temporal variants' carry into the next chunk (:class:`torchpose.temporal.sequential.TemporalState`)
+    #: the temporal variants' carry into the next chunk (:class:`torchpose.temporal.state.TemporalState`)
     state: Any = None
 
 

@@ -11,37 +11,23 @@ References:
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import Tensor
 
-from torchpose.core.body import PARTS, Body, part_type
+from torchpose.core.body import PARTS, Body
 from torchpose.core.config import DetectConfig, MotionConfig, VariantConfig, typed
-from torchpose.core.types import Rects, Track
 from torchpose.model.appearance import AppearanceModel
 from torchpose.model.motion import MotionParams, motion_params
 from torchpose.stage2.detect import Detection, Detector, cat_detections, frame_generators, pick
 from torchpose.temporal.priors import check_variant, mode_parent_prior, sample_marginal_prior
+from torchpose.temporal.state import TemporalState, floored, predicted, state_of
+from torchpose.temporal.video import VideoDetector
 
-__all__ = ["TemporalState", "SequentialDetector", "make_detector"]
+__all__ = ["TemporalState", "SequentialDetector", "make_detector", "floored", "predicted", "state_of"]
 
 _TORSO = PARTS.index("torso")
-
-
-@dataclass
-class TemporalState:
-    """What the next frame's motion prior needs from a frame (batch of 1): its modes (Algorithm 1) and its
-    samples' rectangles, presence and log image likelihoods per tree node (Algorithm 2)."""
-
-    modes: Track
-    sample_rects: dict[int, Rects]
-    sample_present: dict[int, Tensor]
-    sample_logw: dict[int, Tensor]
-    #: ``(1, 2)`` the torso centre's displacement into this frame (``motion.predict=torso_velocity``), or None.
-    velocity: Tensor | None = None
 
 
 class SequentialDetector:
@@ -63,8 +49,11 @@ class SequentialDetector:
         variant: str = VariantConfig.name,
         motion_floor: float | None = None,
     ):
-        if check_variant(str(variant)) == "single_frame":
-            raise ValueError("SequentialDetector runs mode_parent or sample_marginal; single_frame is the Detector")
+        if check_variant(str(variant)) in ("single_frame", "video"):
+            raise ValueError(
+                "SequentialDetector runs mode_parent or sample_marginal; single_frame is the Detector, video the "
+                "VideoDetector"
+            )
         self.detector = detector
         self.variant = str(variant)
         self.motion = motion_params(motion)
@@ -142,57 +131,16 @@ def make_detector(
     variant: str | VariantConfig = VariantConfig.name,
     detector_cls: type[Detector] = Detector,
     **kw: Any,
-) -> Detector | SequentialDetector:
+) -> Detector | SequentialDetector | VideoDetector:
     """Stage 2 as the config asks: the single-frame :class:`~torchpose.stage2.detect.Detector` for
-    ``variant=single_frame``, else a :class:`SequentialDetector` around it (``motion``: the ``motion`` config).
-    ``detector_cls``: a :class:`~torchpose.stage2.detect.Detector` subclass (e.g. with learned potentials), ``kw``
-    its extra arguments."""
-    name = variant.name if isinstance(variant, VariantConfig) else check_variant(str(variant))
+    ``variant=single_frame``, a :class:`~torchpose.temporal.video.VideoDetector` around it for ``video``, else a
+    :class:`SequentialDetector` around it (``motion``: the ``motion`` config; ``variant``: a name or the
+    ``variant`` config). ``detector_cls``: a :class:`~torchpose.stage2.detect.Detector` subclass (e.g. with
+    learned potentials), ``kw`` its extra arguments."""
+    vcfg = variant if isinstance(variant, VariantConfig) else VariantConfig(check_variant(str(variant)))
     det = detector_cls(body, appearance, image_size, typed(detect, DetectConfig, "detect."), device, **kw)
-    return det if name == "single_frame" else SequentialDetector(det, motion, name)
-
-
-def state_of(det: Detection, tree) -> TemporalState:
-    """The :class:`TemporalState` of a one-frame detection: its modes, and its samples per tree node."""
-    rects, present, logw = {}, {}, {}
-    for j, n in enumerate(tree.nodes):
-        idx = det.samples[:, :, j]  # (1, S)
-        c = det.candidates[part_type(PARTS[n])]
-        g = idx.clamp(min=0)
-        r = c.rects
-        rects[n] = Rects(
-            r.center.gather(1, g[..., None].expand(-1, -1, 2)),
-            r.angle.gather(1, g),
-            r.length.gather(1, g),
-            r.width.gather(1, g),
-        )
-        present[n] = idx >= 0
-        logw[n] = torch.where(idx >= 0, det.unary[n].gather(1, g), torch.full_like(g, -math.inf, dtype=r.angle.dtype))
-    return TemporalState(det.track, rects, present, logw)
-
-
-def predicted(state: TemporalState) -> TemporalState:
-    """The previous frame's modes and samples moved by its torso velocity (constant-velocity prediction of
-    the whole body; ``motion.predict=torso_velocity``); unchanged when the velocity is unknown (the frame
-    before had no torso)."""
-    if state.velocity is None:
-        return state
-    v = state.velocity  # (1, 2)
-    m = state.modes
-    modes = Track(
-        Rects(m.rects.center + v[:, None], m.rects.angle, m.rects.length, m.rects.width), m.score, m.present, m.index
-    )
-    rects = {n: Rects(r.center + v[:, None], r.angle, r.length, r.width) for n, r in state.sample_rects.items()}
-    return TemporalState(modes, rects, state.sample_present, state.sample_logw, state.velocity)
-
-
-def floored(prior: Tensor, floor: float) -> Tensor:
-    """A motion log-prior ``(B, K)`` made robust: shifted so each row's best candidate has 0 (the posterior is
-    unchanged by a per-row constant) and clamped below at ``log(floor)``, so a limb that the previous frame
-    missed, or that moved faster than the motion model expects, can still be found on image evidence alone
-    (with the thesis's rules a limb lost once is suppressed in every later frame). ``floor = 0``: unchanged."""
-    prior = torch.nan_to_num(prior, nan=0.0, neginf=-1e4)
-    if floor <= 0:
-        return prior
-    top = prior.amax(dim=1, keepdim=True)
-    return (prior - top).clamp_min(math.log(floor))
+    if vcfg.name == "single_frame":
+        return det
+    if vcfg.name == "video":
+        return VideoDetector(det, motion, vcfg)
+    return SequentialDetector(det, motion, vcfg.name)
