@@ -287,6 +287,8 @@ LITERAL_DEFAULTS_ALLOWED = {
     # gradient's elongation, the stylised tree's soft joint term (no config key: hard joints), the learned
     # kinematics' initial angle concentration
     ("model/modes.py", "bandwidth"): "pixels",
+    # mean shift's pooling of neighbouring frames' samples (detect.temporal_smoothing), not build.pool
+    ("model/modes.py", "pool"): "neighbouring frames' samples",
     ("ops/candidates.py", "max_candidates"): "dense extractor",
     ("ops/edges.py", "elongation"): "gradient_polar's raw filters",
     ("model/potentials.py", "joint_weight"): "stylised",

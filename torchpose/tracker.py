@@ -356,6 +356,7 @@ def write_build(build: BuildResult, source: VideoSource, output_dir: str | os.Pa
         "source": str(source.path),
         "frame_scores": build.frame_scores,
         "pose": frame,
+        "appearance_frames": list(build.pooled or [build.best_frame]),
     }
     write_text(out / "model_building.json", json.dumps(doc, indent=1))
     return {"appearance": out / "appearance.pt", "model_building": out / "model_building.json"}

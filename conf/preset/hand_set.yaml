@@ -1,10 +1,13 @@
 # @package _global_
 # preset=hand_set: the hand-set values that experiments/tune.py started from: single frame, no motion model,
-# and these thresholds, second-mode fractions and motion parameters (with motion=bounded_velocity: the thesis's
-# v_max of 8 pixels per frame).
+# the appearance of the chosen detection alone, and these thresholds, second-mode fractions and motion
+# parameters (with motion=bounded_velocity: the thesis's v_max of 8 pixels per frame).
 defaults:
   - override /variant: single_frame
   - override /motion: none
+build:
+  pool:
+    frames: 1
 detect:
   thresholds:
     torso: 0.65

@@ -1,8 +1,8 @@
 # @package _global_
 # preset=thesis: the thesis's detection method and constants (chapter 5), on top of preset=hand_set:
 # - eq. 5.1.3 as written: log Phi = -cost / (L W k) with the binary indicator Y_i (p > 0.5, eq. 5.1.1),
-#   flanks weighted as written (exterior ~2.9x the interior), appearance learned against the background only,
-#   no foreground fusion, no scale search, the potentials at every pixel (detect.stride 1);
+#   flanks weighted as written (exterior ~2.9x the interior), appearance learned from one frame (hand_set) against
+#   the background only, no foreground fusion, no scale search, the potentials at every pixel (detect.stride 1);
 # - thresholds: Table 6.1 (video 3 column; torso exp(-3.0));
 # - joints: the hard joint gap of 0.25 part lengths with a soft term of weight 1;
 # - modes: the torso length as the mean-shift bandwidth for every part (5.3);

@@ -415,6 +415,23 @@ class AppearanceConfig:
 
 
 @dataclass
+class PoolConfig:
+    """``build.pool``: the appearance learned from several stylised detections of the person
+    (:mod:`torchpose.stage1.pool`; beyond the thesis, which learns from the chosen one)."""
+
+    #: at most this many detections: the chosen one and the best-scoring others at its height that agree with it
+    #: (1 = the chosen detection alone, the thesis)
+    frames: int = 5
+    #: a detection agrees when the chosen detection's colour models give its part pixels at least this mean
+    #: probability of their own part type
+    agree: float = 0.5
+
+    def __post_init__(self):
+        _int_ge("build.pool.frames", self.frames, 1)
+        _in01("build.pool.agree", self.agree)
+
+
+@dataclass
 class ForegroundConfig:
     """``build.foreground``: edges weighted by the foreground probability (beyond the thesis;
     :mod:`torchpose.model.foreground`)."""
@@ -474,6 +491,7 @@ class BuildConfig:
     #: of the parts' fractions
     score_normalised: Any = True
     appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
+    pool: PoolConfig = field(default_factory=PoolConfig)
     foreground: ForegroundConfig = field(default_factory=ForegroundConfig)
 
     def __post_init__(self):

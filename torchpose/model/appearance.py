@@ -495,6 +495,81 @@ def fit_appearance(
     Returns:
         :class:`AppearanceModel`; types without positives have ``fitted`` False and zero weights.
     """
+    sel, feats, pos, weight = _training_pixels(
+        frame, pose, present, space, negatives, max_negatives, generator, parts_weight
+    )
+    return _fit(sel, feats, pos, weight, space, ridge, max_iter)
+
+
+def fit_appearance_pooled(
+    frames: Tensor,
+    poses: Rects,
+    present: Tensor,
+    frame_weights: Tensor | None = None,
+    space: str = AppearanceConfig.space,
+    negatives: str = AppearanceConfig.negatives,
+    max_negatives: int = AppearanceConfig.max_negatives,
+    generator: torch.Generator | None = None,
+    parts_weight: float | None = 0.5,
+    ridge: float = 1e-5,
+    max_iter: int = 25,
+) -> AppearanceModel:
+    """The six part-type colour models learned from several frames of one person at once: every frame's
+    positives and negatives as :func:`fit_appearance` selects them, frame ``n``'s pixels weighted by
+    ``frame_weights[n]`` (each frame's negatives keep their within-frame weights), in one class-balanced fit.
+    With one frame of weight 1 this is :func:`fit_appearance`.
+
+    Args:
+        frames: ``(N, 3, H, W)`` float RGB in ``[0, 1]``.
+        poses: :class:`Rects` ``(N, 10)``; present: ``(N, 10)`` bool.
+        frame_weights: ``(N,)`` non-negative (default all 1).
+        the others: as :func:`fit_appearance` (``max_negatives`` per frame).
+
+    Returns:
+        :class:`AppearanceModel`.
+    """
+    if frames.dim() != 4 or frames.shape[1] != 3:
+        raise ValueError(f"frames must be (N, 3, H, W), got {tuple(frames.shape)}")
+    N = frames.shape[0]
+    if len(poses.shape) != 2 or tuple(poses.shape) != (N, len(PARTS)) or tuple(present.shape) != (N, len(PARTS)):
+        raise ValueError(
+            f"poses and present must be ({N}, {len(PARTS)}), got {tuple(poses.shape)}, {tuple(present.shape)}"
+        )
+    w = torch.ones(N, dtype=frames.dtype, device=frames.device) if frame_weights is None else frame_weights
+    if tuple(w.shape) != (N,) or not bool((w >= 0).all()) or not bool(torch.isfinite(w).all()):
+        raise ValueError(f"frame_weights must be ({N},) finite and >= 0")
+    parts = [
+        _training_pixels(frames[n], poses[n], present[n], space, negatives, max_negatives, generator, parts_weight)
+        for n in range(N)
+    ]
+    sel = torch.cat([s for s, _, _, _ in parts], 1)
+    feats = torch.cat([f for _, f, _, _ in parts], 0)
+    pos = torch.cat([q for _, _, q, _ in parts], 1)
+    weight = torch.cat([wt * w[n].to(wt) for n, (_, _, _, wt) in enumerate(parts)], 1)
+    return _fit(sel, feats, pos, weight, space, ridge, max_iter)
+
+
+def _fit(sel: Tensor, feats: Tensor, pos: Tensor, weight: Tensor, space: str, ridge: float, max_iter: int):
+    """The class-balanced logistic fits of the six types on the selected pixels."""
+    X, y, mask, sw = _pack(sel, feats, pos, weight)
+    w = fit_logistic_batched(X, y, mask, sw, ridge=ridge, max_iter=max_iter)
+    fitted = pos.any(1) & (sel & ~pos).any(1)
+    w = torch.where(fitted[:, None], w, torch.zeros_like(w))
+    return AppearanceModel(w, space, fitted)
+
+
+def _training_pixels(
+    frame: Tensor,
+    pose: Rects,
+    present: Tensor,
+    space: str,
+    negatives: str,
+    max_negatives: int,
+    generator: torch.Generator | None,
+    parts_weight: float | None,
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """One frame's training pixels of the six fits (see :func:`fit_appearance`): ``(sel (6, HW), feats (HW, F),
+    pos (6, HW), weight (6, HW))``."""
     _check_frame(frame)
     _check_pose(pose, present)
     if negatives not in ("background", "background+parts"):
@@ -538,11 +613,7 @@ def fit_appearance(
             weight = torch.where(part_neg, parts_weight / n_part, weight)
             weight = torch.where(bg, (1.0 - parts_weight) / n_bgs, weight)
     sel = pos | neg
-    X, y, mask, sw = _pack(sel, feats, pos, weight)
-    w = fit_logistic_batched(X, y, mask, sw, ridge=ridge, max_iter=max_iter)
-    fitted = pos.any(1) & neg.any(1)
-    w = torch.where(fitted[:, None], w, torch.zeros_like(w))
-    return AppearanceModel(w, space, fitted)
+    return sel, feats, pos, weight
 
 
 def part_probability_maps(frames: Tensor, model: AppearanceModel, chunk_pixels: int = 1 << 20) -> Tensor:

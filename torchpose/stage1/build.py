@@ -23,9 +23,9 @@ import torch
 from torchpose.core.body import Body
 from torchpose.core.config import ForegroundConfig, PipelineConfig, typed
 from torchpose.core.errors import NotFoundError
-from torchpose.core.types import Pose
+from torchpose.core.types import Pose, Rects
 from torchpose.io.video import to_float
-from torchpose.model.appearance import AppearanceModel, fit_appearance, frame_score
+from torchpose.model.appearance import AppearanceModel, fit_appearance, fit_appearance_pooled, frame_score
 from torchpose.model.foreground import (
     Background,
     foreground_weight,
@@ -37,7 +37,8 @@ from torchpose.stage1.background import (
     neighbour_indices,
     read_lookup,
 )
-from torchpose.stage1.frames import choose_frame, search_indices, shortlist_frames
+from torchpose.stage1.frames import choose_frame, score_key, search_indices, shortlist_frames
+from torchpose.stage1.pool import part_agreement, pool_candidates
 from torchpose.stage1.stylised import StylisedDetection, StylisedDetector, cat_stylised
 
 log = logging.getLogger(__name__)
@@ -57,6 +58,7 @@ class BuildResult:
         frame_scores: ``[{"index", "person_height", "found", "misclassified", "fraction", "loglik"}]``.
         background: the clip's :class:`Background` (or None).
         detections: ``{person_height: (index (T,), StylisedDetection)}`` of the searched frames.
+        pooled: the input frames the appearance was learned from (``build.pool``), the best frame first.
         local_foreground: the ``build.foreground`` config when stage 1 weighted its edges by
             :func:`local_weight` (a moving camera), else None; stage 2 then fuses the same foreground.
     """
@@ -71,6 +73,8 @@ class BuildResult:
     background: Background | None = None
     detections: dict = field(default_factory=dict)
     local_foreground: ForegroundConfig | None = None
+    #: input frame indices whose detections the appearance was learned from (the best frame first)
+    pooled: list[int] = field(default_factory=list)
 
 
 def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.device | str = "cpu") -> BuildResult:
@@ -196,16 +200,47 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
     pose = Pose(pose.rects, pose.score, pose.present, int(index[t]))
     fr = to_float(frames_u8[t], device)
     ap = b.appearance
-    model = fit_appearance(
-        fr,
-        pose.rects,
-        pose.present,
-        space=ap.space,
-        negatives=ap.negatives,
-        max_negatives=int(ap.max_negatives),
-        generator=gen,
-    )
+    fit = dict(space=ap.space, negatives=ap.negatives, max_negatives=int(ap.max_negatives))
+    model = fit_appearance(fr, pose.rects, pose.present, generator=gen, **fit)
     log.info("best frame %d (person height %.1f px, %.3f misclassified)", row["index"], h, row["fraction"])
+    pooled = [int(index[t])]
+    if int(b.pool.frames) > 1:
+        det_h = dets[heights.index(h)]
+        where = {int(index[p]): jj for jj, p in enumerate(positions)}
+        members = [(fr, pose, 1.0 - float(row["fraction"]))]
+        for r in pool_candidates(chosen_rows, row, score_key(b)):
+            if len(members) >= int(b.pool.frames):
+                break
+            jj = where[r["index"]]
+            other = det_h.track[jj]
+            other = Pose(other.rects, other.score, other.present, r["index"])
+            f_other = to_float(frames_u8[positions[jj]], device)
+            per_part = part_agreement(f_other, other, model)
+            known = ~torch.isnan(per_part)
+            if bool(known.any()) and float(per_part[known].mean()) >= float(b.pool.agree):
+                keep = other.present.to(per_part.device) & known & (per_part >= float(b.pool.agree))
+                members.append((f_other, Pose(other.rects, other.score, keep, r["index"]), 1.0 - float(r["fraction"])))
+                pooled.append(r["index"])
+        if len(members) > 1:
+            model = fit_appearance_pooled(
+                torch.stack([m[0] for m in members]),
+                Rects.stack([m[1].rects for m in members]),
+                torch.stack([m[1].present for m in members]),
+                torch.tensor([max(m[2], 0.0) for m in members], dtype=fr.dtype, device=fr.device),
+                generator=gen,
+                **fit,
+            )
+            log.info("appearance pooled over frames %s", pooled)
     return BuildResult(
-        int(index[t]), h, scale, pose, model, body, rows, background, detections, b.foreground if local else None
+        int(index[t]),
+        h,
+        scale,
+        pose,
+        model,
+        body,
+        rows,
+        background,
+        detections,
+        b.foreground if local else None,
+        pooled,
     )

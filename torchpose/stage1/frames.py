@@ -17,7 +17,7 @@ def search_indices(num_frames: int, cfg: BuildConfig) -> list[int]:
     return list(range(0, num_frames, int(stride)))
 
 
-def _score_key(b: BuildConfig) -> str:
+def score_key(b: BuildConfig) -> str:
     """The frame-score row field that ``build.score_normalised`` ranks by (lower is better)."""
     return {"True": "fraction", "False": "misclassified", "part_mean": "part_mean"}[str(b.score_normalised)]
 
@@ -26,7 +26,7 @@ def shortlist_frames(rows: list[dict], b: BuildConfig) -> list[int]:
     """The frame indices that a strided stage 1 searches again at every pixel: the ``build.chamfer.refine_frames``
     whose best found pose (over the heights) has the best frame score (the key ``build.score_normalised`` picks),
     best first; none when ``chamfer.refine_frames`` is 0."""
-    key, n = _score_key(b), int(b.chamfer.refine_frames)
+    key, n = score_key(b), int(b.chamfer.refine_frames)
     out: list[int] = []
     for r in sorted((r for r in rows if r["found"]), key=lambda r: r[key]):
         if len(out) >= n:
@@ -38,7 +38,7 @@ def shortlist_frames(rows: list[dict], b: BuildConfig) -> list[int]:
 
 def choose_frame(rows: list[dict], detections: dict, b: BuildConfig) -> tuple[float, dict] | None:
     """The (person height, frame row) that model building keeps, per ``build.scale_by`` (see the config)."""
-    key = _score_key(b)
+    key = score_key(b)
     found = [r for r in rows if r["found"]]
     if not found:
         return None
