@@ -129,6 +129,10 @@ def test_build_writes_model_and_json(tmp_path):
     assert set(doc) >= {"best_frame", "person_height", "frame_scores", "pose"}
     assert doc["person_height"] == pytest.approx(120.0) and 0 <= doc["best_frame"] < 6
     assert doc["pose"]["parts"]["torso"] is not None and doc["pose"]["parts"]["upper_arm_2"] is None
+    # the frames the appearance was learned from (build.pool), the best frame first, each a found one
+    frames = doc["appearance_frames"]
+    found = {r["index"] for r in doc["frame_scores"] if r["found"]}
+    assert frames[0] == doc["best_frame"] and 1 <= len(frames) <= 5 and set(frames) <= found
     from torchpose.model.appearance import AppearanceModel
 
     assert AppearanceModel.load(out / "appearance.pt").weights.shape[0] == 6
