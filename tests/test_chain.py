@@ -25,10 +25,12 @@ def _brute(unary, tr, absent, enter, leave):
     scores = {}
     for path in itertools.product(range(-1, K), repeat=T):
         s = 0.0
-        prev = -1  # absent before the first frame
+        prev = None  # the clip's start is free
         for t, x in enumerate(path):
             s += float(absent[t]) if x < 0 else float(unary[t, x])
-            if prev < 0 and x >= 0:
+            if prev is None:
+                pass
+            elif prev < 0 and x >= 0:
                 s -= enter
             elif prev >= 0 and x < 0:
                 s -= leave
@@ -147,3 +149,21 @@ def test_bad_shapes_are_errors():
         chain_best(torch.zeros(3, 2), torch.zeros(2, 2, 2), torch.zeros(2), 0.0, 0.0)
     with pytest.raises(ValueError, match="unary"):
         chain_best(torch.zeros(3), torch.zeros(2, 2, 2), 0.0, 0.0, 0.0)
+
+
+def test_the_ends_of_the_clip_are_free():
+    """A track present from the first frame to the last pays neither entry nor exit; one that starts inside pays
+    the entry cost."""
+    unary = torch.zeros(3, 1)
+    tr = torch.zeros(2, 1, 1)
+    path, score = chain_best(unary, tr, absent=-10.0, enter=4.0, leave=4.0)
+    assert path.tolist() == [0, 0, 0] and float(score) == pytest.approx(0.0)
+    late = torch.tensor([[-math.inf], [0.0], [0.0]])
+    path, score = chain_best(late, tr, absent=-3.0, enter=4.0, leave=4.0)
+    assert path.tolist() == [-1, 0, 0] and float(score) == pytest.approx(-7.0)
+
+
+def test_samples_refuse_a_chain_without_a_finite_path():
+    unary = torch.full((2, 1), -math.inf)
+    with pytest.raises(ValueError, match="no path"):
+        chain_samples(unary, torch.zeros(1, 1, 1), -math.inf, 0.0, 0.0, 4)

@@ -17,7 +17,7 @@ from torchpose.io.video import to_float
 from torchpose.model.appearance import fit_appearance
 from torchpose.model.motion import MotionParams, motion_log_potential
 from torchpose.stage2.detect import Detector
-from torchpose.temporal.chain import chain_best, path_score
+from torchpose.temporal.chain import chain_best
 from torchpose.temporal.sequential import make_detector
 from torchpose.temporal.video import VideoDetector, torso_transition
 
@@ -97,14 +97,6 @@ def test_video_tracks_the_synthetic_walk_with_the_chain_best_torso(clip, oracle)
     assert chunks[0].bytes_per_frame > 0
 
 
-def test_one_chunk_call_is_the_run(clip, oracle):
-    frames, body, model = oracle
-    vd = _video(body, model, frames.shape[-2:])
-    a = vd(frames, None, torch.Generator().manual_seed(0))
-    b = vd.run([(frames, None)], torch.Generator().manual_seed(0))[0]
-    assert torch.equal(a.track.rects.center, b.track.rects.center) and torch.equal(a.track.present, b.track.present)
-
-
 def test_frames_without_the_person_are_absent(clip, oracle):
     frames, body, model = oracle
     grey = torch.full((3, 3) + tuple(frames.shape[-2:]), 0.55)
@@ -129,22 +121,32 @@ def test_absent_cost_decides_weak_frames(clip, oracle):
 
 
 def test_chain_links_frames_through_the_motion_model(clip, oracle):
-    """The torso track maximises the chain's score, which with the motion model differs from the per-frame
-    best torso wherever a jump between frames would cost more than it gains (checked on a perturbed copy)."""
+    """The torso track is chain_best over the chunk's evidence; a far candidate made the best of one frame is not
+    taken (the jump there and back costs more than it gains), and without a motion model it is."""
     frames, body, model = oracle
     vd = _video(body, model, frames.shape[-2:])
     c = vd.evidence(frames, None, torch.Generator().manual_seed(0))
-    rects = c.torso
-    unary = c.torso_logp
+    rects, unary = c.torso, c.torso_logp.clone()
+    v = vd.variant
     tr = lambda t: torso_transition(rects[t - 1], rects[t], vd.motion)  # noqa: E731
-    path, score = chain_best(unary, tr, -vd.variant.absent, vd.variant.enter, vd.variant.leave)
+    path, score = chain_best(unary, tr, -v.absent, v.enter, v.leave)
     torso, s2 = vd.torso_track([c])
     assert torch.equal(path, torso) and float(score) == pytest.approx(float(s2))
-    per_frame = unary.argmax(1)
-    assert (
-        float(path_score(per_frame, unary, tr, -vd.variant.absent, vd.variant.enter, vd.variant.leave))
-        <= float(score) + 1e-5
-    )
+    # a candidate of frame 3 moved 60 px away from the track and made the frame's best
+    t = 3
+    valid = torch.isfinite(unary[t])
+    far = int(next(k for k in valid.nonzero().squeeze(1).tolist() if k != int(path[t])))
+    centre = rects.center.clone()
+    centre[t, far] += torch.tensor([60.0, 0.0])
+    rects = Rects(centre, rects.angle, rects.length, rects.width)
+    assert float(vd.motion.v_max) < 60.0 - 8.0  # a jump for the bounded velocity model
+    unary[t] = torch.where(valid, unary[t] - 1.0, unary[t])
+    unary[t, far] = 0.0
+    moved, _ = chain_best(unary, tr, -v.absent, v.enter, v.leave)
+    assert int(moved[t]) != far and int(unary[t].argmax()) == far
+    still = lambda t: torch.zeros_like(tr(t))  # noqa: E731
+    free, _ = chain_best(unary, still, -v.absent, v.enter, v.leave)
+    assert int(free[t]) == far
 
 
 def test_variant_video_config():

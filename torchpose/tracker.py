@@ -144,8 +144,9 @@ class Tracker:
         self, build: BuildResult, image_size: tuple[int, int]
     ) -> Detector | SequentialDetector | VideoDetector:
         """Stage 2 for a model-building result and a frame size: the single-frame
-        :class:`~torchpose.stage2.detect.Detector`, or a :class:`~torchpose.temporal.sequential.SequentialDetector`
-        for the temporal variants (``variant``, ``motion``)."""
+        :class:`~torchpose.stage2.detect.Detector`, a :class:`~torchpose.temporal.sequential.SequentialDetector`
+        for the two-frame variants or a :class:`~torchpose.temporal.video.VideoDetector` for ``variant=video``
+        (``variant``, ``motion``)."""
         c = self.cfg
         return make_detector(build.body, build.appearance, image_size, c.detect, self.device, c.motion, c.variant)
 
@@ -176,7 +177,14 @@ class Tracker:
     def _track(self, source: VideoSource, build: BuildResult, keep_samples: bool, keep_potentials: bool) -> TrackResult:
         scale = build.scale
         gen = torch.Generator(device=self.device).manual_seed(self.cfg.seed + 1)
-        parts, kept, done, records = [], [], [], []
+        parts, kept, records = [], [], []
+
+        def keep(index: Tensor, det) -> None:  # the track, and the detection on the CPU when asked for
+            t = det.track
+            parts.append(Track(t.rects, t.score, t.present, index.to(t.index.device)))
+            if keep_samples or keep_potentials:
+                kept.append(_to_cpu(det))
+
         detector, state = None, None
         bg = build.background
         chunks = source.chunks(self.cfg.chunk_size, scale)
@@ -214,16 +222,11 @@ class Tracker:
                 else:
                     det = detector(frames, fg, gen, keep_potentials=keep_potentials)
                 state = det.state
-                done.append((chunk.index, det))
+                keep(chunk.index, det)
                 bar.update(len(chunk.index))
         if records:
-            dets = detector.decode([r for _, r in records], gen)
-            done = [(index, det) for (index, _), det in zip(records, dets)]
-        for index, det in done:
-            t = det.track
-            parts.append(Track(t.rects, t.score, t.present, index.to(t.index.device)))
-            if keep_samples or keep_potentials:
-                kept.append(_to_cpu(det))
+            for (index, _), det in zip(records, detector.decode([r for _, r in records], gen)):
+                keep(index, det)
         track = Track.cat(parts).to(device="cpu")
         stages: dict[str, Any] = {"build": build}
         if kept:
@@ -356,7 +359,7 @@ def write_build(build: BuildResult, source: VideoSource, output_dir: str | os.Pa
         "source": str(source.path),
         "frame_scores": build.frame_scores,
         "pose": frame,
-        "appearance_frames": list(build.pooled or [build.best_frame]),
+        "appearance_frames": list(getattr(build, "pooled", None) or [build.best_frame]),
     }
     write_text(out / "model_building.json", json.dumps(doc, indent=1))
     return {"appearance": out / "appearance.pt", "model_building": out / "model_building.json"}

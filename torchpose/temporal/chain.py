@@ -1,9 +1,8 @@
 """Exact inference over a chain in time with an "absent" state: one part's candidates in every frame of a video,
 linked frame to frame by its motion potential (the video-level inference of ``variant=video``).
 
-The spatial tree of each frame, linked in time through one part, is still a tree, so inference over the whole
-clip is exact: each frame's single-frame messages give the linked part's candidates their evidence (``unary``), and
-this module runs the chain over time with the same dense log-space products as the tree's messages.
+Each frame gives the linked part's candidates their evidence (``unary``, e.g. their single-frame posterior), and
+this module runs the chain over time exactly, with the same dense log-space products as the tree's messages.
 
 States of frame ``t``: its ``K`` candidates (``0 .. K-1``, padded ones have ``unary = -inf``) and **absent**
 (index ``K``; returned as ``-1`` by :func:`chain_best` and :func:`chain_samples`). The log score of a path
@@ -12,9 +11,10 @@ States of frame ``t``: its ``K`` candidates (``0 .. K-1``, padded ones have ``un
     sum_t e_t(x_t) + sum_{t>0} log psi_t(x_{t-1}, x_t),   e_t(k) = unary[t, k],  e_t(absent) = absent[t]
 
 with ``log psi_t(j, k) = transition[t-1, j, k]`` between candidates, ``-leave`` from a candidate to absent,
-``-enter`` from absent to a candidate and 0 from absent to absent. The chain starts absent before frame 0, so a
-path present in frame 0 pays ``enter`` too, and ends free after the last frame. A track thus starts when the
-person enters and ends when they leave, and a frame with no candidate is absent.
+``-enter`` from absent to a candidate and 0 from absent to absent. The clip's ends are free: a path present in
+frame 0 pays no ``enter`` and one present in the last frame no ``leave`` (the person may be there before and
+after the clip). A track thus starts when the person enters and ends when they leave, and a frame with no
+candidate is absent.
 
 ``transition`` is either a tensor ``(T-1, K, K)`` indexed ``[t-1, previous candidate, current candidate]`` or a
 callable ``t -> (K, K)`` for ``t = 1 .. T-1``, so that a long video never holds every frame pair at once: the
@@ -92,8 +92,8 @@ def _emission(unary: Tensor, a: Tensor) -> Tensor:
 
 
 def _start(e0: Tensor, enter) -> Tensor:
-    e = torch.as_tensor(enter, dtype=e0.dtype, device=e0.device)
-    return torch.cat([e0[:-1] - e, e0[-1:]])
+    """The first frame's scores: its evidence (the clip's start is free, no ``enter``)."""
+    return e0
 
 
 def chain_marginals(
@@ -192,6 +192,8 @@ def chain_samples(
         p = torch.nan_to_num(p, nan=0.0)
         return torch.multinomial(p, 1, generator=generator).squeeze(1)
 
+    if not bool(torch.isfinite(logsumexp_safe(alphas[-1], 0))):
+        raise ValueError("no path of the chain has a finite score (every state of some frame is -inf)")
     S = int(num_samples)
     x = draw(alphas[-1].expand(S, K + 1))
     out = [x]

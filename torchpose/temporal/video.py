@@ -1,13 +1,16 @@
-"""Video-level inference (``variant=video``): the torso's track over the whole clip, exact, then each frame's
+"""Video-level inference (``variant=video``): the torso's best track over the whole clip, then each frame's
 limbs given it.
 
-The spatial tree of each frame linked in time through the torso is still a tree. Two passes:
+The torso's candidates in every frame, linked frame to frame by the motion model's torso potential, form a chain in
+time, on which max-product is exact: the chain's evidence for a torso candidate is its single-frame posterior (the
+spatial tree's upward messages summed over the limbs, normalised per frame), so the track is the best path under
+those per-frame posteriors, the motion potential and the entry and exit costs. Two passes:
 
 1. **Evidence** (streamed, one chunk at a time, :meth:`VideoDetector.evidence`): the single-frame pieces of
    :class:`~torchpose.stage2.detect.Detector` (part maps, potentials, candidates, the tree's upward messages) give
    every torso candidate of every frame its evidence, the single-frame root posterior (with the mixture root).
    Only the per-frame candidate sets and their unary terms are kept (:attr:`VideoChunk.bytes_per_frame`); the
-   potentials and the pairwise terms are dropped.
+   potentials (unless kept, then on the CPU) and the pairwise terms are dropped.
 2. **Decoding** (:meth:`VideoDetector.decode`): the torso chain over every frame (:mod:`torchpose.temporal.chain`)
    with the motion model's torso potential between consecutive frames and an absent state
    (``variant.absent``, ``variant.enter``, ``variant.leave``) gives the best torso track (max-product); then,
@@ -292,8 +295,10 @@ class VideoDetector:
 
 
 def _light(prep: Prepared) -> Prepared:
-    """``prep`` without its pairwise terms (recomputed by :func:`_with_pairwise`)."""
-    return Prepared(prep.candidates, prep.rects, prep.unary, {}, prep.potentials)
+    """``prep`` without its pairwise terms (recomputed by :func:`_with_pairwise`), its potentials (when kept) on
+    the CPU, so that memory on the device does not grow with the video."""
+    pots = None if prep.potentials is None else prep.potentials.cpu()
+    return Prepared(prep.candidates, prep.rects, prep.unary, {}, pots)
 
 
 def _with_pairwise(prep: Prepared, d: Detector, i: int) -> Prepared:
