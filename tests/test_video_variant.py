@@ -139,7 +139,10 @@ def test_chain_links_frames_through_the_motion_model(clip, oracle):
     centre = rects.center.clone()
     centre[t, far] += torch.tensor([60.0, 0.0])
     rects = Rects(centre, rects.angle, rects.length, rects.width)
-    assert float(vd.motion.v_max) < 60.0 - 8.0  # a jump for the bounded velocity model
+    gap = torch.minimum(
+        (centre[t, far] - centre[t - 1, path[t - 1]]).norm(), (centre[t, far] - centre[t + 1, path[t + 1]]).norm()
+    )
+    assert float(gap) > float(vd.motion.v_max)  # a jump there and back for the bounded velocity model
     unary[t] = torch.where(valid, unary[t] - 1.0, unary[t])
     unary[t, far] = 0.0
     moved, _ = chain_best(unary, tr, -v.absent, v.enter, v.leave)

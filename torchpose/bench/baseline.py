@@ -156,12 +156,12 @@ def chamfer_costs(
     return out
 
 
-def chamfer_costs_like(matcher, edges) -> np.ndarray:
-    """:func:`chamfer_costs` with the templates and settings of a ``torchpose.ops.chamfer.ChamferMatcher`` on
-    ``torchpose.ops.edges.Edges``: equals ``matcher(edges, reduce=False).cost``."""
+def chamfer_args(matcher, edges) -> tuple[tuple, np.ndarray | None]:
+    """The positional arguments of :func:`chamfer_costs` and its ``active`` mask for a
+    ``torchpose.ops.chamfer.ChamferMatcher`` on ``torchpose.ops.edges.Edges`` (numpy copies)."""
     short = None if matcher.short_templates is None else _np(matcher.short_templates)
     active = None if matcher.active is None else _np(matcher.active)
-    return chamfer_costs(
+    args = (
         _np(edges.bins),
         _np(matcher.templates),
         _np(matcher.angles),
@@ -169,8 +169,15 @@ def chamfer_costs_like(matcher, edges) -> np.ndarray:
         matcher.tolerance_bins,
         matcher.max_distance,
         short,
-        active=active,
     )
+    return args, active
+
+
+def chamfer_costs_like(matcher, edges) -> np.ndarray:
+    """:func:`chamfer_costs` with the templates and settings of a ``torchpose.ops.chamfer.ChamferMatcher`` on
+    ``torchpose.ops.edges.Edges``: equals ``matcher(edges, reduce=False).cost``."""
+    args, active = chamfer_args(matcher, edges)
+    return chamfer_costs(*args, active=active)
 
 
 # -- 2. part potentials --------------------------------------------------------------------------------------

@@ -144,17 +144,7 @@ class HotStages:
             self.torch["chamfer"] += self.clock() - t0
             self.calls["chamfer"] += 1
             if self.baseline:
-                short = None if matcher.short_templates is None else _np(matcher.short_templates)
-                active = None if matcher.active is None else _np(matcher.active)
-                args = (
-                    _np(edges.bins),
-                    _np(matcher.templates),
-                    _np(matcher.angles),
-                    int(edges.num_bins),
-                    matcher.tolerance_bins,
-                    matcher.max_distance,
-                    short,
-                )
+                args, active = bl.chamfer_args(matcher, edges)
                 t0 = time.perf_counter()
                 cost = bl.chamfer_costs(*args, active=active)
                 if reduce:
@@ -178,19 +168,9 @@ class HotStages:
             self.calls["chamfer"] += 1
             base = None
             if self.baseline:
-                short = None if matcher.short_templates is None else _np(matcher.short_templates)
-                active = None if matcher.active is None else _np(matcher.active)
+                args, active = bl.chamfer_args(matcher, edges)
                 t0 = time.perf_counter()
-                base = bl.chamfer_costs(
-                    _np(edges.bins),
-                    _np(matcher.templates),
-                    _np(matcher.angles),
-                    int(edges.num_bins),
-                    matcher.tolerance_bins,
-                    matcher.max_distance,
-                    short,
-                    active=active,
-                )
+                base = bl.chamfer_costs(*args, active=active)
                 self.base["chamfer"] += time.perf_counter() - t0
             while True:
                 t0 = self.clock()

@@ -59,6 +59,7 @@ from torch import Tensor
 from torchpose.core.body import DEFAULT_PROPORTIONS, PARTNER, PARTS, part_type
 from torchpose.core.errors import InputError
 from torchpose.core.types import Rects, Track
+from torchpose.io.export import COCO_KEYPOINTS
 from torchpose.io.poses import FORMAT as POSES_FORMAT
 from torchpose.io.poses import PosesFile
 from torchpose.io.poses import from_dict as poses_from_dict
@@ -208,25 +209,7 @@ MPII_SPEC = StickSpec((12, 13), (2, 3), (9,), 0.0, _limbs(13, 14, 15, 12, 11, 10
 H36M_SPEC = StickSpec((11, 14), (1, 4), (10,), 0.0, _limbs(11, 12, 13, 14, 15, 16, 1, 2, 3, 4, 5, 6))
 JHMDB_SPEC = StickSpec((0,), (5, 6), (2,), 0.6, _limbs(4, 8, 12, 3, 7, 11, 6, 10, 14, 5, 9, 13), one_based=True)
 
-COCO_NAMES = (
-    "nose",
-    "left_eye",
-    "right_eye",
-    "left_ear",
-    "right_ear",
-    "left_shoulder",
-    "right_shoulder",
-    "left_elbow",
-    "right_elbow",
-    "left_wrist",
-    "right_wrist",
-    "left_hip",
-    "right_hip",
-    "left_knee",
-    "right_knee",
-    "left_ankle",
-    "right_ankle",
-)
+COCO_NAMES = COCO_KEYPOINTS
 POSETRACK_NAMES = ("nose", "head_bottom", "head_top") + COCO_NAMES[3:]
 H36M_NAMES = (
     "root (pelvis)",

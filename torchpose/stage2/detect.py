@@ -43,7 +43,16 @@ from torchpose.model.potentials import GeneralParams, general_pairwise
 from torchpose.ops.candidates import cat_candidates
 from torchpose.stage2.filters import PartFilters, candidates_from_potentials
 
-__all__ = ["Detection", "Detector", "Prepared", "detect_unary", "cat_detections", "frame_generators", "pick"]
+__all__ = [
+    "Detection",
+    "Detector",
+    "Prepared",
+    "detect_unary",
+    "cat_detections",
+    "frame_generators",
+    "pick",
+    "scale_score",
+]
 
 _TORSO, _HEAD = PARTS.index("torso"), PARTS.index("head")
 _UA, _UL = PARTS.index("upper_arm_1"), PARTS.index("upper_leg_1")
@@ -443,12 +452,19 @@ def _set_rows(det: Detection, rows: Tensor, sub: Detection) -> Detection:
     )
 
 
+def scale_score(evidence: Tensor, factor: Tensor | float, scale_prior: float = DetectConfig.scale_prior) -> Tensor:
+    """What the per-frame scale search maximises: ``evidence - scale_prior * |ln factor|`` (``detect.scale_prior``:
+    a prior for the learned scale), for ``evidence`` ``(T,)`` at person-height ``factor`` (a number or ``(T,)``)."""
+    f = torch.as_tensor(factor, dtype=evidence.dtype, device=evidence.device)
+    return evidence - scale_prior * f.log().abs()
+
+
 def pick(a: Detection, b: Detection, scale_prior: float = DetectConfig.scale_prior) -> Detection:
     """Per frame, the detection with the higher evidence, less ``scale_prior * |ln factor|`` (a prior for the
     learned scale; ``detect.scale_prior``). Candidates and samples of different scales have different shapes,
     so only the track, scale and evidence are merged per frame; samples, candidates, unary, root and potentials
     are those of the detection that wins most frames."""
-    win = b.evidence - scale_prior * b.scale.log().abs() > a.evidence - scale_prior * a.scale.log().abs()  # (T,)
+    win = scale_score(b.evidence, b.scale, scale_prior) > scale_score(a.evidence, a.scale, scale_prior)  # (T,)
     ta, tb = a.track, b.track
     w2 = win[:, None]
     rects = Rects(

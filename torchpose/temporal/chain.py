@@ -161,8 +161,9 @@ def chain_best(
         delta = e[t] + v
     score, last = delta.max(0)
     path = [int(last)]
-    for i in reversed(back):
-        path.append(int(i[path[-1]]))
+    if back:  # one copy to the host, then the backtrack on plain integers
+        for row in reversed(torch.stack(back).tolist()):
+            path.append(row[path[-1]])
     path.reverse()
     out = torch.tensor(path, dtype=torch.long, device=unary.device)
     return torch.where(out == K, torch.full_like(out, -1), out), score

@@ -45,7 +45,7 @@ from torchpose.model.inference import logsumexp_safe, root_log_posterior, upward
 from torchpose.model.modes import rect_features
 from torchpose.model.motion import MotionParams, motion_log_potential, motion_params
 from torchpose.model.potentials import general_pairwise
-from torchpose.stage2.detect import Detection, Detector, Prepared, cat_detections, frame_generators
+from torchpose.stage2.detect import Detection, Detector, Prepared, cat_detections, frame_generators, scale_score
 from torchpose.temporal.chain import chain_best
 from torchpose.temporal.priors import mode_parent_prior
 from torchpose.temporal.state import floored, state_of
@@ -120,8 +120,7 @@ def posterior_density(logp: Tensor, rects: Rects, bandwidth: float) -> Tensor:
     candidate ``k``'s, the density a uniform-kernel mean shift climbs (thesis 5.3). ``-inf`` stays ``-inf``
     (padded candidates neither get nor give mass)."""
     f = rect_features(rects)  # (T, K, 4)
-    d2 = ((f[:, :, None, :] - f[:, None, :, :]) ** 2).sum(-1)  # (T, K, K)
-    near = d2 <= bandwidth * bandwidth
+    near = torch.cdist(f, f, compute_mode="donot_use_mm_for_euclid_dist") <= bandwidth  # (T, K, K)
     dens = logsumexp_safe(logp[:, None, :].masked_fill(~near, -math.inf), -1)
     return torch.where(torch.isfinite(logp), dens, logp)
 
@@ -178,14 +177,15 @@ class VideoDetector:
             ev = d.infer(base, b, slice(None), gens, None, False).evidence.cpu()
             low = torch.arange(T) if d.search_below is None else (ev < d.search_below).nonzero().squeeze(1)
             if low.numel():
-                best = ev[low] - d.scale_prior * abs(math.log(d.factors[b]))
+                best = scale_score(ev[low], d.factors[b], d.scale_prior)
                 for i in others:
                     prep = preps[i] if preps[i] is not None else d.prepare(prob[low], i, generator)
                     if preps[i] is not None:
                         prep = _rows(prep, low.to(base.unary[_TORSO].device))
                     gens = frame_generators(seed, i, low.tolist(), generator)
-                    e = d.infer(prep, i, slice(None), gens, None, False).evidence.cpu()
-                    e = e - d.scale_prior * abs(math.log(d.factors[i]))
+                    e = scale_score(
+                        d.infer(prep, i, slice(None), gens, None, False).evidence.cpu(), d.factors[i], d.scale_prior
+                    )
                     win = e > best
                     best = torch.where(win, e, best)
                     factor[low[win]] = i
