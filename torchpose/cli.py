@@ -189,13 +189,13 @@ def cmd_demo(cfg) -> float:
 
 
 def cmd_evaluate(cfg) -> float:
-    from torchpose.eval.datasets import load_reference
+    from torchpose.eval.datasets import load_references
     from torchpose.eval.metrics import evaluate
     from torchpose.io.atomic import write_text
     from torchpose.io.poses import read_poses
 
     pred = read_poses(cfg.prediction)
-    truth = load_reference(cfg.truth)
+    truth = load_references(cfg.truth)
     metrics = evaluate(pred, truth, thresh=float(cfg.pcp_threshold))
     metrics["prediction"], metrics["truth"] = str(cfg.prediction), str(cfg.truth)
     out = Path(cfg.output_dir)
@@ -220,8 +220,10 @@ def cmd_export(cfg) -> None:
 
 
 def _print_metrics(m: dict) -> None:
+    from torchpose.eval.metrics import people_lines
+
     rows = ["torso", "head", "upper_arm", "lower_arm", "upper_leg", "lower_leg", "overall"]
-    lines = [f"{'part':<10} {'strict PCP':>10} {'loose PCP':>10} {'n':>6}"]
+    lines = [*people_lines(m), f"{'part':<10} {'strict PCP':>10} {'loose PCP':>10} {'n':>6}"]
     for r in rows:
         s, lo = m["strict"].get(r), m["loose"].get(r)
         n = m.get("counts", {}).get(r, "")

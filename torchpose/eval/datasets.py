@@ -785,3 +785,18 @@ def load_reference(path: str | os.PathLike) -> Reference:
         f"{p}: no truth found (expected a poses.json, a MediaPipe reference .json, a JHMDB .mat, "
         f"or a clip with a reference in reference/mediapipe)"
     )
+
+
+def load_references(path: str | os.PathLike) -> tuple[tuple[int, Reference], ...]:
+    """Every truth person of ``path`` as ``(id, Reference)``: the people of a poses.json that has several
+    (:attr:`torchpose.io.poses.PosesFile.people`, the primary first), else ``((0, load_reference(path)),)``.
+    What :func:`torchpose.eval.metrics.evaluate` matches predicted people to (``torchpose evaluate``)."""
+    p = Path(path)
+    if p.is_file() and p.suffix.lower() == ".json":
+        d = _read_json(p)
+        if isinstance(d, dict) and d.get("format") == POSES_FORMAT and d.get("people") is not None:
+            pf = poses_from_dict(d, str(p))
+            primary = pf.primary_id
+            people = sorted(pf.all_people(), key=lambda kt: kt[0] != primary)
+            return tuple((k, Reference.from_poses_file(dataclasses.replace(pf, track=t, people=()))) for k, t in people)
+    return ((0, load_reference(p)),)

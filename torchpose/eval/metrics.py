@@ -603,6 +603,25 @@ def _sticks_of(obj: Any, what: str) -> tuple[Tensor, Tensor, Tensor]:
     )
 
 
+def _people_of(obj: Any, what: str) -> list[tuple[int, tuple[Tensor, Tensor, Tensor]]]:
+    """``[(id, (ends, flags, index))]`` of every person of ``obj``: a PosesFile's
+    :meth:`~torchpose.io.poses.PosesFile.all_people` (primary first), a sequence of ``(id, person)`` pairs, or
+    one person (id 0)."""
+    if hasattr(obj, "all_people") and isinstance(getattr(obj, "track", None), Track):
+        people = obj.all_people()
+        primary = obj.primary_id
+        people.sort(key=lambda kt: kt[0] != primary)  # the primary first: it wins ties
+        return [(int(k), _sticks_of(t, what)) for k, t in people]
+    if isinstance(obj, (list, tuple)) and obj and all(isinstance(e, tuple) and len(e) == 2 for e in obj):
+        return [(int(k), _sticks_of(o, what)) for k, o in obj]
+    return [(0, _sticks_of(obj, what))]
+
+
+def _overall(m: dict[str, Any], key: str) -> float:
+    v = m[key]["overall"]
+    return float(v) if v is not None else float("nan")
+
+
 def align_frames(
     pred_ends: Tensor, pred_present: Tensor, pred_index: Tensor, ref_index: Tensor
 ) -> tuple[Tensor, Tensor, Tensor]:
@@ -636,30 +655,10 @@ def align_frames(
     return pred_ends[src], pred_present[src].bool() & found[:, None], found
 
 
-def evaluate(
-    pred: Any, truth: Any, thresh: float = EvaluateConfig.pcp_threshold, side_agnostic: bool = True
-) -> dict[str, Any]:
-    """Strict and loose PCP of a prediction against a truth, frames matched by their ``index``.
-
-    Every truth frame is scored; a frame missing from the prediction counts all its visible parts as
-    incorrect; prediction frames without truth are ignored.
-
-    Args:
-        pred: a :class:`~torchpose.io.poses.PosesFile` (or a :class:`~torchpose.core.types.Track`).
-        truth: a PosesFile with ``_left``/``_right`` limbs, a Track, or reference sticks (an object with
-            ``ends`` ``(T, 10, 2, 2)``, ``visible`` ``(T, 10)`` and ``index`` ``(T,)``, e.g.
-            :class:`torchpose.eval.datasets.Reference`).
-        thresh: PCP threshold (fraction of the reference stick length).
-        side_agnostic: see :func:`pcp`.
-
-    Returns:
-        JSON-ready dict: ``frames`` (truth frames), ``frames_matched`` (of those, frames the prediction has),
-        ``thresh``, ``side_agnostic``, ``strict`` and ``loose`` (``{part type: rate, "overall": rate}``,
-        ``None`` where nothing was counted), ``counts`` (counted reference parts per type and overall),
-        ``correct`` (``{"strict": {...}, "loose": {...}}`` correct parts per type and overall).
-    """
-    ref_ends, ref_vis, ref_index = _sticks_of(truth, "truth")
-    pred_ends, pred_present, pred_index = _sticks_of(pred, "pred")
+def _evaluate_one(pred_sticks, ref_sticks, thresh: float, side_agnostic: bool) -> dict[str, Any]:
+    """:func:`evaluate`'s dict for one predicted person against one truth person."""
+    ref_ends, ref_vis, ref_index = ref_sticks
+    pred_ends, pred_present, pred_index = pred_sticks
     if torch.unique(ref_index).numel() != ref_index.numel():
         raise InputError("the truth has duplicate frame indices")
     pred_ends = pred_ends.to(ref_ends.device)
@@ -682,8 +681,157 @@ def evaluate(
     return out
 
 
+def _match_score(m: dict[str, Any]) -> tuple[float, float]:
+    """How well a pair matches: strict overall PCP, then loose (undefined counts as 0)."""
+    return tuple(0.0 if math.isnan(v) else v for v in (_overall(m, "strict"), _overall(m, "loose")))
+
+
+def _assign(score: list[list[tuple[float, float]]]) -> list[int | None]:
+    """For each truth row, the column (predicted person) of a one-to-one assignment maximising the summed
+    strict overall PCP (loose PCP breaks ties); ``None`` for truth people left without a prediction."""
+    import numpy as np
+    from scipy.optimize import linear_sum_assignment
+
+    # strict counts first; loose, weighted far below any difference of strict rates, only breaks ties
+    gain = np.array([[s + 1e-9 * lo for s, lo in row] for row in score])
+    rows, cols = linear_sum_assignment(gain, maximize=True)
+    out: list[int | None] = [None] * len(score)
+    for r, c in zip(rows.tolist(), cols.tolist()):
+        out[r] = c
+    return out
+
+
+def _mean_metrics(per: list[dict[str, Any]]) -> dict[str, Any]:
+    """The mean over truth people of their rates (those defined), counts and correct parts summed."""
+    out = {k: per[0][k] for k in ("frames", "thresh", "side_agnostic")}
+    out["frames_matched"] = max(m["frames_matched"] for m in per)
+    for key in ("strict", "loose"):
+        out[key] = {}
+        for t in (*PART_TYPES, "overall"):
+            vals = [m[key][t] for m in per if m[key][t] is not None]
+            out[key][t] = _json_num(sum(vals) / len(vals)) if vals else None
+    out["counts"] = {t: sum(m["counts"][t] for m in per) for t in per[0]["counts"]}
+    out["correct"] = {
+        key: {t: sum(m["correct"][key][t] for m in per) for t in per[0]["correct"][key]} for key in ("strict", "loose")
+    }
+    return out
+
+
+def _person_summary(m: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "overall": m["strict"]["overall"],
+        "loose_overall": m["loose"]["overall"],
+        "frames_matched": m["frames_matched"],
+    }
+
+
+def evaluate(
+    pred: Any, truth: Any, thresh: float = EvaluateConfig.pcp_threshold, side_agnostic: bool = True
+) -> dict[str, Any]:
+    """Strict and loose PCP of a prediction against a truth, frames matched by their ``index``, predicted people
+    matched to the truth's people.
+
+    Every truth frame is scored; a frame missing from the prediction counts all its visible parts as
+    incorrect; prediction frames without truth are ignored.
+
+    People: each side is a PosesFile's :meth:`~torchpose.io.poses.PosesFile.all_people` (one person for a
+    file without ``people``, a Track or reference sticks). Against **one** truth person every predicted person
+    is scored and the best (highest strict overall PCP, then loose; the primary person on ties) is the match:
+    the top-level metrics are the matched person's. Against **several** truth people, predicted people are
+    assigned one-to-one maximising the summed strict overall PCP (``scipy.optimize.linear_sum_assignment``; a
+    truth person left without a prediction scores against nothing, every visible part incorrect), and the
+    top-level rates are the **mean over the truth people** of their rates (counts and correct parts summed).
+
+    Args:
+        pred: a :class:`~torchpose.io.poses.PosesFile` (or a :class:`~torchpose.core.types.Track`).
+        truth: a PosesFile with ``_left``/``_right`` limbs, a Track, reference sticks (an object with
+            ``ends`` ``(T, 10, 2, 2)``, ``visible`` ``(T, 10)`` and ``index`` ``(T,)``, e.g.
+            :class:`torchpose.eval.datasets.Reference`), or a sequence of ``(id, any of these)`` truth people
+            (:func:`torchpose.eval.datasets.load_references`).
+        thresh: PCP threshold (fraction of the reference stick length).
+        side_agnostic: see :func:`pcp`.
+
+    Returns:
+        JSON-ready dict: ``frames`` (truth frames), ``frames_matched`` (of those, frames the prediction has),
+        ``thresh``, ``side_agnostic``, ``strict`` and ``loose`` (``{part type: rate, "overall": rate}``,
+        ``None`` where nothing was counted), ``counts`` (counted reference parts per type and overall),
+        ``correct`` (``{"strict": {...}, "loose": {...}}`` correct parts per type and overall), and
+        ``people``: per predicted person ``{"id", "overall" (strict), "loose_overall", "frames_matched",
+        "matched_truth"}`` (the truth person's id it is matched to, or ``None``). With one truth person,
+        ``matched_person`` (the matched predicted id); with several, ``aggregate: "mean"`` and
+        ``truth_people``: per truth person ``{"id", "matched_person" (or None), "strict", "loose", "counts",
+        "correct", "frames_matched"}``.
+    """
+    truths = _people_of(truth, "truth")
+    preds = _people_of(pred, "pred")
+    table = [[_evaluate_one(ps, rs, thresh, side_agnostic) for _, ps in preds] for _, rs in truths]
+    score = [[_match_score(m) for m in row] for row in table]
+    if len(truths) == 1:
+        best = max(range(len(preds)), key=lambda j: (score[0][j], -j))
+        assign = [best]
+    else:
+        assign = _assign(score)
+    row_of = {j: i for i, j in enumerate(assign) if j is not None}
+    people = []
+    for j, (k, _) in enumerate(preds):
+        # its scores against the truth person it is matched to, else against the one it matches best
+        m = table[row_of[j]][j] if j in row_of else _best_row(table, j)
+        people.append({"id": k, **_person_summary(m), "matched_truth": truths[row_of[j]][0] if j in row_of else None})
+    if len(truths) == 1:
+        out = dict(table[0][assign[0]])
+        out["matched_person"] = preds[assign[0]][0]
+        out["people"] = people
+        return out
+    per = []
+    for i, (tid, (ref_ends, ref_vis, ref_index)) in enumerate(truths):
+        j = assign[i]
+        if j is None:
+            empty = (ref_ends, torch.zeros_like(ref_vis, dtype=torch.bool), ref_index)
+            m = _evaluate_one(empty, truths[i][1], thresh, side_agnostic)
+            m["frames_matched"] = 0
+        else:
+            m = table[i][j]
+        per.append({"id": tid, "matched_person": None if j is None else preds[j][0], **m})
+    out = _mean_metrics(per)
+    out["aggregate"] = "mean"
+    out["truth_people"] = [
+        {k: m[k] for k in ("id", "matched_person", "strict", "loose", "counts", "correct", "frames_matched")}
+        for m in per
+    ]
+    out["people"] = people
+    return out
+
+
+def _best_row(table: list[list[dict[str, Any]]], j: int) -> dict[str, Any]:
+    """Predicted person ``j``'s scores against the truth person it matches best (for one left unassigned)."""
+    return max((row[j] for row in table), key=_match_score)
+
+
+def people_lines(metrics: dict[str, Any]) -> list[str]:
+    """Lines saying which predicted person was matched to which truth person (empty for one on each side)."""
+    people = metrics.get("people") or []
+    truth_people = metrics.get("truth_people")
+
+    def pc(v):
+        return f"{v:.3f}" if isinstance(v, (int, float)) and math.isfinite(v) else "-"
+
+    if truth_people:
+        lines = [f"mean over {len(truth_people)} truth people (predicted people matched one-to-one):"]
+        for t in truth_people:
+            who = f"predicted #{t['matched_person']}" if t["matched_person"] is not None else "no predicted person"
+            lines.append(
+                f"  truth #{t['id']} <- {who}: strict {pc(t['strict']['overall'])}, loose {pc(t['loose']['overall'])}"
+            )
+        return lines
+    if len(people) > 1 or (people and people[0]["id"] != 0):
+        others = ", ".join(f"#{p['id']} {pc(p['overall'])}" for p in people)
+        return [f"matched predicted person #{metrics.get('matched_person')} of {len(people)} (strict: {others})"]
+    return []
+
+
 def evaluation_table(metrics: dict[str, Any]) -> str:
-    """Plain-text table of :func:`evaluate`'s result: strict and loose PCP per part type."""
+    """Plain-text table of :func:`evaluate`'s result: strict and loose PCP per part type, and which predicted
+    person was matched (:func:`people_lines`)."""
 
     def fmt(v):
         return f"{v:10.3f}" if isinstance(v, (int, float)) and math.isfinite(v) else f"{'-':>10}"
@@ -691,6 +839,7 @@ def evaluation_table(metrics: dict[str, Any]) -> str:
     lines = [
         f"PCP@{metrics.get('thresh', 0.5):g}{' side-agnostic' if metrics.get('side_agnostic', True) else ''}, "
         f"{metrics.get('frames', 0)} frames ({metrics.get('frames_matched', 0)} predicted)",
+        *people_lines(metrics),
         f"{'part':<10} {'strict':>10} {'loose':>10} {'counted':>8}",
     ]
     for t in (*PART_TYPES, "overall"):

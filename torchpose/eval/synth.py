@@ -109,12 +109,21 @@ class SynthClip:
             right limbs, score 1 where present; a part entirely outside the image is not present.
         fps: frame rate.
         config: the :class:`SynthConfig` it was rendered from.
+        people: the truth of every person in the clip, the main person (``truth``) first, then the second
+            person of ``distractor="puppet"`` (the walker crossing behind) or ``"lookalike"`` (the jumping
+            team-mate), each with the same convention and ``min_visible`` rule as ``truth``; its parts hidden by
+            the main person, who is drawn in front, count as hidden. ``(truth,)`` for a clip of one person.
     """
 
     frames: np.ndarray
     truth: Track
     fps: float
     config: SynthConfig
+    people: tuple[Track, ...] = ()
+
+    def __post_init__(self):
+        if not self.people:
+            object.__setattr__(self, "people", (self.truth,))
 
     def __len__(self) -> int:
         return int(self.frames.shape[0])
@@ -547,16 +556,17 @@ def _background(cfg: SynthConfig, ground_y: float, rng: np.random.Generator) -> 
     return np.clip(img, 0, 255).astype(np.float32)
 
 
-def visible_fraction(rects: Rects, directions: Tensor, height: int, width: int) -> Tensor:
+def visible_fraction(rects: Rects, directions: Tensor, height: int, width: int, front: Tensor | None = None) -> Tensor:
     """``(T, 10)`` fraction of each part's in-image pixels not covered by the parts drawn in front of it
-    (:func:`_draw_order`; rectangles rasterised by :func:`torchpose.ops.raster.rect_masks`). 0 for a part with no
+    (:func:`_draw_order`; rectangles rasterised by :func:`torchpose.ops.raster.rect_masks`), nor by ``front``
+    ``(T, H, W)`` bool (what is drawn over the whole person: another person in front). 0 for a part with no
     pixel in the image."""
     from torchpose.ops.raster import rect_masks
 
     masks = rect_masks(rects, height, width)  # (T, 10, H, W)
     out = torch.zeros(masks.shape[:2])
     for t in range(masks.shape[0]):
-        cover = torch.zeros(height, width, dtype=torch.bool)
+        cover = torch.zeros(height, width, dtype=torch.bool) if front is None else front[t].clone()
         for group in reversed(_draw_order(float(directions[t]))):  # front to back
             for p in group:
                 m = masks[t, p]
@@ -761,15 +771,24 @@ def render_clip(cfg: SynthConfig | None = None) -> SynthClip:
         np.clip(img + 0.5, 0, 255, out=img)
         frames[t] = img.astype(np.uint8)
 
+    truth = _truth(rows, dirs, H, W, float(cfg.min_visible))
+    front = None
+    if others and float(cfg.min_visible) > 0:  # the main person, drawn over the others, hides their parts
+        from torchpose.ops.raster import rect_masks
+
+        front = rect_masks(truth.rects, H, W).any(1)  # (T, H, W)
+    people = (truth, *(_truth(r2, d2, H, W, float(cfg.min_visible), front) for r2, d2, _ in others))
+    return SynthClip(frames=frames, truth=truth, fps=float(cfg.fps), config=cfg, people=people)
+
+
+def _truth(rows: np.ndarray, dirs, H: int, W: int, min_visible: float, front: Tensor | None = None) -> Track:
+    """The truth Track of one person's rectangle rows ``(T, 10, 5)``: present where inside the image and, with
+    ``min_visible > 0``, at least that fraction visible (:func:`visible_fraction`, ``front`` over it)."""
     present = torch.from_numpy(_inside(rows, H, W))
-    r = torch.from_numpy(rows).float()
-    rects = _rows_to_rects(r)
-    if float(cfg.min_visible) > 0:
-        present = present & (
-            visible_fraction(rects, torch.from_numpy(np.asarray(dirs)), H, W) >= float(cfg.min_visible)
-        )
-    truth = Track(rects, present.float(), present, torch.arange(T, dtype=torch.int64))
-    return SynthClip(frames=frames, truth=truth, fps=float(cfg.fps), config=cfg)
+    rects = _rows_to_rects(torch.from_numpy(rows).float())
+    if min_visible > 0:
+        present = present & (visible_fraction(rects, torch.from_numpy(np.asarray(dirs)), H, W, front) >= min_visible)
+    return Track(rects, present.float(), present, torch.arange(rows.shape[0], dtype=torch.int64))
 
 
 _VIDEO_FOURCC = {".mp4": "mp4v", ".avi": "MJPG"}
@@ -778,7 +797,8 @@ _FRAME_NAME = re.compile(r"^\d{5}\.png$")
 
 def write_clip(clip: SynthClip, path: str | os.PathLike, truth_path: str | os.PathLike | None = None) -> Path:
     """Write ``clip`` as a video (``.mp4``: mp4v, ``.avi``: MJPG) or as a folder of ``00000.png`` ... frames,
-    and its ground truth as poses.json (``_left``/``_right`` names).
+    and its ground truth as poses.json (``_left``/``_right`` names; a clip of several people writes them all as
+    its ``people``, ids 0, 1, ... in the order of :attr:`SynthClip.people`, the main person 0 and primary).
 
     Every file is written atomically (temporary name in the same folder, then renamed). In a frames folder,
     older ``NNNNN.png`` frames beyond this clip's length are removed so the folder holds exactly this clip.
@@ -828,6 +848,14 @@ def write_clip(clip: SynthClip, path: str | os.PathLike, truth_path: str | os.Pa
         default_truth = path / "truth.json"
     write_poses(
         truth_path if truth_path is not None else default_truth,
-        PosesFile(clip.truth, source=str(path), width=W, height=H, fps=float(clip.fps), truth=True),
+        PosesFile(
+            clip.truth,
+            source=str(path),
+            width=W,
+            height=H,
+            fps=float(clip.fps),
+            truth=True,
+            people=tuple(enumerate(clip.people)) if len(clip.people) > 1 else (),
+        ),
     )
     return path

@@ -23,10 +23,15 @@ left/right ankle   ``lower_leg_1/2`` distal end
 prediction does not know left from right (``_1`` is the first limb found), so its sides are arbitrary and a
 side-agnostic comparison should allow a swap.
 
-Confidence: a part's score is used when every present part score of the file lies in ``[0, 1]`` (the
-detector's support fractions, the score 1 of truth files); otherwise (model building's log-probabilities)
-every present part counts 1. A keypoint's confidence is the mean of its present source parts'; a frame's
-COCO ``score`` is the mean over its present parts.
+Confidence: a part's score is used when every present part score of the file (of every person in it) lies in
+``[0, 1]`` (the detector's support fractions, the score 1 of truth files); otherwise (model building's
+log-probabilities) every present part counts 1. A keypoint's confidence is the mean of its present source
+parts'; a frame's COCO ``score`` is the mean over its present parts.
+
+Several people (:attr:`torchpose.io.poses.PosesFile.people`): COCO results carry each person's id as
+``track_id`` (0 for a file of one person), one result per person per frame; the DeepLabCut CSV takes the
+multi-animal layout, a row ``individuals`` (``person<id>``) between ``scorer`` and ``bodyparts``. A file of one
+person keeps the single-animal layout.
 
 Example:
     >>> write_export("out/poses.json", "coco")        # -> out/poses.coco.json   # doctest: +SKIP
@@ -36,6 +41,7 @@ Example:
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import logging
@@ -49,6 +55,7 @@ from torch import Tensor
 from torchpose.core.body import JOINT_NAMES, PARTS, joints_from_sticks
 from torchpose.core.config import EXPORT_FORMATS, ExportConfig
 from torchpose.core.errors import ConfigError
+from torchpose.core.types import Track
 from torchpose.io.atomic import write_text
 from torchpose.io.poses import PosesFile, read_poses
 
@@ -88,13 +95,31 @@ NOSE_FRACTION = 1.0 / 1.6
 FORMATS: dict[str, str] = dict(zip(EXPORT_FORMATS, (".coco.json", ".dlc.csv")))
 
 
-def part_confidence(poses: PosesFile) -> Tensor:
-    """``(T, 10)`` float64 confidence in ``[0, 1]`` of each part (0 where absent); see the module notes."""
-    t = poses.track
+#: The DeepLabCut individual name of person ``id`` in a multi-animal CSV.
+DLC_INDIVIDUAL = "person{}"
+
+
+def _unit_scores(poses: PosesFile) -> bool:
+    """Whether every present part score of every person of ``poses`` lies in ``[0, 1]``."""
+    for _, t in poses.all_people():
+        s = t.score.to(torch.float64)[t.present.bool()]
+        if not bool(((s >= 0) & (s <= 1)).all()):
+            return False
+    return True
+
+
+def person_view(poses: PosesFile, track: Track) -> PosesFile:
+    """``poses`` as a file of the one person ``track`` (one of its people)."""
+    return dataclasses.replace(poses, track=track, people=())
+
+
+def part_confidence(poses: PosesFile, track: Track | None = None) -> Tensor:
+    """``(T, 10)`` float64 confidence in ``[0, 1]`` of each part of ``track`` (default ``poses.track``, else one
+    of its people), 0 where absent; see the module notes (the rule is decided over all the file's people)."""
+    t = poses.track if track is None else track
     present = t.present.bool()
     score = t.score.to(torch.float64)
-    s = score[present]
-    if bool(((s >= 0) & (s <= 1)).all()):
+    if _unit_scores(poses):
         conf = score
     else:
         log.info("part scores are not in [0, 1]: every present part gets confidence 1")
@@ -145,65 +170,80 @@ def _r(x: float, nd: int = 3) -> float:
 def to_coco(
     poses: PosesFile, image_id_offset: int = ExportConfig.image_id_offset, category_id: int = ExportConfig.category_id
 ) -> list[dict]:
-    """COCO keypoint *results* (the list ``COCO.loadRes`` and ``COCOeval`` read), one person per frame.
+    """COCO keypoint *results* (the list ``COCO.loadRes`` and ``COCOeval`` read), one per person per frame.
 
     Each entry: ``{"image_id": frame index + image_id_offset, "category_id", "keypoints": [x, y, v] x 17,
-    "score"}`` with ``v = 2`` for a keypoint the puppet places and ``x = y = v = 0`` otherwise; ``score`` is
-    the mean confidence of the frame's present parts. Frames where no keypoint can be placed (no part found,
-    or only the torso) are omitted: an all-zero result would only count as a false positive.
+    "score", "track_id"}`` with ``v = 2`` for a keypoint the puppet places and ``x = y = v = 0`` otherwise;
+    ``score`` is the mean confidence of the person's present parts in the frame; ``track_id`` is the person's id
+    (0 for a file of one person). Entries come frame by frame, the people of a frame in the order of
+    :meth:`~torchpose.io.poses.PosesFile.all_people`. A person's frames where no keypoint can be placed (no part
+    found, or only the torso) are omitted: an all-zero result would only count as a false positive.
     """
-    conf_p = part_confidence(poses)
-    xy, vis, _ = coco_keypoints(poses, conf_p)
-    present = poses.track.present.bool()
-    n = present.sum(1)
-    score = (conf_p.sum(1) / n.clamp_min(1)).tolist()
+    per_person = []
+    for k, t in poses.all_people():
+        conf_p = part_confidence(poses, t)
+        xy, vis, _ = coco_keypoints(person_view(poses, t), conf_p)
+        n = t.present.bool().sum(1)
+        per_person.append((k, xy, vis, (conf_p.sum(1) / n.clamp_min(1)).tolist()))
     index = poses.track.index.tolist()
     out = []
     for f in range(len(index)):
-        if not bool(vis[f].any()):
-            continue
-        kp = []
-        for k in range(len(COCO_KEYPOINTS)):
-            if bool(vis[f, k]):
-                kp += [_r(xy[f, k, 0]), _r(xy[f, k, 1]), 2]
-            else:
-                kp += [0.0, 0.0, 0]
-        out.append(
-            {
-                "image_id": int(index[f]) + int(image_id_offset),
-                "category_id": int(category_id),
-                "keypoints": kp,
-                "score": _r(score[f], 5),
-            }
-        )
+        for k, xy, vis, score in per_person:
+            if not bool(vis[f].any()):
+                continue
+            kp = []
+            for j in range(len(COCO_KEYPOINTS)):
+                if bool(vis[f, j]):
+                    kp += [_r(xy[f, j, 0]), _r(xy[f, j, 1]), 2]
+                else:
+                    kp += [0.0, 0.0, 0]
+            out.append(
+                {
+                    "image_id": int(index[f]) + int(image_id_offset),
+                    "category_id": int(category_id),
+                    "keypoints": kp,
+                    "score": _r(score[f], 5),
+                    "track_id": int(k),
+                }
+            )
     return out
 
 
 def dlc_csv_text(poses: PosesFile, scorer: str = ExportConfig.scorer) -> str:
     """The DeepLabCut CSV text of ``poses`` (see :func:`to_dlc_csv`)."""
-    xy, vis, conf = coco_keypoints(poses)
+    people = poses.all_people()
+    many = len(people) > 1
     cols = [COCO_KEYPOINTS.index(k) for k in PUPPET_KEYPOINTS]
+    kps = [coco_keypoints(person_view(poses, t), part_confidence(poses, t)) for _, t in people]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["scorer"] + [scorer] * (3 * len(cols)))
-    w.writerow(["bodyparts"] + [k for k in PUPPET_KEYPOINTS for _ in range(3)])
-    w.writerow(["coords"] + ["x", "y", "likelihood"] * len(cols))
+    n = 3 * len(cols) * len(people)
+    w.writerow(["scorer"] + [scorer] * n)
+    if many:
+        w.writerow(["individuals"] + [DLC_INDIVIDUAL.format(k) for k, _ in people for _ in range(3 * len(cols))])
+    w.writerow(["bodyparts"] + [k for _ in people for k in PUPPET_KEYPOINTS for _ in range(3)])
+    w.writerow(["coords"] + ["x", "y", "likelihood"] * (len(cols) * len(people)))
     for f, i in enumerate(poses.track.index.tolist()):
         row: list = [int(i)]
-        for k in cols:
-            if bool(vis[f, k]):
-                row += [_r(xy[f, k, 0]), _r(xy[f, k, 1]), _r(conf[f, k], 5)]
-            else:
-                row += ["NaN", "NaN", 0.0]
+        for xy, vis, conf in kps:
+            for k in cols:
+                if bool(vis[f, k]):
+                    row += [_r(xy[f, k, 0]), _r(xy[f, k, 1]), _r(conf[f, k], 5)]
+                else:
+                    row += ["NaN", "NaN", 0.0]
         w.writerow(row)
     return buf.getvalue()
 
 
 def to_dlc_csv(poses: PosesFile, path: str | os.PathLike, scorer: str = ExportConfig.scorer) -> Path:
-    """Write ``poses`` as a DeepLabCut single-animal CSV, atomically.
+    """Write ``poses`` as a DeepLabCut CSV, atomically: single-animal for one person, multi-animal for several.
 
     Layout: three header rows ``scorer`` / ``bodyparts`` / ``coords`` (``x, y, likelihood`` per body part),
-    then one row per frame whose first cell is the frame index. Body parts are :data:`PUPPET_KEYPOINTS`
+    then one row per frame whose first cell is the frame index. With several people (multi-animal), a fourth
+    header row ``individuals`` comes second (``scorer`` / ``individuals`` / ``bodyparts`` / ``coords``), naming
+    each person ``person<id>`` (:data:`DLC_INDIVIDUAL`), the people in the order of
+    :meth:`~torchpose.io.poses.PosesFile.all_people`, each with every body part; it reads back with
+    ``header=[0, 1, 2, 3]``. Body parts are :data:`PUPPET_KEYPOINTS`
     (the COCO names the puppet defines, placed as by :func:`to_coco`); an absent one is ``NaN, NaN`` with
     likelihood 0. Reads back with ``pandas.read_csv(path, header=[0, 1, 2], index_col=0)`` and with
     ``movement.io.load_poses.from_dlc_file`` (which times rows by their order, not by the index: a tracker

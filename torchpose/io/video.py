@@ -14,6 +14,7 @@ an :class:`~torchpose.core.errors.InputError`.
 
 from __future__ import annotations
 
+import colorsys
 import contextlib
 import logging
 import math
@@ -21,7 +22,7 @@ import os
 import re
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -364,29 +365,87 @@ PART_COLOURS: dict[str, tuple[int, int, int]] = {
 }
 
 
+#: Per part type, ``(hue offset, saturation, value)`` of a person's colour family (:func:`person_colours`).
+_FAMILY: dict[str, tuple[float, float, float]] = {
+    "torso": (0.0, 0.95, 1.0),
+    "head": (0.03, 0.35, 1.0),
+    "upper_arm": (-0.03, 0.75, 0.8),
+    "lower_arm": (0.05, 0.55, 1.0),
+    "upper_leg": (-0.05, 0.95, 0.6),
+    "lower_leg": (0.03, 0.65, 0.75),
+}
+#: Hue (0..1) of person ``k``'s colour family: golden-ratio steps from red, so neighbouring ids differ most.
+_GOLDEN = 0.6180339887
+
+
+def person_hue(k: int) -> float:
+    """The base hue (``[0, 1)``) of person ``k``'s colour family in an overlay of several people."""
+    return (int(k) * _GOLDEN) % 1.0
+
+
+def person_colours(k: int) -> dict[str, tuple[int, int, int]]:
+    """The colour family (RGB per part type) of person ``k`` in an overlay of several people.
+
+    Every part type of a person is a shade of the person's hue (:func:`person_hue`, within 0.05 of it), the
+    types told apart by saturation and brightness; an overlay of one person uses :data:`PART_COLOURS`."""
+    h = person_hue(k)
+    out = {}
+    for t, (dh, sat, val) in _FAMILY.items():
+        r, g, b = colorsys.hsv_to_rgb((h + dh) % 1.0, sat, val)
+        out[t] = (round(255 * r), round(255 * g), round(255 * b))
+    return out
+
+
+def _outlined_text(img: np.ndarray, text: str, org: tuple[int, int], colour: tuple[int, int, int]) -> None:
+    """``text`` at ``org`` in ``colour`` on a 1-px black outline (see :func:`draw_label`)."""
+    x, y = org
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            if dx or dy:
+                cv2.putText(img, text, (x + dx, y + dy), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.6, colour, 1, cv2.LINE_AA)
+
+
 def draw_label(img: np.ndarray, text: str) -> np.ndarray:
     """Write ``text`` in the top-left corner (white on a black outline).
 
     The outline is the same 1-px text stamped at the 8 neighbouring offsets: OpenCV 5 advances thicker text
     further (thickness 3 ends about 8 px to the right of thickness 1 over 20 characters), so a thick black
     copy under the white one no longer lines up with it."""
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            if dx or dy:
-                cv2.putText(img, text, (8 + dx, 22 + dy), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(img, text, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
+    _outlined_text(img, text, (8, 22), (255, 255, 255))
     return img
 
 
-def draw_pose(img: np.ndarray, track: Track, f: int, thickness: int = 2) -> np.ndarray:
-    """Draw frame ``f`` of ``track`` (input-pixel coordinates) on ``img`` (RGB, modified in place)."""
+def draw_pose(
+    img: np.ndarray,
+    track: Track,
+    f: int,
+    thickness: int = 2,
+    colours: dict[str, tuple[int, int, int]] | None = None,
+) -> np.ndarray:
+    """Draw frame ``f`` of ``track`` (input-pixel coordinates) on ``img`` (RGB, modified in place), each part in
+    ``colours[part type]`` (default :data:`PART_COLOURS`)."""
+    colours = PART_COLOURS if colours is None else colours
     corners = track.rects.corners()[f].detach().cpu().numpy()
     present = track.present[f].cpu().numpy()
     for p, name in enumerate(PARTS):
         if not present[p] or not np.isfinite(corners[p]).all():
             continue
         pts = np.round(corners[p] * 16).astype(np.int32)  # 4 fractional bits
-        cv2.polylines(img, [pts], True, PART_COLOURS[part_type(name)], thickness, cv2.LINE_AA, shift=4)
+        cv2.polylines(img, [pts], True, colours[part_type(name)], thickness, cv2.LINE_AA, shift=4)
+    return img
+
+
+def draw_person(img: np.ndarray, track: Track, f: int, person_id: int, thickness: int = 2) -> np.ndarray:
+    """Draw frame ``f`` of person ``person_id``'s ``track`` in its colour family (:func:`person_colours`) and
+    its id (``#k``) beside the torso centre, when the torso is found (``img`` RGB, modified in place)."""
+    colours = person_colours(person_id)
+    draw_pose(img, track, f, thickness, colours)
+    c = track.rects.center[f, 0].detach().cpu().numpy()
+    if bool(track.present[f, 0]) and np.isfinite(c).all():
+        w = float(track.rects.width[f, 0])
+        org = (int(round(c[0] + 0.5 * w + 3)), int(round(c[1])))
+        _outlined_text(img, f"#{int(person_id)}", org, colours["torso"])
     return img
 
 
@@ -439,14 +498,32 @@ class OverlayWriter:
         self.close(ok=exc_type is None)
 
 
-def write_overlay(source: VideoSource, track: Track, path: str | os.PathLike) -> Path:
-    """Draw ``track`` (input-pixel coordinates, one entry per frame index) over ``source`` into ``path``."""
-    rows = {int(i): r for r, i in enumerate(track.index.tolist())}
+def write_overlay(
+    source: VideoSource,
+    track: Track,
+    path: str | os.PathLike,
+    people: Sequence[tuple[int, Track]] | None = None,
+) -> Path:
+    """Draw ``track`` (input-pixel coordinates, one entry per frame index) over ``source`` into ``path``.
+
+    With ``people`` (``(id, Track)`` of every tracked person, as :attr:`torchpose.io.poses.PosesFile.people`,
+    each Track with its own frame indices) of more than one person, each person is drawn in its colour family
+    with its id (:func:`draw_person`) and ``track`` is not drawn apart; otherwise ``track`` is drawn in
+    :data:`PART_COLOURS`."""
+    many = people is not None and len(people) > 1
+    drawn = list(people) if many else [(0, track)]
+    rows = [{int(i): r for r, i in enumerate(t.index.tolist())} for _, t in drawn]
+    thickness = max(1, round(source.height / 240))
     with OverlayWriter(path, source.fps, source.width, source.height) as w:
         for i, img in source.frames():
             img = img.copy()
-            if i in rows:
-                draw_pose(img, track, rows[i], thickness=max(1, round(source.height / 240)))
+            for (k, t), r in zip(drawn, rows):
+                if i not in r:
+                    continue
+                if many:
+                    draw_person(img, t, r[i], k, thickness=thickness)
+                else:
+                    draw_pose(img, t, r[i], thickness=thickness)
             draw_label(img, f"frame {i}")
             w.write(img)
     return Path(path)
