@@ -353,3 +353,33 @@ def test_clip_input_of_the_crossing_walkers(tmp_path):
     assert path.exists() and len(ref) == 6 and ph == SynthConfig.person_height
     refs = load_references(tmp_path / "synthetic_walk_puppet_truth.json")
     assert len(refs) == 2 and torch.equal(refs[0][1].ends, ref.ends)
+
+
+@pytest.mark.slow
+def test_cli_evaluate_matches_people(tmp_path):
+    """``torchpose evaluate`` against a truth of two people: the assignment and the mean in metrics.json and in
+    the printed table (a subprocess running this checkout's package)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, HYDRA_FULL_ERROR="0", PYTHONPATH=str(repo))
+    t0, t1 = _track(1), _track(2, shift=60.0)
+    write_poses(tmp_path / "truth.json", PosesFile(t0, truth=True, people=((0, t0), (1, t1))))
+    pred = PosesFile(t1, people=((3, t1), (4, _garbage(t0)), (5, t0)))
+    write_poses(tmp_path / "pred.json", pred)
+    p = subprocess.run(
+        [sys.executable, "-m", "torchpose.cli", "evaluate", f"prediction={tmp_path / 'pred.json'}"]
+        + [f"truth={tmp_path / 'truth.json'}", f"output_dir={tmp_path / 'ev'}"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert p.returncode == 0, p.stderr
+    m = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert [(t["id"], t["matched_person"]) for t in m["truth_people"]] == [(0, 5), (1, 3)]
+    assert m["strict"]["overall"] == 1.0 and m["aggregate"] == "mean"
+    assert "truth #0 <- predicted #5" in p.stdout and "mean over 2 truth people" in p.stdout
