@@ -9,9 +9,10 @@ from torchpose.core.errors import ConfigError
 from torchpose.core.types import Pose, Rects
 from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 from torchpose.io.video import VideoSource, to_float
-from torchpose.model.appearance import fit_appearance, fit_appearance_pooled
+from torchpose.model.appearance import PART_TYPE_INDEX, fit_appearance, fit_appearance_pooled, part_probability_maps
+from torchpose.ops.raster import rect_masks
 from torchpose.stage1.build import build_model
-from torchpose.stage1.pool import agreement, pool_candidates
+from torchpose.stage1.pool import agreement, part_agreement, part_pixels
 
 
 @pytest.fixture(scope="module")
@@ -63,16 +64,19 @@ def test_agreement_tells_the_person_from_a_wrong_pose(clip):
     assert agreement(f[3], nothing, model) == 0.0
 
 
-def test_pool_candidates_are_same_height_other_frames_best_first():
-    rows = [
-        {"index": 0, "person_height": 120.0, "found": True, "fraction": 0.3},
-        {"index": 1, "person_height": 120.0, "found": True, "fraction": 0.1},
-        {"index": 2, "person_height": 104.4, "found": True, "fraction": 0.05},
-        {"index": 3, "person_height": 120.0, "found": False},
-        {"index": 4, "person_height": 120.0, "found": True, "fraction": 0.2},
-    ]
-    out = pool_candidates(rows, rows[1], "fraction")
-    assert [r["index"] for r in out] == [4, 0]
+def test_part_agreement_from_gathered_pixels_equals_the_probability_maps(clip):
+    """The gathered pixels give each part the mean of its own type's probability map over its mask."""
+    f, t = _frames(clip), clip.truth
+    model = fit_appearance(f[0], t.rects[0], t.present[0], generator=torch.Generator().manual_seed(0))
+    pose = Pose(t.rects[5], t.score[5], t.present[5], 5)
+    got = part_agreement(part_pixels(f[5], pose, model.space), None, model)
+    prob = part_probability_maps(f[5][None], model)[0]
+    masks = rect_masks(pose.rects, f.shape[-2], f.shape[-1])
+    want = torch.stack([prob[PART_TYPE_INDEX[p]][masks[p]].mean() for p in range(10)])
+    want = torch.where(pose.present, want, torch.full_like(want, float("nan")))
+    assert not bool(pose.present.all())  # a part outside the mask: NaN
+    assert torch.allclose(got, want, atol=1e-5, equal_nan=True)
+    assert torch.allclose(got, part_agreement(f[5], pose, model), equal_nan=True)
 
 
 def test_pool_config():

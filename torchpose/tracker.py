@@ -21,6 +21,7 @@ import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
+from torchpose.core.body import PARTS
 from torchpose.core.config import PipelineConfig, ProcessingConfig, TrackConfig, compose, typed
 from torchpose.core.errors import ConfigError
 from torchpose.core.types import Track
@@ -30,7 +31,9 @@ from torchpose.model.foreground import foreground_weight
 from torchpose.runtime import retain_freed_memory
 from torchpose.stage1.background import local_weight
 from torchpose.stage1.build import BuildResult, build_model
+from torchpose.stage1.people import Person
 from torchpose.stage2.detect import Detection, Detector
+from torchpose.temporal.people import detect_people
 from torchpose.temporal.sequential import SequentialDetector, make_detector
 from torchpose.temporal.video import VideoDetector
 
@@ -82,16 +85,19 @@ class TrackResult:
         source: the opened input.
         scale: input -> processing scale factor.
         stages: per-stage outputs for experiments (e.g. ``"build"``: the model-building result).
+        people: every tracked person ``(id, Track)`` in input pixels when more than one is tracked (``track`` is
+            the primary's: the longest track, that is the most frames with a torso); else empty.
     """
 
     track: Track
     source: VideoSource
     scale: float
     stages: dict[str, Any] = field(default_factory=dict)
+    people: list[tuple[int, Track]] = field(default_factory=list)
 
     def poses_file(self) -> PosesFile:
         s = self.source
-        return PosesFile(self.track, str(s.path), s.width, s.height, s.fps)
+        return PosesFile(self.track, str(s.path), s.width, s.height, s.fps, people=tuple(self.people))
 
 
 class Tracker:
@@ -141,14 +147,16 @@ class Tracker:
         return source, plain_tensors(res)
 
     def detector(
-        self, build: BuildResult, image_size: tuple[int, int]
+        self, build: BuildResult, image_size: tuple[int, int], person: Person | None = None
     ) -> Detector | SequentialDetector | VideoDetector:
         """Stage 2 for a model-building result and a frame size: the single-frame
         :class:`~torchpose.stage2.detect.Detector`, a :class:`~torchpose.temporal.sequential.SequentialDetector`
         for the two-frame variants or a :class:`~torchpose.temporal.video.VideoDetector` for ``variant=video``
-        (``variant``, ``motion``)."""
+        (``variant``, ``motion``); with the body and appearance of ``person`` (one of ``build.people``) when given,
+        else of the chosen detection."""
         c = self.cfg
-        return make_detector(build.body, build.appearance, image_size, c.detect, self.device, c.motion, c.variant)
+        body, appearance = (build.body, build.appearance) if person is None else (person.body, person.appearance)
+        return make_detector(body, appearance, image_size, c.detect, self.device, c.motion, c.variant)
 
     def track(
         self,
@@ -177,29 +185,26 @@ class Tracker:
     def _track(self, source: VideoSource, build: BuildResult, keep_samples: bool, keep_potentials: bool) -> TrackResult:
         scale = build.scale
         gen = torch.Generator(device=self.device).manual_seed(self.cfg.seed + 1)
-        parts, kept, records = [], [], []
-
-        def keep(index: Tensor, det) -> None:  # the track, and the detection on the CPU when asked for
-            t = det.track
-            parts.append(Track(t.rects, t.score, t.present, index.to(t.index.device)))
-            if keep_samples or keep_potentials:
-                kept.append(_to_cpu(det))
-
-        detector, state = None, None
+        people = build.people or [None]
+        parts: list[list[Track]] = [[] for _ in people]
+        kept: list = []
         bg = build.background
-        chunks = source.chunks(self.cfg.chunk_size, scale)
         g = build.local_foreground  # a moving camera: the foreground of local_weight
         d = self.cfg.detect
         if d.fuse_foreground == "off" or not d.fuse_moving_foreground:
             g = None
         offsets = [int(o) for o in g.local_offsets] if g is not None else [0]
-        windows = windowed(chunks, max(0, -min(offsets)), max(0, max(offsets)))
+        windows = windowed(source.chunks(self.cfg.chunk_size, scale), max(0, -min(offsets)), max(0, max(offsets)))
         cache: dict = {}
-        with tqdm(total=source.num_frames, desc="frames", unit="frame", disable=None, leave=False) as bar:
+        detectors: list = []
+        indices: list[Tensor] = []
+
+        def inputs() -> Iterator[tuple[Tensor, Tensor | None]]:
+            """Each chunk's frames and foreground, the detectors made at the first (they need its size)."""
             for chunk, window in windows:
                 frames = to_float(chunk.frames, self.device)
-                if detector is None:
-                    detector = self.detector(build, tuple(frames.shape[-2:]))
+                if not detectors:
+                    detectors.extend(self.detector(build, tuple(frames.shape[-2:]), person) for person in people)
                 fg = foreground_weight(frames, bg)
                 if g is not None:
                     for k in [k for k in cache if k not in window]:
@@ -213,25 +218,26 @@ class Tracker:
                         self.device,
                         cache,
                     )
-                if isinstance(detector, VideoDetector):  # pass 1 now, decoding after the last chunk
-                    records.append((chunk.index, detector.evidence(frames, fg, gen, keep_potentials)))
-                    bar.update(len(chunk.index))
-                    continue
-                if isinstance(detector, SequentialDetector):
-                    det = detector(frames, fg, gen, keep_potentials=keep_potentials, state=state)
-                else:
-                    det = detector(frames, fg, gen, keep_potentials=keep_potentials)
-                state = det.state
-                keep(chunk.index, det)
+                indices.append(chunk.index)
                 bar.update(len(chunk.index))
-        if records:
-            for (index, _), det in zip(records, detector.decode([r for _, r in records], gen)):
-                keep(index, det)
-        track = Track.cat(parts).to(device="cpu")
+                yield frames, fg
+
+        with tqdm(total=source.num_frames, desc="frames", unit="frame", disable=None, leave=False) as bar:
+            for c, dets in enumerate(detect_people(detectors, inputs(), gen, keep_potentials)):
+                for k, det in enumerate(dets):  # the track, and the first person's detection on the CPU when asked
+                    t = det.track
+                    parts[k].append(Track(t.rects, t.score, t.present, indices[c].to(t.index.device)))
+                if keep_samples or keep_potentials:
+                    kept.append(_to_cpu(dets[0]))
+        tracks = [Track.cat(p).to(device="cpu").scale(1.0 / scale) for p in parts]
+        ids = [0 if person is None else int(person.id) for person in people]
         stages: dict[str, Any] = {"build": build}
         if kept:
             stages["detect"] = kept
-        return TrackResult(track.scale(1.0 / scale), source, scale, stages)
+        lengths = [int(t.present[:, PARTS.index("torso")].sum()) for t in tracks]
+        primary = max(range(len(tracks)), key=lambda k: (lengths[k], -k))  # the longest track, then the first
+        everyone = list(zip(ids, tracks)) if len(tracks) > 1 else []
+        return TrackResult(tracks[primary], source, scale, stages, everyone)
 
     def write(
         self, result: TrackResult, output_dir: str | os.PathLike, overlay: bool = TrackConfig.overlay
@@ -243,7 +249,7 @@ class Tracker:
         if "build" in result.stages:
             files.update(write_build(result.stages["build"], result.source, out))
         if overlay:
-            files["overlay"] = write_overlay(result.source, result.track, out / "overlay.mp4")
+            files["overlay"] = write_overlay(result.source, result.track, out / "overlay.mp4", result.people or None)
         return files
 
 
@@ -360,6 +366,23 @@ def write_build(build: BuildResult, source: VideoSource, output_dir: str | os.Pa
         "frame_scores": build.frame_scores,
         "pose": frame,
         "appearance_frames": list(getattr(build, "pooled", None) or [build.best_frame]),
+        "people": [_person_doc(person, build.scale, source) for person in getattr(build, "people", None) or []],
     }
     write_text(out / "model_building.json", json.dumps(doc, indent=1))
     return {"appearance": out / "appearance.pt", "model_building": out / "model_building.json"}
+
+
+def _person_doc(person: Person, scale: float, source: VideoSource) -> dict:
+    """model_building.json's record of one person (input pixels)."""
+    from torchpose.io.poses import PosesFile, to_dict
+
+    poses = Track.from_poses(person.poses).to(device="cpu").scale(1.0 / scale)
+    frames = to_dict(PosesFile(poses, str(source.path), source.width, source.height, source.fps))["frames"]
+    return {
+        "id": int(person.id),
+        "person_height": round(person.person_height / scale, 2),
+        "support": int(person.support),
+        "member_frames": [int(i) for i in person.members],
+        "claimed_frames": [int(i) for i in person.claimed],
+        "members": frames,
+    }

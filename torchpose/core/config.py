@@ -144,6 +144,17 @@ def _in01(key: str, v: Any, lo_open: bool = False, hi_open: bool = False) -> Non
     _need(ok, key, f"in {lo}0, 1{hi}", v)
 
 
+def people_count(value: Any) -> int | None:
+    """The top-level ``people`` value as a number of people, ``None`` for ``auto``; raises :class:`ConfigError`
+    for anything else."""
+    v = str(value).strip().lower()
+    if v == "auto":
+        return None
+    if isinstance(value, bool) or not re.fullmatch(r"\d+", v) or int(v) < 1:
+        raise ConfigError(f"people must be auto or an integer >= 1, got {value!r}")
+    return int(v)
+
+
 def _int_ge(key: str, v: Any, m: int) -> None:
     _need(isinstance(v, int) and not isinstance(v, bool) and v >= m, key, f">= {m}", v)
 
@@ -432,6 +443,30 @@ class PoolConfig:
 
 
 @dataclass
+class PeopleConfig:
+    """``build.people``: the stylised detections grouped into people (:mod:`torchpose.stage1.people`; beyond the
+    thesis, which keeps one detection). How many people are tracked is the top-level ``people``."""
+
+    #: a person moves at most this many person heights per frame between two of its detections
+    max_speed: float = 0.1
+    #: plus this many person heights of slack (the detections' own error)
+    slack: float = 0.25
+    #: ``people=auto`` tracks the groups with at least this many detections (the first person always)
+    support: int = 2
+    #: a group of one detection is tracked when its frame score (the misclassified fraction) is at most this
+    alone: float = 0.05
+    #: at most this many groups are formed (each costs one appearance fit)
+    max_groups: int = 6
+
+    def __post_init__(self):
+        _need(_is_num(self.max_speed) and self.max_speed >= 0, "build.people.max_speed", ">= 0", self.max_speed)
+        _need(_is_num(self.slack) and self.slack >= 0, "build.people.slack", ">= 0", self.slack)
+        _int_ge("build.people.support", self.support, 1)
+        _in01("build.people.alone", self.alone)
+        _int_ge("build.people.max_groups", self.max_groups, 1)
+
+
+@dataclass
 class ForegroundConfig:
     """``build.foreground``: edges weighted by the foreground probability (beyond the thesis;
     :mod:`torchpose.model.foreground`)."""
@@ -492,6 +527,7 @@ class BuildConfig:
     score_normalised: Any = True
     appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
     pool: PoolConfig = field(default_factory=PoolConfig)
+    people: PeopleConfig = field(default_factory=PeopleConfig)
     foreground: ForegroundConfig = field(default_factory=ForegroundConfig)
 
     def __post_init__(self):
@@ -658,6 +694,9 @@ class DetectConfig:
     motion_floor: float = 0.5319
     #: pool the previous, current and next frames' samples into mode finding (single_frame only)
     temporal_smoothing: bool = False
+    #: several people: a later person may not take a torso within this many torso lengths of one an earlier
+    #: person holds in the frame (:mod:`torchpose.temporal.people`)
+    exclusion: float = 0.5
     #: fuse model building's foreground probability into the part maps (still camera only): off | multiply
     fuse_foreground: str = "multiply"
     #: on a moving camera, also fuse model building's neighbour-registered foreground (with fuse_foreground=multiply)
@@ -684,6 +723,7 @@ class DetectConfig:
         _int_ge("detect.num_samples", self.num_samples, 1)
         _int_ge("detect.max_candidates", self.max_candidates, 1)
         _int_ge("detect.num_orient", self.num_orient, 1)
+        _ge0("detect.exclusion", self.exclusion)
         _choice("detect.flank_weight", self.flank_weight, ("thesis", "balanced"))
         _choice("detect.spread", self.spread, ("variance", "std"))
         if self.binarize is not None:
@@ -860,6 +900,9 @@ class PipelineConfig:
     chunk_size: int = 16
     #: the seed of every random choice (candidate sampling, tree sampling)
     seed: int = 0
+    #: people tracked: auto (every group of stylised detections with ``build.people.support``) or a number N
+    #: (the N best-supported groups); each has its own appearance, and two never hold the same torso in a frame
+    people: Any = "auto"
     #: glibc only: large freed blocks stay in the process for the next chunk instead of going back to the kernel
     #: (no page faults on every new array; faster on the CPU, higher peak RSS); process-wide (torchpose/runtime.py)
     retain_freed_memory: bool = True
@@ -881,6 +924,7 @@ class PipelineConfig:
             "an integer in [-2**63, 2**63 - 1)",
             self.seed,
         )
+        people_count(self.people)
 
 
 @dataclass

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import torch
 
 from torchpose.core.body import Body
-from torchpose.core.config import ForegroundConfig, PipelineConfig, typed
+from torchpose.core.config import ForegroundConfig, PipelineConfig, people_count, typed
 from torchpose.core.errors import NotFoundError
 from torchpose.core.types import Pose, Rects
 from torchpose.io.video import to_float
@@ -38,7 +38,8 @@ from torchpose.stage1.background import (
     read_lookup,
 )
 from torchpose.stage1.frames import choose_frame, score_key, search_indices, shortlist_frames
-from torchpose.stage1.pool import part_agreement, pool_candidates
+from torchpose.stage1.people import Person, Sighting, group_people, select_people, to_people
+from torchpose.stage1.pool import PartPixels, part_agreement, part_pixels
 from torchpose.stage1.stylised import StylisedDetection, StylisedDetector, cat_stylised
 
 log = logging.getLogger(__name__)
@@ -59,6 +60,7 @@ class BuildResult:
         background: the clip's :class:`Background` (or None).
         detections: ``{person_height: (index (T,), StylisedDetection)}`` of the searched frames.
         pooled: the input frames the appearance was learned from (``build.pool``), the best frame first.
+        people: every :class:`~torchpose.stage1.people.Person` tracked (``people``), the chosen detection's first.
         local_foreground: the ``build.foreground`` config when stage 1 weighted its edges by
             :func:`local_weight` (a moving camera), else None; stage 2 then fuses the same foreground.
     """
@@ -75,6 +77,9 @@ class BuildResult:
     local_foreground: ForegroundConfig | None = None
     #: input frame indices whose detections the appearance was learned from (the best frame first)
     pooled: list[int] = field(default_factory=list)
+    #: the people found (:mod:`torchpose.stage1.people`), the first being the chosen detection's (whose appearance,
+    #: body and pose are the fields above)
+    people: list[Person] = field(default_factory=list)
 
 
 def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.device | str = "cpu") -> BuildResult:
@@ -198,39 +203,66 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
     body = bodies[heights.index(h)]
     pose = dets[heights.index(h)].track[j]
     pose = Pose(pose.rects, pose.score, pose.present, int(index[t]))
-    fr = to_float(frames_u8[t], device)
     ap = b.appearance
     fit = dict(space=ap.space, negatives=ap.negatives, max_negatives=int(ap.max_negatives))
-    model = fit_appearance(fr, pose.rects, pose.present, generator=gen, **fit)
     log.info("best frame %d (person height %.1f px, %.3f misclassified)", row["index"], h, row["fraction"])
-    pooled = [int(index[t])]
-    if int(b.pool.frames) > 1:
-        det_h = dets[heights.index(h)]
-        where = {int(index[p]): jj for jj, p in enumerate(positions)}
-        members = [(fr, pose, 1.0 - float(row["fraction"]))]
-        for r in pool_candidates(chosen_rows, row, score_key(b)):
-            if len(members) >= int(b.pool.frames):
-                break
-            jj = where[r["index"]]
-            other = det_h.track[jj]
-            other = Pose(other.rects, other.score, other.present, r["index"])
-            f_other = to_float(frames_u8[positions[jj]], device)
-            per_part = part_agreement(f_other, other, model)
-            known = ~torch.isnan(per_part)
-            if bool(known.any()) and float(per_part[known].mean()) >= float(b.pool.agree):
-                keep = other.present.to(per_part.device) & known & (per_part >= float(b.pool.agree))
-                members.append((f_other, Pose(other.rects, other.score, keep, r["index"]), 1.0 - float(r["fraction"])))
-                pooled.append(r["index"])
-        if len(members) > 1:
-            model = fit_appearance_pooled(
-                torch.stack([m[0] for m in members]),
-                Rects.stack([m[1].rects for m in members]),
-                torch.stack([m[1].present for m in members]),
-                torch.tensor([max(m[2], 0.0) for m in members], dtype=fr.dtype, device=fr.device),
-                generator=gen,
-                **fit,
-            )
-            log.info("appearance pooled over frames %s", pooled)
+    key = score_key(b)
+    where = {int(index[p]): jj for jj, p in enumerate(positions)}
+    sightings, first = [], None
+    for r in chosen_rows:
+        if not r["found"]:
+            continue
+        jj = where[r["index"]]
+        p = dets[heights.index(r["person_height"])].track[jj]
+        s = Sighting(
+            r["index"], r["person_height"], Pose(p.rects, p.score, p.present, r["index"]), r["fraction"], r[key], jj
+        )
+        sightings.append(s)
+        if r is row:
+            first = s
+    frame_of = lambda s: to_float(frames_u8[positions[s.position]], device)
+    gathered: dict[int, PartPixels] = {}
+
+    def pixels(s: Sighting) -> PartPixels:  # each sighting's part pixels, gathered once
+        if id(s) not in gathered:
+            gathered[id(s)] = part_pixels(frame_of(s), s.pose, ap.space)
+        return gathered[id(s)]
+
+    def fit_members(members: list) -> AppearanceModel:
+        if len(members) == 1:
+            s, keep = members[0]
+            return fit_appearance(frame_of(s), s.pose.rects, keep, generator=gen, **fit)
+        frs = torch.stack([frame_of(s) for s, _ in members])
+        return fit_appearance_pooled(
+            frs,
+            Rects.stack([s.pose.rects for s, _ in members]),
+            torch.stack([keep.to(frs.device) for _, keep in members]),
+            torch.tensor([s.weight for s, _ in members], dtype=frs.dtype, device=frs.device),
+            generator=gen,
+            **fit,
+        )
+
+    count = people_count(cfg.people)
+    groups = group_people(
+        sightings,
+        first,
+        fit_members,
+        lambda s, model: part_agreement(pixels(s), None, model),
+        b.people,
+        int(b.pool.frames),
+        float(b.pool.agree),
+        1 if count == 1 else None,
+    )
+    people = to_people(select_people(groups, count, b.people), lambda hh: bodies[heights.index(hh)])
+    for person in people:
+        log.info(
+            "person %d: height %.1f px, appearance from frames %s, %d detections in all",
+            person.id,
+            person.person_height,
+            person.members,
+            person.support,
+        )
+    model, pooled = people[0].appearance, people[0].members
     return BuildResult(
         int(index[t]),
         h,
@@ -243,4 +275,5 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
         detections,
         b.foreground if local else None,
         pooled,
+        people,
     )

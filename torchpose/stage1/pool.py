@@ -16,22 +16,49 @@ import torch
 from torch import Tensor
 
 from torchpose.core.types import Pose
-from torchpose.model.appearance import PART_TYPE_INDEX, AppearanceModel, part_probability_maps
+from torchpose.model.appearance import PART_TYPE_INDEX, AppearanceModel, colour_features
 from torchpose.ops.raster import rect_masks
 
-__all__ = ["agreement", "part_agreement", "pool_candidates"]
+__all__ = ["PartPixels", "agreement", "part_agreement", "part_pixels"]
 
 
-def part_agreement(frame: Tensor, pose: Pose, model: AppearanceModel) -> Tensor:
-    """``(10,)`` for each present part of ``pose`` with pixels in ``frame`` ``(3, H, W)``, the mean probability of
-    its own type under ``model`` over its pixels; NaN for the others."""
+class PartPixels:
+    """The colour features of each present part's pixels of one pose in one frame, gathered once so that
+    :func:`part_agreement` under many models costs one small matrix product each.
+
+    Attributes:
+        space: the colour space of the features.
+        features: ``(N, F)`` :func:`~torchpose.model.appearance.colour_features` of every part pixel (a pixel of two
+            parts counts for both).
+        part: ``(N,)`` int64 which part (``PARTS`` order) each row belongs to.
+    """
+
+    def __init__(self, features: Tensor, part: Tensor, space: str):
+        self.features, self.part, self.space = features, part, space
+
+
+def part_pixels(frame: Tensor, pose: Pose, space: str) -> PartPixels:
+    """:class:`PartPixels` of ``pose`` in ``frame`` ``(3, H, W)`` (colour ``space``: the models' own)."""
     _, H, W = frame.shape
-    prob = part_probability_maps(frame[None], model)[0]  # (6, H, W)
     masks = rect_masks(pose.rects.to(device=frame.device, dtype=frame.dtype), H, W)
     masks = masks & pose.present.to(frame.device)[:, None, None]  # (10, H, W)
-    own = prob[list(PART_TYPE_INDEX)]  # (10, H, W)
-    n = masks.flatten(1).sum(1)
-    s = (own * masks).flatten(1).sum(1)
+    part, y, x = masks.nonzero(as_tuple=True)
+    return PartPixels(colour_features(frame[:, y, x].T, space), part, space)
+
+
+def part_agreement(frame: Tensor | PartPixels, pose: Pose | None, model: AppearanceModel) -> Tensor:
+    """``(10,)`` for each present part of ``pose`` with pixels in ``frame`` ``(3, H, W)`` (or the
+    :class:`PartPixels` gathered from them, ``pose`` then unused), the mean probability of its own type under
+    ``model`` over its pixels; NaN for the others."""
+    px = frame if isinstance(frame, PartPixels) else part_pixels(frame, pose, model.space)
+    if px.space != model.space:
+        raise ValueError(f"part pixels in {px.space!r}, model in {model.space!r}")
+    X = px.features
+    w = model.weights.to(device=X.device, dtype=X.dtype)  # (6, F)
+    own = w[torch.as_tensor(PART_TYPE_INDEX, device=X.device)[px.part]]  # (N, F)
+    prob = torch.sigmoid((X * own).sum(1))
+    n = torch.zeros(10, dtype=X.dtype, device=X.device).index_add_(0, px.part, torch.ones_like(prob))
+    s = torch.zeros_like(n).index_add_(0, px.part, prob)
     return torch.where(n > 0, s / n.clamp_min(1), torch.full_like(s, float("nan")))
 
 
@@ -40,14 +67,3 @@ def agreement(frame: Tensor, pose: Pose, model: AppearanceModel) -> float:
     a = part_agreement(frame, pose, model)
     ok = ~torch.isnan(a)
     return float(a[ok].mean()) if bool(ok.any()) else 0.0
-
-
-def pool_candidates(rows: list[dict], chosen: dict, key: str) -> list[dict]:
-    """The frame-score rows that may join the chosen detection's pool: found, at its person height, from another
-    frame, best frame score (``key``, lower is better) first."""
-    same = [
-        r
-        for r in rows
-        if r["found"] and r["person_height"] == chosen["person_height"] and r["index"] != chosen["index"]
-    ]
-    return sorted(same, key=lambda r: (r[key], r["index"]))

@@ -70,15 +70,18 @@ class SequentialDetector:
         generator: torch.Generator | None = None,
         keep_potentials: bool = False,
         state: TemporalState | None = None,
+        exclude: Any = None,
     ) -> Detection:
         """Detect the person in ``frames`` ``(T, 3, H, W)`` in order. ``state``: the carry from the previous chunk
         (:attr:`Detection.state`); ``None`` starts a new sequence (its first frame is detected by the
-        single-frame structure). The result's ``state`` is the carry into the next chunk."""
+        single-frame structure). The result's ``state`` is the carry into the next chunk. ``exclude``: the torsos
+        other people hold in these frames (:class:`~torchpose.temporal.people.Exclusion`), penalised in the
+        tree."""
         prob, preps, seed = self.detector.begin(frames, foreground, generator, keep_potentials)
-        return self._sequential(preps, generator, state, seed, prob)
+        return self._sequential(preps, generator, state, seed, prob, exclude)
 
     def _sequential(
-        self, preps: list, generator, state: TemporalState | None, seed: int | None, prob: Tensor
+        self, preps: list, generator, state: TemporalState | None, seed: int | None, prob: Tensor, exclude=None
     ) -> Detection:
         """Frames in order, each frame's tree given the previous frame's modes (Algorithm 1) or samples
         (Algorithm 2) as a motion prior (``extra_unary``). A ``None`` entry of ``preps`` (gated scale search) is
@@ -109,6 +112,10 @@ class SequentialDetector:
                             prev.sample_rects, prev.sample_present, prev.sample_logw, cand, self.motion, tree
                         )
                     extra = {p: floored(v, self.motion_floor) for p, v in extra.items()}
+                if exclude is not None:
+                    pen = exclude.penalty(slice(t, t + 1), prep.rects[_TORSO][r])
+                    extra = dict(extra or {})
+                    extra[_TORSO] = pen if _TORSO not in extra else extra[_TORSO] + pen
                 det = d.infer(prep, i, r, frame_generators(seed, i, [t], generator), extra, pool=False)
                 best = det if best is None else pick(best, det, d.scale_prior)
             dets.append(best)

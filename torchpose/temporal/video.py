@@ -224,12 +224,16 @@ class VideoDetector:
         return root_log_posterior(tree, unary, msgs, mixture).logp
 
     # -- pass 2 --------------------------------------------------------------------------------------------
-    def torso_track(self, chunks: list[VideoChunk]) -> tuple[Tensor, Tensor]:
+    def torso_track(self, chunks: list[VideoChunk], exclude: Any = None) -> tuple[Tensor, Tensor]:
         """The best torso track over the frames of ``chunks`` (in order): ``(index (T,) int64, score ())``, each
-        frame's torso candidate (:attr:`VideoChunk.torso`), ``-1`` where absent."""
+        frame's torso candidate (:attr:`VideoChunk.torso`), ``-1`` where absent. ``exclude``: the torsos other
+        people hold in those frames (:class:`~torchpose.temporal.people.Exclusion`), which the chain may not
+        take."""
         K = max(int(c.torso_logp.shape[1]) for c in chunks)
         unary = torch.cat([_pad(c.torso_logp, K, -math.inf) for c in chunks])
         rects = Rects.cat([_pad_rects(c.torso, K) for c in chunks], 0)
+        if exclude is not None:
+            unary = unary.masked_fill(exclude.near(slice(None), rects.center).to(unary.device), -math.inf)
         v, params = self.variant, self.motion
 
         def transition(t: int) -> Tensor:
@@ -237,12 +241,14 @@ class VideoDetector:
 
         return chain_best(unary, transition, -float(v.absent), float(v.enter), float(v.leave))
 
-    def decode(self, chunks: list[VideoChunk], generator: torch.Generator | None = None) -> list[Detection]:
+    def decode(
+        self, chunks: list[VideoChunk], generator: torch.Generator | None = None, exclude: Any = None
+    ) -> list[Detection]:
         """Pass 2: the torso chain over all ``chunks``, then each frame's tree given its torso; one
-        :class:`~torchpose.stage2.detect.Detection` per chunk."""
+        :class:`~torchpose.stage2.detect.Detection` per chunk. ``exclude``: see :meth:`torso_track`."""
         if not chunks:
             return []
-        torso, _ = self.torso_track(chunks)
+        torso, _ = self.torso_track(chunks, exclude)
         d = self.detector
         out, state, t0 = [], None, 0
         for c in chunks:
