@@ -45,6 +45,7 @@ __all__ = [
     "MOTION_PREDICTIONS",
     "MOTION_OVERRIDABLE",
     "VARIANTS",
+    "VIDEO_LIMBS",
     "SCALE_BY",
     "COLOUR_SPACES",
     "SYNTH_MOTIONS",
@@ -88,6 +89,8 @@ MOTION_OVERRIDABLE: tuple[str, ...] = ("model", "v_max", "epsilon", "sigma_x", "
 #: ``variant.name``: the single-frame algorithm (thesis 5.2.1), Algorithms 1 and 2 (5.2.2) and the video-level
 #: torso chain (:mod:`torchpose.temporal.video`).
 VARIANTS: tuple[str, ...] = ("single_frame", "mode_parent", "sample_marginal", "video")
+#: ``variant.limbs`` (video): how the limbs follow the torso track (:mod:`torchpose.temporal.video`)
+VIDEO_LIMBS: tuple[str, ...] = ("mode_parent", "chain")
 #: ``build.scale_by``: how the (frame, person height) is chosen among the found stylised poses.
 SCALE_BY: tuple[str, ...] = ("frame_score", "chamfer", "consensus", "rank_sum")
 #: ``build.appearance.space``: the colour features of the appearance models.
@@ -800,9 +803,13 @@ class VariantConfig:
     #: video: a torso candidate's evidence is the posterior mass within the torso's mean-shift bandwidth
     #: (``detect.bandwidth``) of it, the density mean shift climbs, rather than its own posterior
     density: bool = True
+    #: video: the limbs given the torso track: ``mode_parent`` (frame by frame, Algorithm 1's prior from the
+    #: previous frame's modes) or ``chain`` (each part's own chain in time given its parent's track, max-product)
+    limbs: str = "mode_parent"
 
     def __post_init__(self):
         _choice("variant.name", self.name, VARIANTS)
+        _choice("variant.limbs", self.limbs, VIDEO_LIMBS)
         for k in ("absent", "enter", "leave"):
             v = getattr(self, k)
             _need(_is_num(v) and math.isfinite(v), f"variant.{k}", "a finite number", v)
