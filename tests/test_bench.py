@@ -147,6 +147,10 @@ def test_summary_line_nearest_sizes():
 
 
 LINE = re.compile(r"^speedup (\S+) fps240 (\S+) fps480 (\S+)$")
+VIDEO = re.compile(
+    r"^video 60x80: evidence (\S+) ms/frame, decode (\S+) ms/frame, torso chain (\S+) ms/frame "
+    r"\((\S+) % of the track\)$"
+)
 
 
 @pytest.mark.slow
@@ -174,6 +178,14 @@ def test_bench_tiny_run(capsys, strides):
     res = run_bench(cfg)
     printed = capsys.readouterr().out.strip().splitlines()
     assert printed[-1] == res["line"]
+    (video,) = res["video"]  # the video variant's passes, the line before the last
+    assert printed[-2] == video
+    v = VIDEO.match(video)
+    assert v, video
+    ev, dec, chain, share = (float(x) for x in v.groups())
+    assert ev > 0 and dec > 0 and 0 < chain <= dec and 0 < share < 100
+    times = res["rows"][0]["video"]
+    assert times["torso_chain"] <= times["decode"] and times["track"] > times["detect"] > 0
     m = LINE.match(res["line"])
     assert m, res["line"]
     nums = [float(v) for v in m.groups()]

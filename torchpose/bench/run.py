@@ -40,7 +40,14 @@ the next). It is read after the first repeat's track, before this size's first i
 size's baseline arrays (e.g. its full ``(t, N, O, H, W)`` chamfer costs) never count; on the CPU an earlier
 size's can, since ``ru_maxrss`` never decreases.
 
-The output is a table, then exactly one line::
+**video** -- for ``variant=video`` (:mod:`torchpose.temporal.video`), one more detection of the clip given the same
+build result: the time of pass 1 (``VideoDetector.evidence``, every chunk), of pass 2 (``VideoDetector.decode``)
+and, within pass 2, of the torso chain (``VideoDetector.torso_track``), per frame, and the chain's share of the
+whole ``variant=video`` track (this repeat's build plus that detection). One line per size, after the table::
+
+    video <H>x<W>: evidence <X> ms/frame, decode <Y> ms/frame, torso chain <Z> ms/frame (<S> % of the track)
+
+The output is a table, the video lines, then exactly one line::
 
     speedup <S> fps240 <F1> fps480 <F2>
 
@@ -271,6 +278,70 @@ class HotStages:
             self._undo.pop()()
 
 
+class VideoPasses:
+    """Times ``VideoDetector.evidence``, ``decode`` and ``torso_track`` while active (patched on the class, restored
+    on exit); ``seconds``: ``{"evidence", "decode", "torso_chain"}``."""
+
+    def __init__(self, device):
+        self.clock = _Clock(device)
+        self.seconds = {"evidence": 0.0, "decode": 0.0, "torso_chain": 0.0}
+        self._undo: list[Callable[[], None]] = []
+
+    def _timed(self, cls, name: str, key: str) -> None:
+        orig = getattr(cls, name)
+
+        def wrapped(*a, **kw):
+            t0 = self.clock()
+            try:
+                return orig(*a, **kw)
+            finally:
+                self.seconds[key] += self.clock() - t0
+
+        setattr(cls, name, wrapped)
+        self._undo.append(lambda: setattr(cls, name, orig))
+
+    def __enter__(self) -> "VideoPasses":
+        from torchpose.temporal.video import VideoDetector
+
+        self._timed(VideoDetector, "evidence", "evidence")
+        self._timed(VideoDetector, "decode", "decode")
+        self._timed(VideoDetector, "torso_track", "torso_chain")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        while self._undo:
+            self._undo.pop()()
+
+
+def video_times(cfg: Any, video: Path, build: Any, build_seconds: float) -> dict:
+    """``variant=video`` on ``video`` given ``build`` (timed as ``build_seconds``): seconds of pass 1, pass 2 and
+    the torso chain, and the whole track's (build + detection) seconds."""
+    import dataclasses
+
+    from torchpose.tracker import Tracker
+
+    c = copy.deepcopy(cfg)
+    c.variant = dataclasses.replace(c.variant, name="video")
+    tracker = Tracker(c)
+    clock = _Clock(tracker.device)
+    with VideoPasses(tracker.device) as vp:
+        t0 = clock()
+        tracker.track(video, build=build)
+        t_detect = clock() - t0
+    return {**vp.seconds, "detect": t_detect, "track": build_seconds + t_detect}
+
+
+def video_line(row: dict) -> str:
+    """``video HxW: evidence X ms/frame, decode Y ms/frame, torso chain Z ms/frame (S % of the track)``."""
+    v, n = row["video"], row["frames"]
+    share = 100.0 * v["torso_chain"] / v["track"] if v["track"] > 0 else math.nan
+    return (
+        f"video {row['size'][0]}x{row['size'][1]}: evidence {1e3 * v['evidence'] / n:.3g} ms/frame, "
+        f"decode {1e3 * v['decode'] / n:.3g} ms/frame, torso chain {1e3 * v['torso_chain'] / n:.3g} ms/frame "
+        f"({share:.2g} % of the track)"
+    )
+
+
 # -- one size ------------------------------------------------------------------------------------------------
 def size_config(cfg: Any, person_height: float) -> Any:
     """``cfg`` with the person ``person_height`` px tall in the input and frames processed at scale 1.0."""
@@ -334,6 +405,7 @@ def bench_size(
     n_search = len(search_indices(n_frames, cfg.build))
     keys = ("build", "detect", "track", "base_build", "base_detect", "base_track")
     runs: dict[str, list[float]] = {k: [] for k in keys}
+    videos: list[dict] = []
     hot_t, hot_b = {s: [] for s in HOT}, {s: [] for s in HOT}
     err = dict.fromkeys(HOT, 0.0)
     calls = dict.fromkeys(HOT, 0)
@@ -345,6 +417,7 @@ def bench_size(
         t0 = clock()
         tracker.track(video, build=build)
         t_detect = clock() - t0
+        videos.append(video_times(cfg, video, build, t_build))
         _peak_reset(dev)
         t0 = clock()
         tracker.track(video)
@@ -406,6 +479,7 @@ def bench_size(
             for s in HOT
         },
         "peak_mib": peak,
+        "video": {k: statistics.median(v[k] for v in videos) for k in videos[0]},
     }
 
 
@@ -467,7 +541,8 @@ def run_bench(cfg: Any, echo: bool = True) -> dict:
     """Run the benchmark of the composed ``bench`` config; print the table and the summary line (``echo``).
 
     Returns:
-        ``{"rows": [...per size...], "table": str, "line": "speedup ... fps240 ... fps480 ..."}``.
+        ``{"rows": [...per size...], "table": str, "video": [one line per size], "line": "speedup ... fps240 ...
+        fps480 ..."}``.
     """
     import cv2
     import torch
@@ -486,14 +561,16 @@ def run_bench(cfg: Any, echo: bool = True) -> dict:
         torch.set_num_threads(prev[0])
         cv2.setNumThreads(prev[1])
     table, line = format_table(rows), summary_line(rows)
+    videos = [video_line(r) for r in rows]
     if echo:
         print(table)
+        print("\n".join(videos))
         print(line, flush=True)
     out = cfg.output
     if out:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
-        Path(out).write_text(json.dumps({"rows": rows, "line": line}, indent=1))
-    return {"rows": rows, "table": table, "line": line}
+        Path(out).write_text(json.dumps({"rows": rows, "video": videos, "line": line}, indent=1))
+    return {"rows": rows, "table": table, "video": videos, "line": line}
 
 
 def _run_sizes(cfg: Any, sizes: list[tuple[int, int]], frames: int, repeats: int, frac: float) -> list[dict]:
