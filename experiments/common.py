@@ -166,7 +166,7 @@ def code_version() -> str:
 
 def cache_key(path: Path, cfg, name: str | None = None) -> str:
     """The cache key of ``path`` under ``cfg``: the clip, the ``build``, ``body`` and ``processing`` sections,
-    the seed and :func:`code_version`."""
+    the seed, ``people`` and :func:`code_version`."""
     st = Path(path).stat()
     if name and name.startswith("synthetic:"):
         ident = f"{name}:{st.st_size}"
@@ -174,7 +174,10 @@ def cache_key(path: Path, cfg, name: str | None = None) -> str:
         ident = f"{Path(path).resolve()}:{st.st_size}:{st.st_mtime_ns}"
     c = pipeline(cfg)
     parts = {k: dataclasses.asdict(getattr(c, k)) for k in ("build", "body", "processing")}
-    blob = json.dumps({"clip": ident, "seed": c.seed, "code": code_version(), **parts}, sort_keys=True, default=str)
+    blob = {"clip": ident, "seed": c.seed, "code": code_version(), **parts}
+    if str(c.people) != "1":  # one person: the key it had before people were grouped
+        blob["people"] = str(c.people)
+    blob = json.dumps(blob, sort_keys=True, default=str)
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
@@ -233,9 +236,21 @@ def strict_pcp(pred, ref, digits: int = 3) -> dict[str, float | None]:
 
 
 def scores(res, ref) -> dict:
-    """:func:`strict_pcp` of a tracker result (:class:`~torchpose.tracker.TrackResult`) against a reference, and
-    ``torso_found``: the fraction of all frames with a torso."""
-    return {**strict_pcp(res.poses_file(), ref), "torso_found": round(float(res.track.present[:, 0].float().mean()), 3)}
+    """:func:`strict_pcp` of a tracker result (:class:`~torchpose.tracker.TrackResult`) against a reference (of the
+    tracked person that matches the reference best, :func:`~torchpose.eval.metrics.evaluate`), and
+    ``torso_found``: the fraction of all frames with the primary's torso; with several people tracked also
+    ``people`` (how many), ``matched`` (the id of the one scored) and ``primary_overall`` (the primary's overall)."""
+    from torchpose.eval.metrics import evaluate
+
+    pf = res.poses_file()
+    out = {**strict_pcp(pf, ref), "torso_found": round(float(res.track.present[:, 0].float().mean()), 3)}
+    if len(res.people) > 1:
+        m = evaluate(pf, ref)
+        own = [p for p in m.get("people", []) if p["id"] == pf.primary_id]
+        out.update(people=len(res.people), matched=m.get("matched_person"))
+        if own and own[0]["overall"] is not None:
+            out["primary_overall"] = round(float(own[0]["overall"]), 4)
+    return out
 
 
 def sub_reference(ref, frame_index):

@@ -50,7 +50,7 @@ from experiments.common import (
 SYNTHETIC = ["synthetic:walk", "synthetic:mixed"]
 PRESETS = ["default", "hand_set", "thesis"]
 DOCS = ("docs/results.md", "README.md")
-KEYS = ["clip", "preset", *TYPES, "torso_found", "empty_torso", "frames", "seconds", "error"]
+KEYS = ["clip", "preset", *TYPES, "torso_found", "empty_torso", "people", "matched", "primary_overall", "frames", "seconds", "error"]
 #: The columns of the default preset's table.
 ACCURACY = ["clip", *TYPES, "frames", "error"]
 
@@ -84,7 +84,11 @@ def run(job: tuple[str, str, list[str], str | None]) -> dict:
         row["frames"] = len(res.track)
         row.update(scores(res, ref))
         if name == "sports2d_walk_wall.mp4":
-            row["empty_torso"] = round(float(res.track.present[-40:, 0].float().mean()), 3)
+            import torch
+
+            tracks = [t for _, t in res.people] or [res.track]  # a torso of anyone
+            anyone = torch.stack([t.present[-40:, 0] for t in tracks]).any(0)
+            row["empty_torso"] = round(float(anyone.float().mean()), 3)
         if still:
             _still(res, ref, still)
     return row

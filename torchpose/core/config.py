@@ -454,8 +454,9 @@ class PeopleConfig:
     max_speed: float = 0.1
     #: plus this many person heights of slack (the detections' own error)
     slack: float = 0.25
-    #: ``people=auto`` tracks the groups with at least this many detections (the first person always)
-    support: int = 2
+    #: ``people=auto`` tracks the groups with a detection in at least this fraction of the searched frames (the
+    #: first person always)
+    support: float = 0.2
     #: a group of one detection is tracked when its frame score (the misclassified fraction) is at most this
     alone: float = 0.05
     #: at most this many groups are formed (each costs one appearance fit)
@@ -464,7 +465,7 @@ class PeopleConfig:
     def __post_init__(self):
         _need(_is_num(self.max_speed) and self.max_speed >= 0, "build.people.max_speed", ">= 0", self.max_speed)
         _need(_is_num(self.slack) and self.slack >= 0, "build.people.slack", ">= 0", self.slack)
-        _int_ge("build.people.support", self.support, 1)
+        _in01("build.people.support", self.support)
         _in01("build.people.alone", self.alone)
         _int_ge("build.people.max_groups", self.max_groups, 1)
 

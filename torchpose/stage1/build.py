@@ -253,7 +253,10 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
         float(b.pool.agree),
         1 if count == 1 else None,
     )
-    people = to_people(select_people(groups, count, b.people), lambda hh: bodies[heights.index(hh)])
+    people = to_people(
+        select_people(groups, count, b.people, len({r["index"] for r in chosen_rows})),
+        lambda hh: bodies[heights.index(hh)],
+    )
     for person in people:
         log.info(
             "person %d: height %.1f px, appearance from frames %s, %d detections in all",

@@ -18,8 +18,9 @@ Stage 1 finds at most one stylised pose per searched frame and person height. Th
    detections in one frame at different places are never consistent, so a look-alike (the same clothes) seen
    beside the person seeds a group of its own.
 
-A group's *support* is its members and claims. ``people=auto`` tracks the first group and every other with at
-least ``build.people.support`` sightings (or a single one whose frame score is at most ``build.people.alone``);
+A group's *support* is its members and claims. ``people=auto`` tracks the first group and every other with a
+sighting in at least ``build.people.support`` of the searched frames (or of a single sighting whose frame score is
+at most ``build.people.alone``);
 ``people=N`` the first group and the ``N - 1`` best-supported others. The first person's appearance is exactly
 ``build.pool``'s (the pooled appearance of the chosen detection).
 """
@@ -124,7 +125,13 @@ class Group:
 
     @property
     def support(self) -> int:
+        """The number of sightings in the group."""
         return len(self.members) + len(self.claimed)
+
+    @property
+    def frames(self) -> int:
+        """The number of frames with a sighting in the group."""
+        return len({s.index for s, _ in self.members} | {s.index for s in self.claimed})
 
 
 def _agrees(per_part: Tensor, agree: float) -> bool:
@@ -202,11 +209,11 @@ def group_people(
     return groups
 
 
-def select_people(groups: list[Group], count: int | None, cfg: PeopleConfig) -> list[Group]:
+def select_people(groups: list[Group], count: int | None, cfg: PeopleConfig, searched: int) -> list[Group]:
     """The groups tracked: the first, then the others by support (most first; ties to the earlier group).
     ``count`` people (``people=N``; fewer when fewer groups were formed) or, with ``count=None``
-    (``people=auto``), every group with ``build.people.support`` sightings or one strong on its own
-    (``build.people.alone``)."""
+    (``people=auto``), every group with a sighting in at least ``build.people.support`` of the ``searched``
+    frames, or of one sighting strong on its own (``build.people.alone``)."""
     if not groups:
         return []
     rest = sorted(range(1, len(groups)), key=lambda i: (-groups[i].support, i))
@@ -214,7 +221,7 @@ def select_people(groups: list[Group], count: int | None, cfg: PeopleConfig) -> 
         rest = [
             i
             for i in rest
-            if groups[i].support >= int(cfg.support)
+            if groups[i].frames >= float(cfg.support) * int(searched)
             or (groups[i].support == 1 and float(groups[i].members[0][0].fraction) <= float(cfg.alone))
         ]
     else:

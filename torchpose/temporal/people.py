@@ -1,8 +1,9 @@
 """Several people at once: one detector per person (each with that person's appearance and height), run over the
 same chunks in person order, so that no two people hold the same torso in a frame.
 
-Suppression in person order: a person's torso candidates within ``detect.exclusion`` torso lengths of a torso that
-an earlier person holds in that frame get a log penalty of :data:`PENALTY` in the tree (``mode_parent``,
+Suppression in person order: a person's torso candidates within ``detect.exclusion`` torso lengths (plus the
+mean-shift bandwidth, :attr:`Exclusion.margin`) of a torso that an earlier person holds in that frame get a log
+penalty of :data:`PENALTY` in the tree (``mode_parent``,
 ``sample_marginal``) or are removed from the torso chain (``variant=video``: the chain's absent state takes the
 frame when nothing else is left); a frame whose torso still lands on an earlier person's (the single-frame
 variant, or a frame with no other candidate) reports no part for the later person (:func:`suppress`). The first
@@ -41,32 +42,37 @@ class Exclusion:
         centres: ``(T, Q, 2)`` their centres (processing pixels).
         held: ``(T, Q)`` bool, whether person ``q`` holds a torso in the frame.
         radius: a torso centre within this many pixels of a held one is the same torso.
+        margin: the candidates penalised reach this many pixels further (the mean-shift bandwidth: a mode is a
+            mean of the samples near it, so candidates on both sides of a held torso would average onto it).
     """
 
     centres: Tensor
     held: Tensor
     radius: float
+    margin: float = 0.0
 
-    def near(self, rows: slice | Tensor, centres: Tensor) -> Tensor:
-        """``(R, K)`` bool: which of the candidates' ``centres`` ``(R, K, 2)`` in frames ``rows`` lie on a held
-        torso."""
+    def near(self, rows: slice | Tensor, centres: Tensor, reach: float | None = None) -> Tensor:
+        """``(R, K)`` bool: which of the candidates' ``centres`` ``(R, K, 2)`` in frames ``rows`` lie within
+        ``reach`` (default :attr:`radius`) of a held torso."""
         c, h = self.centres[rows].to(centres), self.held[rows].to(centres.device)
         d = torch.cdist(centres, c, compute_mode="donot_use_mm_for_euclid_dist")  # (R, K, Q)
-        return ((d <= self.radius) & h[:, None, :]).any(-1)
+        return ((d <= (self.radius if reach is None else reach)) & h[:, None, :]).any(-1)
 
     def penalty(self, rows: slice | Tensor, torso: Rects) -> Tensor:
-        """``(R, K)`` the log penalty (:data:`PENALTY` or 0) of the torso candidates ``torso`` ``(R, K)``."""
-        return torch.where(self.near(rows, torso.center), PENALTY, 0.0).to(torso.center.dtype)
+        """``(R, K)`` the log penalty (:data:`PENALTY` or 0) of the torso candidates ``torso`` ``(R, K)`` within
+        :attr:`radius` + :attr:`margin` of a held torso."""
+        near = self.near(rows, torso.center, self.radius + self.margin)
+        return torch.where(near, PENALTY, 0.0).to(torso.center.dtype)
 
 
-def exclusion_of(tracks: Sequence[Track], radius: float) -> Exclusion | None:
+def exclusion_of(tracks: Sequence[Track], radius: float, margin: float = 0.0) -> Exclusion | None:
     """The :class:`Exclusion` of the earlier people's ``tracks`` (each ``(T, 10)``, processing pixels) over the
     same frames; ``None`` when there are none."""
     if not tracks:
         return None
     centres = torch.stack([t.rects.center[:, _TORSO] for t in tracks], 1)
     held = torch.stack([t.present[:, _TORSO] for t in tracks], 1)
-    return Exclusion(centres, held, float(radius))
+    return Exclusion(centres, held, float(radius), float(margin))
 
 
 def suppress(track: Track, exclude: Exclusion | None) -> Track:
@@ -79,9 +85,12 @@ def suppress(track: Track, exclude: Exclusion | None) -> Track:
     return Track(track.rects, track.score, track.present & ~on.to(track.present.device)[:, None], track.index)
 
 
-def _radius(det) -> float:
+def _reach(det) -> tuple[float, float]:
+    """The exclusion radius (``detect.exclusion`` torso lengths) and margin (the torso's mean-shift bandwidth)
+    of a detector, in pixels."""
     d = det.detector if isinstance(det, (SequentialDetector, VideoDetector)) else det
-    return float(d.cfg.exclusion) * float(d.bodies[d.base].length[_TORSO])
+    torso = float(d.bodies[d.base].length[_TORSO])
+    return float(d.cfg.exclusion) * torso, float(d.cfg.bandwidth) * torso
 
 
 def detect_people(
@@ -121,7 +130,7 @@ def detect_people(
         decoded: list[list[Detection]] = []
         for k, d in enumerate(detectors):
             earlier = [Track.cat([c.track for c in dets]) for dets in decoded]
-            exclude = exclusion_of(earlier, _radius(d))
+            exclude = exclusion_of(earlier, *_reach(d))
             dets = d.decode(records[k], gen(k), exclude=exclude)
             if exclude is not None:
                 t0 = 0
@@ -136,7 +145,7 @@ def detect_people(
     for frames, fg in itertools.chain([first], chunks):
         out: list[Detection] = []
         for k, d in enumerate(detectors):
-            exclude = exclusion_of([o.track for o in out], _radius(d))
+            exclude = exclusion_of([o.track for o in out], *_reach(d))
             if isinstance(d, SequentialDetector):
                 det = d(frames, fg, gen(k), keep_potentials=keep_potentials, state=states[k], exclude=exclude)
                 states[k] = det.state
@@ -148,7 +157,7 @@ def detect_people(
 
 
 def _rows(e: Exclusion, rows: slice) -> Exclusion:
-    return Exclusion(e.centres[rows], e.held[rows], e.radius)
+    return Exclusion(e.centres[rows], e.held[rows], e.radius, e.margin)
 
 
 def _generator(generator: torch.Generator | None, k: int) -> torch.Generator | None:
