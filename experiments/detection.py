@@ -50,7 +50,21 @@ from experiments.common import (
 SYNTHETIC = ["synthetic:walk", "synthetic:mixed"]
 PRESETS = ["default", "hand_set", "thesis"]
 DOCS = ("docs/results.md", "README.md")
-KEYS = ["clip", "preset", *TYPES, "torso_found", "empty_torso", "people", "matched", "primary_overall", "frames", "seconds", "error"]
+KEYS = [
+    "clip",
+    "preset",
+    *TYPES,
+    "torso_found",
+    "empty_torso",
+    "people",
+    "matched",
+    "primary_overall",
+    "second",
+    "second_track",
+    "frames",
+    "seconds",
+    "error",
+]
 #: The columns of the default preset's table.
 ACCURACY = ["clip", *TYPES, "frames", "error"]
 
@@ -89,9 +103,28 @@ def run(job: tuple[str, str, list[str], str | None]) -> dict:
             tracks = [t for _, t in res.people] or [res.track]  # a torso of anyone
             anyone = torch.stack([t.present[-40:, 0] for t in tracks]).any(0)
             row["empty_torso"] = round(float(anyone.float().mean()), 3)
+        truth = path.parent / f"{name.replace(':', '_')}_truth.json"
+        if name.startswith("synthetic:") and truth.exists():
+            row.update(_second_person(res, truth))
         if still:
             _still(res, ref, still)
     return row
+
+
+def _second_person(res, truth_path: Path) -> dict:
+    """For a synthetic clip of two people: the second true person's strict overall PCP on the track assigned to
+    it (``second``) and that track's id (``second_track``; empty when no track is assigned); nothing for a clip
+    of one person."""
+    from torchpose.eval.datasets import load_references
+    from torchpose.eval.metrics import evaluate
+
+    truths = load_references(truth_path)
+    if len(truths) < 2:
+        return {}
+    m = evaluate(res.poses_file(), truths)
+    t = [x for x in m["truth_people"] if x["id"] == truths[1][0]][0]
+    overall = t["strict"]["overall"]
+    return {"second": None if overall is None else round(float(overall), 4), "second_track": t["matched_person"]}
 
 
 def _still(res, ref, name: str) -> None:

@@ -160,3 +160,10 @@ def test_bad_build_config_one_line(tmp_path):
     p = run("build", f"video={clip}", f"output_dir={tmp_path / 'b'}", "build.k=-1")
     _one_error_line(p)
     assert "build.k" in p.stderr
+
+
+def test_bad_people_value_one_line(tmp_path):
+    p = run("track", f"video={tmp_path / 'none.mp4'}", f"output_dir={tmp_path / 'o'}", "people=none")
+    _one_error_line(p)
+    assert "people must be auto or an integer >= 1" in p.stderr
+    assert p.returncode == 2
