@@ -175,7 +175,7 @@ def cache_key(path: Path, cfg, name: str | None = None) -> str:
     c = pipeline(cfg)
     parts = {k: dataclasses.asdict(getattr(c, k)) for k in ("build", "body", "processing")}
     blob = {"clip": ident, "seed": c.seed, "code": code_version(), **parts}
-    if str(c.people) != "1":  # one person: the key it had before people were grouped
+    if str(c.people) != "1":  # one person: the key of the sections alone
         blob["people"] = str(c.people)
     blob = json.dumps(blob, sort_keys=True, default=str)
     return hashlib.sha1(blob.encode()).hexdigest()[:16]

@@ -75,6 +75,19 @@ def test_grouping_known_people():
     assert select_people(groups, 1, PeopleConfig(), 20) == [g0]
 
 
+def test_a_group_holds_one_place_per_frame():
+    """A look-alike beside the person in frames the person is only claimed in (not a member): the person's group
+    takes the better sighting of each such frame, the look-alike's sightings seed a group of their own."""
+    walker = [_sighting(t, 20.0 + 5 * t, "blue") for t in range(0, 10, 2)]
+    later = [_sighting(t, 20.0 + 5 * t, "blue", rank=0.3) for t in (14, 16, 18)]
+    twin = [_sighting(t, 20.0 + 5 * t + 60.0, "blue", rank=0.4) for t in (14, 16, 18)]
+    fit, agreement, _ = _fake_models()
+    groups = group_people(walker + later + twin, walker[0], fit, agreement, PeopleConfig(), 5, 0.5)
+    held = [{id(s) for s, _ in g.members} | {id(s) for s in g.claimed} for g in groups]
+    assert held[0] == {id(s) for s in walker + later}
+    assert len(groups) == 2 and held[1] == {id(s) for s in twin}
+
+
 def test_grouping_one_group_when_asked_and_singletons_by_strength():
     walker = [_sighting(t, 20.0 + 5 * t, "blue") for t in range(0, 10, 2)]
     clutter = _sighting(3, 300.0, "red", rank=0.05)
@@ -171,6 +184,33 @@ def test_detect_people_follow_each_walker_and_never_share_a_torso(walkers):
     twice = list(detect_people([make(walker), make(walker)], chunks, torch.Generator().manual_seed(1)))
     copy = Track.cat([d[1].track for d in twice])
     assert not bool(copy.present.any())
+
+
+def test_video_variant_people_first_as_alone_and_no_copy(walkers):
+    """variant=video: the first person's track is its track alone, a second detector with the same appearance
+    takes no torso the first holds (the chain's absent state instead)."""
+    from torchpose.core.config import VariantConfig
+    from torchpose.temporal.video import VideoDetector
+
+    frames = to_float(torch.from_numpy(walkers.frames).permute(0, 3, 1, 2), "cpu")
+    body = Body.from_height(80.0)
+    model = _model(frames, walkers.people[0])
+
+    def make():
+        return VideoDetector(
+            Detector(body, model, tuple(frames.shape[-2:]), HAND.detect), HAND.motion, VariantConfig("video")
+        )
+
+    chunks = [(frames[:5], None), (frames[5:], None)]
+    both = list(detect_people([make(), make()], chunks, torch.Generator().manual_seed(-2)))
+    alone = list(detect_people([make()], chunks, torch.Generator().manual_seed(-2)))
+    first, second = (Track.cat([d[k].track for d in both]) for k in (0, 1))
+    assert torch.equal(first.rects.center, Track.cat([d[0].track for d in alone]).rects.center)
+    assert bool(first.present[:, TORSO].all())
+    radius = float(HAND.detect.exclusion) * float(body.length[TORSO])
+    on = second.present[:, TORSO]
+    d = (first.rects.center[:, TORSO] - second.rects.center[:, TORSO]).norm(dim=-1)
+    assert bool((d[on] > radius).all())
 
 
 def test_penalty_in_the_tree_moves_the_torso(walkers):

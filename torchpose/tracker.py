@@ -101,7 +101,7 @@ class TrackResult:
 
 
 class Tracker:
-    """Tracks one person in a video: ``Tracker().track("clip.mp4")``.
+    """Tracks the people of a video (``people``): ``Tracker().track("clip.mp4")``.
 
     Args:
         cfg: the tracker's config: a :class:`~torchpose.core.config.PipelineConfig` (or a command's config, such
@@ -170,7 +170,7 @@ class Tracker:
 
         Args:
             keep_samples: keep every chunk's :class:`~torchpose.stage2.detect.Detection` (samples, candidates, unary,
-                root posterior; on the CPU) in ``result.stages["detect"]``.
+                root posterior; on the CPU) in ``result.stages["detect"]`` (the first person's, ``build.people[0]``).
             keep_potentials: also keep the ``(T, 6, O, H, W)`` potentials (large: ~3.5 MB per frame at 240x320).
             build: a model-building result of this video to reuse (e.g. to compare detection settings).
         """

@@ -417,13 +417,13 @@ def bench_size(
         t0 = clock()
         tracker.track(video, build=build)
         t_detect = clock() - t0
-        videos.append(video_times(cfg, video, build, t_build))
         _peak_reset(dev)
         t0 = clock()
         tracker.track(video)
         t_track = clock() - t0
         if r == 0:  # before this size's first instrumented run: later repeats would count the baseline's arrays
             peak = _peak_mib(dev)
+        videos.append(video_times(cfg, video, build, t_build))  # after the peak: it holds every chunk's evidence
         # instrumented: the hot stages of torchpose and of the baseline on the same inputs
         with HotStages(dev, baseline=baseline) as hb:
             _, b2 = tracker.build(video)

@@ -437,7 +437,8 @@ class PoolConfig:
     #: (1 = the chosen detection alone, the thesis)
     frames: int = 5
     #: a detection agrees when the chosen detection's colour models give its part pixels at least this mean
-    #: probability of their own part type
+    #: probability of their own part type (and it is where the person can be: ``build.people.max_speed``,
+    #: ``build.people.slack``)
     agree: float = 0.5
 
     def __post_init__(self):
@@ -908,8 +909,9 @@ class PipelineConfig:
     chunk_size: int = 16
     #: the seed of every random choice (candidate sampling, tree sampling)
     seed: int = 0
-    #: people tracked: auto (every group of stylised detections with ``build.people.support``) or a number N
-    #: (the N best-supported groups); each has its own appearance, and two never hold the same torso in a frame
+    #: people tracked: auto (every group of stylised detections seen in ``build.people.support`` of the searched
+    #: frames) or a number N (the chosen detection's group and the N - 1 best-supported others); each has its own
+    #: appearance, and two never hold the same torso in a frame
     people: Any = "auto"
     #: glibc only: large freed blocks stay in the process for the next chunk instead of going back to the kernel
     #: (no page faults on every new array; faster on the CPU, higher peak RSS); process-wide (torchpose/runtime.py)

@@ -14,7 +14,7 @@ joint first; ``angle`` is the direction from ``ends[0]`` to ``ends[1]`` in degre
 y down). A part not found is ``null``. Prediction files name limbs ``_1``/``_2`` (first and second limb
 found); ground-truth files name them ``_left``/``_right`` (read as ``_1`` = left, ``_2`` = right).
 
-**Several people** (an addition within the same format; readers that know only ``parts`` read the primary
+**Several people** (keys of the same format; readers that know only ``parts`` read the primary
 person). A file of more than one tracked person adds the ids of all of them, the primary one's and, per
 frame, every person's parts in the same per-part dicts::
 

@@ -251,7 +251,7 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
         b.people,
         int(b.pool.frames),
         float(b.pool.agree),
-        1 if count == 1 else None,
+        1 if count == 1 else max(int(b.people.max_groups), count or 0),
     )
     people = to_people(
         select_people(groups, count, b.people, len({r["index"] for r in chosen_rows})),

@@ -21,12 +21,14 @@ Stage 1 finds at most one stylised pose per searched frame and person height. Th
 A group's *support* is its members and claims. ``people=auto`` tracks the first group and every other with a
 sighting in at least ``build.people.support`` of the searched frames (or of a single sighting whose frame score is
 at most ``build.people.alone``);
-``people=N`` the first group and the ``N - 1`` best-supported others. The first person's appearance is exactly
-``build.pool``'s (the pooled appearance of the chosen detection).
+``people=N`` the first group and the ``N - 1`` best-supported others. The first person's appearance is
+``build.pool``'s (the pooled appearance of the chosen detection). With ``build.chamfer.stride > 1`` the sightings
+are those of the frames searched again at every pixel.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -62,6 +64,13 @@ class Sighting:
     fraction: float
     rank: float
     position: int = 0
+
+    @property
+    def torso(self) -> tuple[float, float]:
+        """The torso centre ``(x, y)`` as numbers (read once from the pose)."""
+        if "_torso" not in self.__dict__:
+            self.__dict__["_torso"] = tuple(float(v) for v in self.pose.rects.center[_TORSO].tolist())
+        return self.__dict__["_torso"]
 
     @property
     def weight(self) -> float:
@@ -110,8 +119,8 @@ def consistent(a: Sighting, b: Sighting, cfg: PeopleConfig) -> bool:
     """
     h = max(float(a.person_height), float(b.person_height))
     reach = (float(cfg.slack) + float(cfg.max_speed) * abs(int(a.index) - int(b.index))) * h
-    d = torch.linalg.vector_norm(a.pose.rects.center[_TORSO].float() - b.pose.rects.center[_TORSO].float())
-    return float(d) <= reach
+    (ax, ay), (bx, by) = a.torso, b.torso
+    return math.hypot(ax - bx, ay - by) <= reach
 
 
 @dataclass
@@ -190,18 +199,28 @@ def group_people(
         taken = {id(m) for m, _ in members}
         free = [s for s in free if id(s) not in taken]
         group = Group(members, model)
-        for s in free:
-            if all(consistent(s, m, cfg) for m, _ in members) and _agrees(agreement(s, model), agree):
+        held = [m for m, _ in members]
+
+        def fits(s: Sighting) -> bool:  # consistent with the members, and at the group's place in its own frame
+            return all(consistent(s, m, cfg) for m, _ in members) and all(
+                consistent(s, h, cfg) for h in held if h.index == s.index
+            )
+
+        for s in free:  # rank order: a better sighting of a frame is claimed first
+            if fits(s) and _agrees(agreement(s, model), agree):
                 group.claimed.append(s)
+                held.append(s)
         claimed = {id(s) for s in group.claimed}
         free = [s for s in free if id(s) not in claimed]
-        held = [m for m, _ in members] + group.claimed
         while True:  # the group's own place in a frame: another height's detection there is the same person
-            near = [s for s in free if any(h.index == s.index and consistent(s, h, cfg) for h in held)]
+            near = []
+            for s in free:
+                if any(h.index == s.index for h in held) and fits(s):
+                    near.append(s)
+                    held.append(s)
             if not near:
                 break
             group.claimed += near
-            held += near
             ids = {id(s) for s in near}
             free = [s for s in free if id(s) not in ids]
         groups.append(group)

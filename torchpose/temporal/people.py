@@ -4,8 +4,9 @@ same chunks in person order, so that no two people hold the same torso in a fram
 Suppression in person order: a person's torso candidates within ``detect.exclusion`` torso lengths (plus the
 mean-shift bandwidth, :attr:`Exclusion.margin`) of a torso that an earlier person holds in that frame get a log
 penalty of :data:`PENALTY` in the tree (``mode_parent``,
-``sample_marginal``) or are removed from the torso chain (``variant=video``: the chain's absent state takes the
-frame when nothing else is left); a frame whose torso still lands on an earlier person's (the single-frame
+``sample_marginal``), or, within ``detect.exclusion`` torso lengths alone (the chain takes candidates, not
+means), are removed from the torso chain (``variant=video``: the chain's absent state takes the frame when nothing
+else is left); a frame whose torso still lands on an earlier person's (the single-frame
 variant, or a frame with no other candidate) reports no part for the later person (:func:`suppress`). The first
 person is detected exactly as when alone.
 """
@@ -105,6 +106,7 @@ def detect_people(
     Args:
         detectors: one per person, all of one kind (:func:`~torchpose.temporal.sequential.make_detector`).
         chunks: ``(frames (T, 3, H, W), foreground (T, H, W) | None)`` in video order.
+        keep_potentials: keep the first person's potentials in its detections.
         generator: the random source; each later person draws from a generator of its own (seeded with its
             initial seed plus the person's number), so the first person's numbers are those it draws alone.
 
@@ -126,7 +128,7 @@ def detect_people(
         records: list[list] = [[] for _ in detectors]
         for frames, fg in itertools.chain([first], chunks):
             for k, d in enumerate(detectors):
-                records[k].append(d.evidence(frames, fg, gen(k), keep_potentials))
+                records[k].append(d.evidence(frames, fg, gen(k), keep_potentials and k == 0))
         decoded: list[list[Detection]] = []
         for k, d in enumerate(detectors):
             earlier = [Track.cat([c.track for c in dets]) for dets in decoded]
@@ -146,11 +148,12 @@ def detect_people(
         out: list[Detection] = []
         for k, d in enumerate(detectors):
             exclude = exclusion_of([o.track for o in out], *_reach(d))
+            keep = keep_potentials and k == 0
             if isinstance(d, SequentialDetector):
-                det = d(frames, fg, gen(k), keep_potentials=keep_potentials, state=states[k], exclude=exclude)
+                det = d(frames, fg, gen(k), keep_potentials=keep, state=states[k], exclude=exclude)
                 states[k] = det.state
             else:
-                det = d(frames, fg, gen(k), keep_potentials=keep_potentials)
+                det = d(frames, fg, gen(k), keep_potentials=keep)
             det.track = suppress(det.track, exclude)
             out.append(det)
         yield out
@@ -165,4 +168,4 @@ def _generator(generator: torch.Generator | None, k: int) -> torch.Generator | N
     from)."""
     if generator is None:
         return None
-    return torch.Generator(device=generator.device).manual_seed(generator.initial_seed() + k)
+    return torch.Generator(device=generator.device).manual_seed((generator.initial_seed() + k) % 2**64)
