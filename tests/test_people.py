@@ -15,7 +15,7 @@ from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 from torchpose.io.poses import read_poses
 from torchpose.io.video import to_float
 from torchpose.model.appearance import fit_appearance
-from torchpose.stage1.people import Sighting, consistent, group_people, select_people
+from torchpose.stage1.people import Sighting, consistent, could_be_tracked, group_people, select_people
 from torchpose.stage2.detect import Detector
 from torchpose.temporal.people import PENALTY, Exclusion, detect_people, exclusion_of, suppress
 from torchpose.temporal.sequential import SequentialDetector
@@ -99,6 +99,25 @@ def test_grouping_one_group_when_asked_and_singletons_by_strength():
     assert len(select_people(groups, None, PeopleConfig(alone=0.0), 10)) == 1
     clutter.fraction = 0.01
     assert len(select_people(groups, None, PeopleConfig(alone=0.05), 10)) == 2
+
+
+def test_grouping_stops_when_no_later_group_could_be_tracked():
+    """people=auto: once the free sightings span too few frames (and none is strong alone), no further group is
+    formed (no fit), and who is tracked does not change."""
+    walker = [_sighting(t, 20.0 + 5 * t, "blue") for t in range(0, 20, 2)]
+    clutter = [_sighting(t, 300.0, c, rank=0.5) for t, c in ((3, "red"), (9, "green"))]
+    fit, agreement, fits = _fake_models()
+    cfg = PeopleConfig()
+    need = lambda free: could_be_tracked(free, cfg, 20)  # noqa: E731
+    all_groups = group_people(walker + clutter, walker[0], fit, agreement, cfg, 5, 0.5)
+    n_all = len(fits)
+    pruned = group_people(walker + clutter, walker[0], fit, agreement, cfg, 5, 0.5, needed=need)
+    assert len(all_groups) == 3 and len(pruned) == 1 and len(fits) - n_all == 2  # the seed's and the pooled fit
+    assert select_people(all_groups, None, cfg, 20) == all_groups[:1]
+    assert len(select_people(pruned, None, cfg, 20)) == 1
+    assert could_be_tracked(clutter, PeopleConfig(support=0.1), 20)
+    clutter[0].fraction = 0.01
+    assert could_be_tracked(clutter, cfg, 20)
 
 
 def test_consistency_grows_with_the_frames_between():

@@ -38,7 +38,7 @@ from torchpose.stage1.background import (
     read_lookup,
 )
 from torchpose.stage1.frames import choose_frame, score_key, search_indices, shortlist_frames
-from torchpose.stage1.people import Person, Sighting, group_people, select_people, to_people
+from torchpose.stage1.people import Person, Sighting, could_be_tracked, group_people, select_people, to_people
 from torchpose.stage1.pool import PartPixels, part_agreement, part_pixels
 from torchpose.stage1.stylised import StylisedDetection, StylisedDetector, cat_stylised
 
@@ -243,6 +243,7 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
         )
 
     count = people_count(cfg.people)
+    searched = len({r["index"] for r in chosen_rows})
     groups = group_people(
         sightings,
         first,
@@ -252,11 +253,9 @@ def build_model(source, cfg: PipelineConfig | None, scale: float, device: torch.
         int(b.pool.frames),
         float(b.pool.agree),
         1 if count == 1 else max(int(b.people.max_groups), count or 0),
+        (lambda free: could_be_tracked(free, b.people, searched)) if count is None else None,
     )
-    people = to_people(
-        select_people(groups, count, b.people, len({r["index"] for r in chosen_rows})),
-        lambda hh: bodies[heights.index(hh)],
-    )
+    people = to_people(select_people(groups, count, b.people, searched), lambda hh: bodies[heights.index(hh)])
     for person in people:
         log.info(
             "person %d: height %.1f px, appearance from frames %s, %d detections in all",

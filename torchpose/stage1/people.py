@@ -40,7 +40,16 @@ from torchpose.core.config import PeopleConfig
 from torchpose.core.types import Pose
 from torchpose.model.appearance import AppearanceModel
 
-__all__ = ["Group", "Person", "Sighting", "consistent", "group_people", "select_people", "to_people"]
+__all__ = [
+    "Group",
+    "Person",
+    "Sighting",
+    "consistent",
+    "could_be_tracked",
+    "group_people",
+    "select_people",
+    "to_people",
+]
 
 _TORSO = PARTS.index("torso")
 
@@ -157,6 +166,7 @@ def group_people(
     pool_frames: int,
     agree: float,
     max_groups: int | None = None,
+    needed: Callable[[Sequence[Sighting]], bool] | None = None,
 ) -> list[Group]:
     """Group ``sightings`` into people (see the module notes), ``first`` seeding the first group.
 
@@ -170,6 +180,8 @@ def group_people(
         pool_frames: at most this many members per group (``build.pool.frames``).
         agree: ``build.pool.agree``.
         max_groups: at most this many groups (``None``: ``build.people.max_groups``).
+        needed: whether the free sightings can still form a group that is tracked (:func:`could_be_tracked`);
+            grouping stops when not (``None``: go on to ``max_groups``).
 
     Returns:
         The groups, the first's first: each with its members ``(sighting, the parts that teach (10,))``, its
@@ -224,8 +236,16 @@ def group_people(
             ids = {id(s) for s in near}
             free = [s for s in free if id(s) not in ids]
         groups.append(group)
-        seed = free[0] if free else None
+        seed = free[0] if free and (needed is None or needed(free)) else None
     return groups
+
+
+def could_be_tracked(free: Sequence[Sighting], cfg: PeopleConfig, searched: int) -> bool:
+    """Whether a group of the ``free`` sightings could pass ``people=auto``'s test (:func:`select_people`): they
+    span at least ``build.people.support`` of the ``searched`` frames, or one is strong on its own. When not, no
+    later group is tracked, so grouping may stop without changing who is."""
+    frames = len({s.index for s in free})
+    return frames >= float(cfg.support) * int(searched) or any(float(s.fraction) <= float(cfg.alone) for s in free)
 
 
 def select_people(groups: list[Group], count: int | None, cfg: PeopleConfig, searched: int) -> list[Group]:
