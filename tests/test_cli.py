@@ -167,3 +167,58 @@ def test_bad_people_value_one_line(tmp_path):
     _one_error_line(p)
     assert "people must be auto or an integer >= 1" in p.stderr
     assert p.returncode == 2
+
+
+def test_track_with_truth_writes_metrics_and_bad_truth_is_one_line(tmp_path):
+    """truth= on track: metrics.json beside poses.json, the same table as `torchpose evaluate`; a missing truth, or
+    one with frames the video does not have, is one error line before anything is written."""
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
+
+    clip = render_clip(SynthConfig(num_frames=8, height=160, width=200, person_height=80.0))
+    video = write_clip(clip, tmp_path / "w.mp4", truth_path=tmp_path / "truths" / "w.json")
+    common = ["processing.input_person_height=80", "overlay=false", "device=cpu"]
+    p = run("track", f"video={video}", f"output_dir={tmp_path / 'o'}", f"truth={tmp_path / 'truths'}", *common)
+    assert p.returncode == 0, p.stderr
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert m["truth"] == str(tmp_path / "truths" / "w.json") and m["strict"]["overall"] is not None
+    e = run(
+        "evaluate",
+        f"prediction={tmp_path / 'o' / 'poses.json'}",
+        f"truth={tmp_path / 'truths' / 'w.json'}",
+        f"output_dir={tmp_path / 'e'}",
+    )
+    assert e.returncode == 0, e.stderr
+    assert json.loads((tmp_path / "e" / "metrics.json").read_text())["strict"] == m["strict"]
+    p = run("track", f"video={video}", f"output_dir={tmp_path / 'x'}", f"truth={tmp_path / 'nope.json'}", *common)
+    _one_error_line(p)
+    assert p.returncode == 2 and "truth file not found" in p.stderr
+    longer = write_clip(
+        render_clip(SynthConfig(num_frames=12, height=160, width=200, person_height=80.0)),
+        tmp_path / "long.mp4",
+        truth_path=tmp_path / "long.json",
+    )
+    p = run("track", f"video={video}", f"output_dir={tmp_path / 'y'}", f"truth={tmp_path / 'long.json'}", *common)
+    _one_error_line(p)
+    assert p.returncode == 2 and "has frame 11" in p.stderr
+    assert longer.exists() and not (tmp_path / "y" / "poses.json").exists()
+
+
+def test_batch_with_a_truth_folder_scores_each_input(tmp_path):
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
+
+    for i in range(2):
+        clip = render_clip(SynthConfig(num_frames=4, height=160, width=200, person_height=80.0, seed=i))
+        write_clip(clip, tmp_path / "vids" / f"c{i}.mp4", truth_path=tmp_path / "truths" / f"c{i}.json")
+    p = run(
+        "track",
+        f"video={tmp_path / 'vids'}",
+        f"output_dir={tmp_path / 'out'}",
+        f"truth={tmp_path / 'truths'}",
+        "processing.input_person_height=80",
+        "overlay=false",
+        "device=cpu",
+    )
+    assert p.returncode == 0, p.stderr
+    found = sorted(tmp_path.glob("out/*/metrics.json"))
+    assert [f.parent.name.split("-")[0] for f in found] == ["c0", "c1"]
+    assert json.loads(found[1].read_text())["truth"].endswith("c1.json")

@@ -40,7 +40,7 @@ from torchpose.io.video import VIDEO_EXTENSIONS, list_frames, natural_key
 log = logging.getLogger(__name__)
 
 #: Config keys that do not change an input's result and are left out of :func:`config_hash`.
-HASH_EXCLUDE = ("video", "output_dir", "batch")
+HASH_EXCLUDE = ("video", "output_dir", "batch", "truth")
 #: Files a finished input's folder holds besides done.json (as :meth:`torchpose.tracker.Tracker.write` names them).
 OUTPUT_FILES = ("poses.json", "overlay.mp4", "model_building.json", "appearance.pt")
 DONE, ERROR = "done.json", "error.txt"

@@ -83,8 +83,8 @@ def cmd_track(cfg) -> float | None:
     if not inputs and _shared_multirun_output(cfg):
         inputs = [Path(cfg.video)]
     if not inputs:
-        found, frames = _track_one(cfg, Path(cfg.output_dir), stats=True)
-        return float(found) / max(frames, 1)
+        found, frames, score = _track_one(cfg, Path(cfg.output_dir), stats=True)
+        return score if score is not None else float(found) / max(frames, 1)
     res = run_batch(cfg, inputs, cfg.output_dir, _track_one, resume=cfg.batch.resume)
     log.info("%s", res.summary())
     if res.failed and not _is_multirun():
@@ -93,14 +93,28 @@ def cmd_track(cfg) -> float | None:
 
 
 def _track_one(cfg, output_dir: Path, stats: bool = False):
-    """Track ``cfg.video`` into ``output_dir``: the files written (``{name: path}``), or with ``stats``
-    ``(frames with a person, frames)``."""
+    """Track ``cfg.video`` into ``output_dir`` (and score it against ``cfg.truth`` into metrics.json): the files
+    written (``{name: path}``), or with ``stats`` ``(frames with a person, frames, strict overall PCP or None)``."""
+    from torchpose.core.config import EvaluateConfig
+    from torchpose.eval.metrics import evaluate
+    from torchpose.io.atomic import write_text
     from torchpose.tracker import Tracker
 
     _check_frame_size(cfg)
+    truth_path = _truth_of(cfg)
+    truth = _read_truth(truth_path, cfg.video) if truth_path is not None else None
     tracker = Tracker(cfg)
     result = tracker.track(cfg.video)
     files = tracker.write(result, output_dir, overlay=cfg.overlay)
+    score = None
+    if truth is not None:
+        metrics = evaluate(result.poses_file(), truth, thresh=float(EvaluateConfig.pcp_threshold))
+        metrics["prediction"], metrics["truth"] = str(files["poses"]), str(truth_path)
+        files["metrics"] = Path(output_dir) / "metrics.json"
+        write_text(files["metrics"], json.dumps(metrics, indent=2))
+        score = metrics["strict"]["overall"]
+        score = None if score is None or score != score else float(score)
+        log.info("strict overall PCP against %s: %s", truth_path, "-" if score is None else f"{score:.3f}")
     found = int(result.track.present.any(dim=1).sum())
     log.info(
         "tracked %d frames (%d with a person); wrote %s",
@@ -108,7 +122,50 @@ def _track_one(cfg, output_dir: Path, stats: bool = False):
         found,
         ", ".join(str(p) for p in files.values()),
     )
-    return (found, len(result.track)) if stats else files
+    return (found, len(result.track), score) if stats else files
+
+
+def _truth_of(cfg) -> Path | None:
+    """The truth file of ``cfg.video``: ``cfg.truth``, or in a folder of truths the file ``<stem>.json`` named
+    after the video (a clip folder: its name); ``None`` without a truth."""
+    from torchpose.core.errors import InputError
+
+    if cfg.truth is None or str(cfg.truth).strip() in ("", "none", "null"):
+        return None
+    t = Path(str(cfg.truth))
+    if not t.exists():
+        raise InputError(f"truth file not found: {t}")
+    if t.is_dir() and not (t / "joint_positions.mat").is_file():
+        video = Path(str(cfg.video))
+        stem = video.name if video.is_dir() else video.stem
+        for c in (t / f"{stem}.json", t / f"{stem}.poses.json", t / stem / "truth.json"):
+            if c.is_file():
+                return c
+        raise InputError(f"no truth for {video.name} in {t} (looked for {stem}.json)")
+    return t
+
+
+def _read_truth(path: Path, video) -> tuple:
+    """The truth people of ``path`` (:func:`~torchpose.eval.datasets.load_references`), checked against the video
+    before anything is tracked: its frames must be frames of the video, and its image size (when it gives one) the
+    video's."""
+    from torchpose.core.errors import InputError
+    from torchpose.eval.datasets import load_references
+    from torchpose.io.video import VideoSource
+
+    truth = load_references(path)
+    source = VideoSource(video)
+    for _, ref in truth:
+        if ref.index.numel() and int(ref.index.max()) >= source.num_frames:
+            raise InputError(
+                f"truth {path} has frame {int(ref.index.max())}, the video {source.path} has {source.num_frames}"
+            )
+        if ref.width and ref.height and (int(ref.width), int(ref.height)) != (source.width, source.height):
+            raise InputError(
+                f"truth {path} is for {int(ref.width)}x{int(ref.height)} frames, the video {source.path} is "
+                f"{source.width}x{source.height}"
+            )
+    return truth
 
 
 def _check_frame_size(cfg) -> None:

@@ -946,6 +946,10 @@ class TrackConfig(PipelineConfig):
     output_dir: Any = "${hydra:runtime.output_dir}"
     #: write overlay.mp4 beside poses.json
     overlay: bool = True
+    #: a truth of the video (a poses.json with _left/_right limbs, or a MediaPipe reference file): the job scores
+    #: its own output into metrics.json beside poses.json (the table of ``torchpose evaluate``); with
+    #: ``video=FOLDER``, a folder whose files are matched to the inputs by name (``<stem>.json``); null = no score
+    truth: Optional[str] = None
     batch: BatchConfig = field(default_factory=BatchConfig)
 
 
