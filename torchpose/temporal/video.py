@@ -329,9 +329,7 @@ class VideoDetector:
                     extra = mode_parent_prior(state.modes, cand, self.motion, tree)
                     extra = {p: floored(e, self.motion_floor) for p, e in extra.items()}
                 if k >= 0:
-                    clamp = torch.full_like(prep.unary[_TORSO][row : row + 1], -math.inf)
-                    clamp[0, k] = 0.0
-                    extra[_TORSO] = clamp
+                    extra[_TORSO] = _fixed(prep.unary[_TORSO][row : row + 1], k)
                 gens = frame_generators(c.seed, i, [t], generator)
                 det = d.infer(prep, i, slice(row, row + 1), gens, extra or None, False)
                 if k < 0:  # the track is absent: no part is reported
@@ -499,9 +497,7 @@ class VideoDetector:
                     for n in tree.nodes:
                         kn = k if n == _TORSO else int(tracks[(n, 1)][0][g])
                         if kn >= 0:
-                            clamp = torch.full_like(prep.unary[n][row : row + 1], -math.inf)
-                            clamp[0, kn] = 0.0
-                            extra[n] = clamp
+                            extra[n] = _fixed(prep.unary[n][row : row + 1], kn)
                 gens = frame_generators(c.seed, i, [t], generator)
                 det = d.infer(prep, i, slice(row, row + 1), gens, extra or None, False)
                 det.track = _chain_track(det.track, prep, row, k, g, source, tracks)
@@ -560,6 +556,14 @@ def _chain_track(track: Track, prep: Prepared, row: int, k: int, g: int, source,
                 score[0, p] = float(tracks[(n, side)][1][g])
             present[0, p] = True
     return Track(Rects(center, angle, length, width), score, present, track.index)
+
+
+def _fixed(unary: Tensor, k: int) -> Tensor:
+    """``(1, K)`` the log term that fixes a part to its candidate ``k``: 0 there, ``-inf`` elsewhere (``unary``
+    ``(1, K)`` gives the shape)."""
+    out = torch.full_like(unary, -math.inf)
+    out[0, k] = 0.0
+    return out
 
 
 def _light(prep: Prepared) -> Prepared:
