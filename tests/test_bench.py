@@ -151,6 +151,9 @@ VIDEO = re.compile(
     r"^video 60x80: evidence (\S+) ms/frame, decode (\S+) ms/frame, torso chain (\S+) ms/frame "
     r"\((\S+) % of the track\)$"
 )
+LEARNED = re.compile(
+    r"^learned 60x80: network (\S+) ms/frame, fused track (\S+) ms/frame \((\S+) % on the colour track\)$"
+)
 
 
 @pytest.mark.slow
@@ -178,8 +181,13 @@ def test_bench_tiny_run(capsys, strides):
     res = run_bench(cfg)
     printed = capsys.readouterr().out.strip().splitlines()
     assert printed[-1] == res["line"]
-    (video,) = res["video"]  # the video variant's passes, the line before the last
-    assert printed[-2] == video
+    video, learned = res["video"]  # the video variant's passes and the learned maps', the lines before the last
+    assert printed[-3:-1] == [video, learned]
+    lm = LEARNED.match(learned)
+    assert lm, learned
+    net_ms, fused_ms, more = (float(x) for x in lm.groups())
+    assert 0 < net_ms < fused_ms and math.isfinite(more)
+    assert res["rows"][0]["learned"]["network"] > 0
     v = VIDEO.match(video)
     assert v, video
     ev, dec, chain, share = (float(x) for x in v.groups())

@@ -21,8 +21,9 @@ DEPENDS = {
     "stage2": {"core", "io", "ops", "model"},
     "temporal": {"core", "io", "ops", "model", "stage2"},
     "eval": {"core", "io", "ops"},
+    "train": {"core", "io", "ops", "model", "stage2", "eval"},
 }
-APP_MODULES = ("tracker", "batch", "runtime", "bench", "cli", "__init__")
+APP_MODULES = ("tracker", "batch", "runtime", "bench", "cli", "api", "__init__")
 
 
 def _module_name(path: Path) -> str:
@@ -120,9 +121,9 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 def test_the_sub_packages_are_the_stages():
     subs = sorted(p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file())
-    assert subs == ["bench", "core", "eval", "io", "model", "ops", "stage1", "stage2", "temporal"]
+    assert subs == ["bench", "core", "eval", "io", "model", "ops", "stage1", "stage2", "temporal", "train"]
     flat = sorted(p.stem for p in PACKAGE.glob("*.py"))
-    assert flat == ["__init__", "batch", "cli", "runtime", "tracker"]
+    assert flat == ["__init__", "api", "batch", "cli", "runtime", "tracker"]
     for sub in subs:  # every sub-package says what it is
         doc = ast.get_docstring(ast.parse((PACKAGE / sub / "__init__.py").read_text()))
         assert doc and len(doc) > 40, sub

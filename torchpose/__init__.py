@@ -3,7 +3,8 @@
 The pipeline, top to bottom (each a sub-package): :mod:`torchpose.core` (types, body, config), :mod:`torchpose.ops`
 (batched primitives), :mod:`torchpose.model` (appearance, potentials, inference, motion), :mod:`torchpose.stage1`
 (model building), :mod:`torchpose.stage2` (detection), :mod:`torchpose.temporal` (inference across frames), with
-:mod:`torchpose.io` and :mod:`torchpose.eval` beside them and :class:`Tracker` on top.
+:mod:`torchpose.io` and :mod:`torchpose.eval` beside them, :mod:`torchpose.train` (training the learned part maps)
+and :class:`Tracker` on top; :mod:`torchpose.api` is the public API of the batched pieces.
 
 Example:
     >>> import torchpose

@@ -28,6 +28,7 @@ from torchpose.core.types import Track
 from torchpose.io.poses import PosesFile, write_poses
 from torchpose.io.video import Chunk, VideoSource, to_float, write_overlay
 from torchpose.model.foreground import foreground_weight
+from torchpose.model.partnet import cached_partnet
 from torchpose.runtime import retain_freed_memory
 from torchpose.stage1.background import local_weight
 from torchpose.stage1.build import BuildResult, build_model
@@ -123,6 +124,8 @@ class Tracker:
         self.device = resolve_device(self.cfg.device)
         if self.cfg.retain_freed_memory:  # process-wide (torchpose/runtime.py)
             retain_freed_memory()
+        if self.cfg.detect.part_maps != "colour":  # a missing or corrupt weights file fails before any work
+            cached_partnet(self.cfg.detect.learned.weights, self.device)
 
     def open(self, video: str | os.PathLike) -> tuple[VideoSource, float]:
         source = VideoSource(video)

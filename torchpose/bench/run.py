@@ -47,7 +47,13 @@ whole ``variant=video`` track (this repeat's build plus that detection). One lin
 
     video <H>x<W>: evidence <X> ms/frame, decode <Y> ms/frame, torso chain <Z> ms/frame (<S> % of the track)
 
-The output is a table, the video lines, then exactly one line::
+**learned** -- ``detect.part_maps=fused`` with the shipped weights, one more detection of the clip given the same
+build result: the part-map network's time per frame and the whole fused track's, against this size's colour
+track (the table's ``track``)::
+
+    learned <H>x<W>: network <X> ms/frame, fused track <Y> ms/frame (<+S> % on the colour track)
+
+The output is a table, the video and learned lines, then exactly one line::
 
     speedup <S> fps240 <F1> fps480 <F2>
 
@@ -331,6 +337,50 @@ def video_times(cfg: Any, video: Path, build: Any, build_seconds: float) -> dict
     return {**vp.seconds, "detect": t_detect, "track": build_seconds + t_detect}
 
 
+def learned_times(cfg: Any, video: Path, build: Any, build_seconds: float) -> dict:
+    """``detect.part_maps=fused`` (the shipped weights) on ``video`` given ``build``: seconds of the part-map
+    network (:func:`torchpose.model.partnet.part_probabilities`, every call) and the whole track's (build +
+    detection)."""
+    import dataclasses
+
+    import torchpose.stage2.detect as detect_module
+    from torchpose.tracker import Tracker
+
+    c = copy.deepcopy(cfg)
+    c.detect = dataclasses.replace(c.detect, part_maps="fused")
+    tracker = Tracker(c)
+    clock = _Clock(tracker.device)
+    spent = {"network": 0.0}
+    orig = detect_module.part_probabilities
+
+    def timed(*a, **kw):
+        t0 = clock()
+        try:
+            return orig(*a, **kw)
+        finally:
+            spent["network"] += clock() - t0
+
+    detect_module.part_probabilities = timed
+    try:
+        t0 = clock()
+        tracker.track(video, build=build)
+        t_detect = clock() - t0
+    finally:
+        detect_module.part_probabilities = orig
+    return {"network": spent["network"], "detect": t_detect, "track": build_seconds + t_detect}
+
+
+def learned_line(row: dict) -> str:
+    """``learned HxW: network X ms/frame, fused track Y ms/frame (+S % on the colour track)``."""
+    v, n = row["learned"], row["frames"]
+    colour = row["seconds"]["track"]
+    more = 100.0 * (v["track"] - colour) / colour if colour > 0 else math.nan
+    return (
+        f"learned {row['size'][0]}x{row['size'][1]}: network {1e3 * v['network'] / n:.3g} ms/frame, fused track "
+        f"{1e3 * v['track'] / n:.3g} ms/frame ({more:+.2g} % on the colour track)"
+    )
+
+
 def video_line(row: dict) -> str:
     """``video HxW: evidence X ms/frame, decode Y ms/frame, torso chain Z ms/frame (S % of the track)``."""
     v, n = row["video"], row["frames"]
@@ -406,6 +456,7 @@ def bench_size(
     keys = ("build", "detect", "track", "base_build", "base_detect", "base_track")
     runs: dict[str, list[float]] = {k: [] for k in keys}
     videos: list[dict] = []
+    learned: list[dict] = []
     hot_t, hot_b = {s: [] for s in HOT}, {s: [] for s in HOT}
     err = dict.fromkeys(HOT, 0.0)
     calls = dict.fromkeys(HOT, 0)
@@ -424,6 +475,7 @@ def bench_size(
         if r == 0:  # before this size's first instrumented run: later repeats would count the baseline's arrays
             peak = _peak_mib(dev)
         videos.append(video_times(cfg, video, build, t_build))  # after the peak: it holds every chunk's evidence
+        learned.append(learned_times(cfg, video, build, t_build))
         # instrumented: the hot stages of torchpose and of the baseline on the same inputs
         with HotStages(dev, baseline=baseline) as hb:
             _, b2 = tracker.build(video)
@@ -480,6 +532,7 @@ def bench_size(
         },
         "peak_mib": peak,
         "video": {k: statistics.median(v[k] for v in videos) for k in videos[0]},
+        "learned": {k: statistics.median(v[k] for v in learned) for k in learned[0]},
     }
 
 
@@ -561,7 +614,7 @@ def run_bench(cfg: Any, echo: bool = True) -> dict:
         torch.set_num_threads(prev[0])
         cv2.setNumThreads(prev[1])
     table, line = format_table(rows), summary_line(rows)
-    videos = [video_line(r) for r in rows]
+    videos = [video_line(r) for r in rows] + [learned_line(r) for r in rows]
     if echo:
         print(table)
         print("\n".join(videos))

@@ -661,6 +661,23 @@ class GeneralConstraints:
 
 
 @dataclass
+class LearnedMapsConfig:
+    """``detect.learned``: the learned part maps of ``detect.part_maps=learned|fused``
+    (:mod:`torchpose.model.partnet`)."""
+
+    #: the network's weights file; null = the file shipped in the package (torchpose/weights/partnet.pt)
+    weights: Optional[str] = None
+    #: fused: the weight of the learned maps' log-odds, ``logit p = w logit p_learned + (1 - w) logit p_colour``
+    fuse_weight: float = 0.5
+    #: frames per batch of the network (memory)
+    chunk: int = 8
+
+    def __post_init__(self):
+        _in01("detect.learned.fuse_weight", self.fuse_weight)
+        _int_ge("detect.learned.chunk", self.chunk, 1)
+
+
+@dataclass
 class DetectConfig:
     """``detect``: stage 2, detection (thesis 5.1-5.3): colour part filters, the single-arm single-leg pictorial
     structure, posterior samples and their modes (:class:`torchpose.stage2.detect.Detector`)."""
@@ -670,6 +687,10 @@ class DetectConfig:
     units: str = "relative"
     #: annealing: the tree's image likelihood is softmax(score / k) over each frame's candidates
     k: float = 0.5
+    #: the part maps the filters see: colour (the video's own colour models, thesis 5.1), learned (the part-map
+    #: network of ``detect.learned``) or fused (both, as a product of experts)
+    part_maps: str = "colour"
+    learned: LearnedMapsConfig = field(default_factory=LearnedMapsConfig)
     #: orientations of the limb filters (12 = 15 degrees apart, thesis 5.1)
     num_orient: int = 12
     #: flank weights of the exterior filter: thesis (as written, flanks ~2.9x the interior) or balanced (flanks
@@ -724,6 +745,7 @@ class DetectConfig:
 
     def __post_init__(self):
         _choice("detect.units", self.units, ("relative", "thesis"))
+        _choice("detect.part_maps", self.part_maps, ("colour", "learned", "fused"))
         _need(_is_num(self.k) and self.k > 0, "detect.k", "> 0", self.k)
         _int_ge("detect.num_samples", self.num_samples, 1)
         _int_ge("detect.max_candidates", self.max_candidates, 1)

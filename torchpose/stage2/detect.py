@@ -39,6 +39,7 @@ from torchpose.core.types import Candidates, Rects, Track
 from torchpose.model.appearance import AppearanceModel, part_probability_maps
 from torchpose.model.inference import RootPosterior, sample_posterior
 from torchpose.model.modes import modes_from_samples
+from torchpose.model.partnet import cached_partnet, fuse_maps, part_probabilities
 from torchpose.model.potentials import GeneralParams, general_pairwise
 from torchpose.ops.candidates import cat_candidates
 from torchpose.stage2.filters import PartFilters, candidates_from_potentials
@@ -197,11 +198,22 @@ class Detector:
         self.filters[self.base]  # noqa: B018 - the learned size's bank now (every frame uses it)
         thr = torch.tensor([float(getattr(cfg.thresholds, t)) for t in PART_TYPES], device=self.device)
         self.log_thresholds = thr if self.units == "thesis" else -thr / self.k
+        # detect.part_maps=learned|fused: the part-map network (read once per weights file and device)
+        self.partnet = None if cfg.part_maps == "colour" else cached_partnet(cfg.learned.weights, self.device)
 
     # -- pieces, each usable on its own --------------------------------------------------------------------
     def probability_maps(self, frames: Tensor, foreground: Tensor | None = None) -> Tensor:
-        """``(T, 6, H, W)`` part-type probabilities, times the foreground probability ``(T, H, W)`` if given."""
-        prob = part_probability_maps(frames, self.appearance)
+        """``(T, 6, H, W)`` part-type probabilities (``detect.part_maps``: the colour models', the part-map
+        network's or both fused), times the foreground probability ``(T, H, W)`` if given."""
+        mode = self.cfg.part_maps
+        if mode == "colour":
+            prob = part_probability_maps(frames, self.appearance)
+        else:
+            learned = part_probabilities(self.partnet, frames, int(self.cfg.learned.chunk))
+            if mode == "learned":
+                prob = learned
+            else:
+                prob = fuse_maps(part_probability_maps(frames, self.appearance), learned, self.cfg.learned.fuse_weight)
         if foreground is not None and self.cfg.fuse_foreground == "multiply":
             fg = foreground[:, None].to(prob)
             prob = prob * fg if (prob.requires_grad or fg.requires_grad) else prob.mul_(fg)  # prob is a fresh array
