@@ -102,7 +102,7 @@ def _track_one(cfg, output_dir: Path, stats: bool = False):
 
     _check_frame_size(cfg)
     truth_path = _truth_of(cfg)
-    truth = _read_truth(truth_path, cfg.video) if truth_path is not None else None
+    truth = _read_truth(truth_path, cfg.video, cfg.truth_format) if truth_path is not None else None
     tracker = Tracker(cfg)
     result = tracker.track(cfg.video)
     files = tracker.write(result, output_dir, overlay=cfg.overlay)
@@ -126,46 +126,16 @@ def _track_one(cfg, output_dir: Path, stats: bool = False):
 
 
 def _truth_of(cfg) -> Path | None:
-    """The truth file of ``cfg.video``: ``cfg.truth``, or in a folder of truths the file ``<stem>.json`` named
-    after the video (a clip folder: its name); ``None`` without a truth."""
-    from torchpose.core.errors import InputError
+    """The truth file of ``cfg.video`` (:func:`~torchpose.eval.datasets.truth_file`), ``None`` without a truth."""
+    from torchpose.eval.datasets import truth_file
 
-    if cfg.truth is None or str(cfg.truth).strip() in ("", "none", "null"):
-        return None
-    t = Path(str(cfg.truth))
-    if not t.exists():
-        raise InputError(f"truth file not found: {t}")
-    if t.is_dir() and not (t / "joint_positions.mat").is_file():
-        video = Path(str(cfg.video))
-        stem = video.name if video.is_dir() else video.stem
-        for c in (t / f"{stem}.json", t / f"{stem}.poses.json", t / stem / "truth.json"):
-            if c.is_file():
-                return c
-        raise InputError(f"no truth for {video.name} in {t} (looked for {stem}.json)")
-    return t
+    return truth_file(cfg.truth, cfg.video)
 
 
-def _read_truth(path: Path, video) -> tuple:
-    """The truth people of ``path`` (:func:`~torchpose.eval.datasets.load_references`), checked against the video
-    before anything is tracked: its frames must be frames of the video, and its image size (when it gives one) the
-    video's."""
-    from torchpose.core.errors import InputError
-    from torchpose.eval.datasets import load_references
-    from torchpose.io.video import VideoSource
+def _read_truth(path: Path, video, format: str = "auto") -> tuple:
+    from torchpose.eval.datasets import read_truth
 
-    truth = load_references(path)
-    source = VideoSource(video)
-    for _, ref in truth:
-        if ref.index.numel() and int(ref.index.max()) >= source.num_frames:
-            raise InputError(
-                f"truth {path} has frame {int(ref.index.max())}, the video {source.path} has {source.num_frames}"
-            )
-        if ref.width and ref.height and (int(ref.width), int(ref.height)) != (source.width, source.height):
-            raise InputError(
-                f"truth {path} is for {int(ref.width)}x{int(ref.height)} frames, the video {source.path} is "
-                f"{source.width}x{source.height}"
-            )
-    return truth
+    return read_truth(path, video, format)
 
 
 def _check_frame_size(cfg) -> None:
@@ -200,8 +170,13 @@ def _shared_multirun_output(cfg) -> bool:
 
 
 def cmd_build(cfg) -> float:
+    """Stage 1 alone; with ``truth=``, the chosen stylised pose scored against the truth in its frame
+    (metrics.json beside model_building.json; the strict overall PCP is returned)."""
     from torchpose.tracker import Tracker, write_build
 
+    cfg.video = str(cfg.video)
+    truth_path = _truth_of(cfg)
+    truth = _read_truth(truth_path, cfg.video, cfg.truth_format) if truth_path is not None else None
     tracker = Tracker(cfg)
     source, build = tracker.build(cfg.video)
     files = write_build(build, source, cfg.output_dir)
@@ -211,7 +186,56 @@ def cmd_build(cfg) -> float:
         build.person_height / build.scale,
         ", ".join(str(p) for p in files.values()),
     )
+    if truth is not None:
+        score = _score_build(build, source, truth, truth_path, Path(cfg.output_dir))
+        return score if score is not None else float("nan")
     return float(min(r["fraction"] for r in build.frame_scores if r["found"]))
+
+
+def _score_build(build, source, truth, truth_path: Path, out: Path) -> float | None:
+    """The chosen stylised pose (frame ``build.best_frame``) against each truth person's sticks in that frame,
+    into ``out/metrics.json``; the strict overall PCP (``None`` when the truth does not label that frame)."""
+    import dataclasses
+
+    import torch
+
+    from torchpose.core.config import EvaluateConfig
+    from torchpose.core.types import Track
+    from torchpose.eval.metrics import evaluate
+    from torchpose.io.atomic import write_text
+    from torchpose.io.poses import PosesFile
+
+    pose = Track.from_poses([build.pose]).to(device="cpu").scale(1.0 / build.scale)
+    pose = Track(pose.rects, pose.score, pose.present, torch.tensor([int(build.best_frame)]))
+    people = []
+    for k, ref in truth:
+        keep = ref.index == int(build.best_frame)
+        if bool(keep.any()):
+            people.append(
+                (
+                    k,
+                    dataclasses.replace(
+                        ref, ends=ref.ends[keep], visible=ref.visible[keep], index=ref.index[keep], frames=()
+                    ),
+                )
+            )
+    pred = PosesFile(pose, str(source.path), source.width, source.height, source.fps)
+    if people:
+        metrics = evaluate(pred, tuple(people), thresh=float(EvaluateConfig.pcp_threshold))
+    else:
+        log.warning("the truth %s does not label frame %d (the chosen pose)", truth_path, build.best_frame)
+        metrics = {"frames": 0, "strict": {"overall": None}, "loose": {"overall": None}}
+    metrics.update(prediction="model_building.json", truth=str(truth_path), frame=int(build.best_frame))
+    write_text(out / "metrics.json", json.dumps(metrics, indent=2))
+    score = metrics["strict"]["overall"]
+    score = None if score is None or score != score else float(score)
+    log.info(
+        "chosen pose (frame %d) against %s: strict PCP %s",
+        build.best_frame,
+        truth_path,
+        "-" if score is None else f"{score:.3f}",
+    )
+    return score
 
 
 def cmd_demo(cfg) -> float:
@@ -252,7 +276,7 @@ def cmd_evaluate(cfg) -> float:
     from torchpose.io.poses import read_poses
 
     pred = read_poses(cfg.prediction)
-    truth = load_references(cfg.truth)
+    truth = load_references(cfg.truth, cfg.truth_format)
     metrics = evaluate(pred, truth, thresh=float(cfg.pcp_threshold))
     metrics["prediction"], metrics["truth"] = str(cfg.prediction), str(cfg.truth)
     out = Path(cfg.output_dir)

@@ -99,6 +99,9 @@ COLOUR_SPACES: tuple[str, ...] = ("rgb", "lab", "chroma")
 SYNTH_MOTIONS: tuple[str, ...] = ("walk", "arm_swing", "jump", "turn", "fast", "mixed")
 #: ``format`` of ``torchpose export``: COCO keypoint results, a DeepLabCut CSV.
 EXPORT_FORMATS: tuple[str, ...] = ("coco", "dlc_csv")
+#: ``truth_format``: how a truth file is read (:func:`torchpose.eval.datasets.load_references`); auto = told from
+#: the file.
+TRUTH_FORMATS: tuple[str, ...] = ("auto", "poses", "mediapipe", "coco", "dlc", "posetrack", "jhmdb")
 #: ``synth.distractor``: what else the synthetic clip shows.
 SYNTH_DISTRACTORS: tuple[str, ...] = ("none", "puppet", "torso_arms", "lookalike")
 _PART_CLASSES: tuple[str, ...] = tuple(sorted(set(PART_CLASS.values()) - set(PART_TYPES)))
@@ -946,11 +949,17 @@ class TrackConfig(PipelineConfig):
     output_dir: Any = "${hydra:runtime.output_dir}"
     #: write overlay.mp4 beside poses.json
     overlay: bool = True
-    #: a truth of the video (a poses.json with _left/_right limbs, or a MediaPipe reference file): the job scores
-    #: its own output into metrics.json beside poses.json (the table of ``torchpose evaluate``); with
-    #: ``video=FOLDER``, a folder whose files are matched to the inputs by name (``<stem>.json``); null = no score
+    #: a truth of the video (``truth_format``): the job scores its own output into metrics.json beside poses.json
+    #: (the table of ``torchpose evaluate``); with ``video=FOLDER``, a folder whose files are matched to the inputs
+    #: by name (``<stem>.json``, ``.csv``, ...); null = no score
     truth: Optional[str] = None
+    #: how ``truth`` is read: one of :data:`TRUTH_FORMATS` (auto: told from the file)
+    truth_format: str = "auto"
     batch: BatchConfig = field(default_factory=BatchConfig)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _choice("truth_format", self.truth_format, TRUTH_FORMATS)
 
 
 @dataclass
@@ -959,6 +968,14 @@ class BuildCommandConfig(PipelineConfig):
 
     video: Any = MISSING
     output_dir: Any = "${hydra:runtime.output_dir}"
+    #: a truth of the video (as for ``track``): the chosen stylised pose is scored against the truth's person in
+    #: its frame, into metrics.json beside model_building.json; null = no score
+    truth: Optional[str] = None
+    truth_format: str = TrackConfig.truth_format
+
+    def __post_init__(self):
+        super().__post_init__()
+        _choice("truth_format", self.truth_format, TRUTH_FORMATS)
 
 
 class SynthConfigError(ConfigError, ValueError):
@@ -1118,8 +1135,10 @@ class EvaluateConfig:
     output_dir: Any = "${hydra:runtime.output_dir}"
     #: a part is correct when both its ends are within this fraction of the truth stick's length (Ferrari et al.)
     pcp_threshold: float = 0.5
+    truth_format: str = TrackConfig.truth_format
 
     def __post_init__(self):
+        _choice("truth_format", self.truth_format, TRUTH_FORMATS)
         _need(
             _finite(self.pcp_threshold) and self.pcp_threshold > 0,
             "pcp_threshold",

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import re
 import xml.etree.ElementTree as ET
@@ -787,16 +788,354 @@ def load_reference(path: str | os.PathLike) -> Reference:
     )
 
 
-def load_references(path: str | os.PathLike) -> tuple[tuple[int, Reference], ...]:
-    """Every truth person of ``path`` as ``(id, Reference)``: the people of a poses.json that has several
-    (:attr:`torchpose.io.poses.PosesFile.people`, the primary first), else ``((0, load_reference(path)),)``.
-    What :func:`torchpose.eval.metrics.evaluate` matches predicted people to (``torchpose evaluate``)."""
+def load_references(path: str | os.PathLike, format: str = "auto") -> tuple[tuple[int, Reference], ...]:
+    """Every truth person of ``path`` as ``(id, Reference)``: what :func:`torchpose.eval.metrics.evaluate` matches
+    predicted people to (``torchpose evaluate``, ``track truth=``). ``format`` is one of
+    :data:`torchpose.core.config.TRUTH_FORMATS`; ``auto`` tells the format from the file:
+
+    * ``poses``: a poses.json (``torchpose.poses/1``; its people when it has several, the primary first);
+    * ``mediapipe``: a MediaPipe reference file (:func:`load_mediapipe`), or a clip of ``../shared/data/clips``;
+    * ``coco``: COCO keypoint annotations of a clip or COCO keypoint results (:func:`load_coco_keypoints`; the
+      output of ``torchpose export format=coco``);
+    * ``posetrack``: a PoseTrack18 annotation file (COCO-style, :func:`load_coco_keypoints`);
+    * ``dlc``: a DeepLabCut CSV (:func:`load_dlc_csv`; the output of ``torchpose export format=dlc_csv``);
+    * ``jhmdb``: a JHMDB ``joint_positions.mat`` or a clip folder holding it (:func:`load_jhmdb_mat`), or a
+      COCO-style file of JHMDB's 15 joints.
+
+    Raises:
+        InputError: one line: the file is missing, unreadable, not of ``format``, or of no format torchpose knows.
+    """
+    from torchpose.core.config import TRUTH_FORMATS
+
     p = Path(path)
-    if p.is_file() and p.suffix.lower() == ".json":
-        d = _read_json(p)
-        if isinstance(d, dict) and d.get("format") == POSES_FORMAT and d.get("people") is not None:
-            pf = poses_from_dict(d, str(p))
+    fmt = str(format or "auto").lower()
+    if fmt not in TRUTH_FORMATS:
+        raise InputError(f"truth_format must be one of {', '.join(TRUTH_FORMATS)}, got {format!r}")
+    if not p.exists():
+        raise InputError(f"truth file not found: {p}")
+    kind, doc = truth_kind(p)
+    if fmt != "auto" and kind != fmt:
+        raise InputError(f"{p} is not a {fmt} truth file (it reads as {kind or 'no known format'})")
+    if kind == "poses":
+        if doc.get("people") is not None:
+            pf = poses_from_dict(doc, str(p))
             primary = pf.primary_id
             people = sorted(pf.all_people(), key=lambda kt: kt[0] != primary)
             return tuple((k, Reference.from_poses_file(dataclasses.replace(pf, track=t, people=()))) for k, t in people)
-    return ((0, load_reference(p)),)
+        return ((0, Reference.from_poses_file(poses_from_dict(doc, str(p)))),)
+    if kind == "mediapipe":
+        return ((0, load_mediapipe(p if doc is not None else find_reference(p))),)
+    if kind in ("coco", "posetrack") or (kind == "jhmdb" and doc is not None):
+        return load_coco_keypoints(p, doc)
+    if kind == "jhmdb":
+        return ((0, load_jhmdb_mat(p)),)
+    if kind == "dlc":
+        return load_dlc_csv(p)
+    raise InputError(
+        f"{p}: not a truth file torchpose knows (a poses.json, a MediaPipe reference, COCO keypoints, a PoseTrack "
+        "file, a DeepLabCut CSV, a JHMDB .mat, or a clip with a reference in reference/mediapipe)"
+    )
+
+
+def truth_kind(path: Path) -> tuple[str | None, Any]:
+    """The truth format of ``path`` (one of :data:`torchpose.core.config.TRUTH_FORMATS` but ``auto``, or ``None``)
+    and, for a JSON file, its parsed contents."""
+    if path.is_dir() and (path / "joint_positions.mat").is_file() or path.suffix.lower() == ".mat":
+        return "jhmdb", None
+    if path.suffix.lower() == ".csv":
+        return "dlc", None
+    if path.suffix.lower() == ".json":
+        d = _read_json(path)
+        if isinstance(d, dict) and d.get("format") == POSES_FORMAT:
+            return "poses", d
+        if isinstance(d, dict) and isinstance(d.get("frames"), list) and "landmark_names" in d:
+            return "mediapipe", d
+        if isinstance(d, dict) and all(isinstance(d.get(k), list) for k in ("images", "annotations")):
+            names = _coco_names(d)
+            style = next((f for f, (n, _) in COCO_STYLE_FORMATS.items() if n == names), None)
+            return {"coco": "coco", "posetrack18": "posetrack", "jhmdb": "jhmdb"}.get(style, "coco"), d
+        if isinstance(d, list) and d and all(isinstance(a, dict) and "keypoints" in a and "image_id" in a for a in d):
+            return "coco", d
+        return None, d
+    if find_reference(path) is not None:
+        return "mediapipe", None
+    return None, None
+
+
+def _coco_names(d: dict) -> tuple[str, ...]:
+    """The keypoint names of a COCO-style file's person category (COCO-17 when it names none)."""
+    try:
+        return tuple(d["categories"][0]["keypoints"])
+    except (IndexError, KeyError, TypeError):
+        return COCO_NAMES
+
+
+def _coco_head_from_nose(points: np.ndarray, ok: np.ndarray) -> None:
+    """COCO-17 in place: where the two ears are not both labelled but the nose is, the nose stands for the ear
+    midpoint (``torchpose export format=coco`` writes the nose there and no ears)."""
+    fill = ok[:, 0] & ~(ok[:, 3] & ok[:, 4])
+    points[fill, 3] = points[fill, 0]
+    points[fill, 4] = points[fill, 0]
+    ok[fill, 3] = ok[fill, 4] = True
+
+
+def _people_references(
+    path: Path,
+    fmt: str,
+    spec: StickSpec,
+    rows: list[tuple[int, int, np.ndarray, np.ndarray]],
+    size=(0, 0),
+    label: str | None = None,
+) -> tuple[tuple[int, Reference], ...]:
+    """``(id, Reference)`` per person from ``rows`` of ``(person id, frame index, points (J, 2), ok (J,))``: every
+    person over every frame of the file (not visible where the person is not labelled)."""
+    if not rows:
+        raise InputError(f"{path}: no annotated person in the file")
+    frames = sorted({f for _, f, _, _ in rows})
+    pos = {f: i for i, f in enumerate(frames)}
+    J = rows[0][2].shape[0]
+    out = []
+    for pid in sorted({k for k, _, _, _ in rows}):
+        pts = np.zeros((len(frames), J, 2))
+        ok = np.zeros((len(frames), J), dtype=bool)
+        for k, f, pt, o in rows:
+            if k == pid:
+                if ok[pos[f]].any():
+                    raise InputError(f"{path}: person {pid} is labelled twice in frame {f}")
+                pts[pos[f]], ok[pos[f]] = pt, o
+        if fmt == "coco":
+            _coco_head_from_nose(pts, ok)
+        p = torch.from_numpy(pts) - (1.0 if spec.one_based else 0.0)
+        ends, visible = sticks_from_keypoints(p, torch.from_numpy(ok), spec)
+        ref = Reference(
+            ends,
+            visible,
+            torch.tensor(frames, dtype=torch.int64),
+            int(size[0]),
+            int(size[1]),
+            str(path),
+            meta={"format": label or fmt, "file": str(path), "person": pid},
+        )
+        out.append((int(pid), ref))
+    return tuple(out)
+
+
+def load_coco_keypoints(path: str | os.PathLike, doc: Any = None) -> tuple[tuple[int, Reference], ...]:
+    """COCO keypoint annotations of a clip, or COCO keypoint results, as ``(id, Reference)`` per person.
+
+    * Annotations (``images``, ``annotations``, ``categories``; COCO-17, PoseTrack18, JHMDB-15 or Human3.6M
+      keypoint names, told apart by ``categories[0].keypoints``; COCO-17 when none): a frame's index is the rank
+      of its image among ``images`` sorted by ``file_name`` (numbers by value), so the file lists every frame of
+      the clip, as PoseTrack's files and the COCO exports of annotation tools do; a person is its ``track_id``
+      (else its rank among the image's annotations); a keypoint counts when ``v > 0``; crowd annotations are
+      skipped; the size is the images' when they all give the same ``width``/``height``.
+    * Results (a list of ``{"image_id", "keypoints", ...}``, what ``torchpose export format=coco`` writes): the
+      frame index is ``image_id``, a person its ``track_id`` (0 without), a keypoint counts when ``v > 0``.
+
+    COCO-17 sticks follow the module docstring; where the ears are not both labelled but the nose is, the nose
+    stands for the ear midpoint (the export writes the nose there, and no ears). Frames that nobody is labelled
+    in are not truth frames; a person's frames without a label are frames where it is not visible.
+    """
+    path = Path(path)
+    d = _read_json(path) if doc is None else doc
+    rows = []
+    if isinstance(d, list):
+        names, spec, fmt, size = COCO_NAMES, COCO_SPEC, "coco", (0, 0)
+        for k, a in enumerate(d):
+            pt, ok = _coco_points(path, k, a, len(names))
+            try:
+                frame = int(a["image_id"])
+            except (TypeError, ValueError):
+                raise InputError(f"{path}: result {k} has no integer image_id") from None
+            rows.append((int(a.get("track_id") or 0), frame, pt, ok))
+    elif isinstance(d, dict) and all(isinstance(d.get(k), list) for k in ("images", "annotations")):
+        names = _coco_names(d)
+        style = next((f for f, (n, _) in COCO_STYLE_FORMATS.items() if n == names), None)
+        if style is None:
+            raise InputError(
+                f"{path}: unknown keypoint set of {len(names)} names ({', '.join(names[:4])}, ...); "
+                f"known: {', '.join(COCO_STYLE_FORMATS)}"
+            )
+        spec = COCO_STYLE_FORMATS[style][1]
+        fmt = {"posetrack18": "posetrack"}.get(style, style)
+        try:
+            images = sorted(d["images"], key=lambda im: natural_key(str(im.get("file_name", ""))))
+            rank = {im["id"]: i for i, im in enumerate(images)}
+        except (AttributeError, KeyError, TypeError):
+            raise InputError(f"{path}: an image entry has no 'id'") from None
+        sizes = {(int(im.get("width") or 0), int(im.get("height") or 0)) for im in images}
+        size = sizes.pop() if len(sizes) == 1 else (0, 0)
+        seen: dict[Any, int] = {}
+        for k, a in enumerate(d["annotations"]):
+            if not isinstance(a, dict) or a.get("iscrowd"):
+                continue
+            pt, ok = _coco_points(path, k, a, len(names))
+            if a.get("image_id") not in rank:
+                raise InputError(f"{path}: annotation {k} names an unknown image {a.get('image_id')!r}")
+            frame = rank[a["image_id"]]
+            pid = a.get("track_id")
+            if pid is None:
+                pid = seen.get(frame, 0)
+                seen[frame] = pid + 1
+            rows.append((int(pid), frame, pt, ok))
+    else:
+        raise InputError(f"{path} is not COCO keypoint annotations (images, annotations, categories) or results")
+    return _people_references(path, fmt, spec, rows, size)
+
+
+def _coco_points(path: Path, k: int, a: Any, J: int) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        kp = np.asarray(a["keypoints"], dtype=np.float64).reshape(J, 3)
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{path}: entry {k} must have {J} x [x, y, v] keypoints") from None
+    return kp[:, :2].copy(), (kp[:, 2] > 0) & np.isfinite(kp[:, :2]).all(1)
+
+
+#: A DeepLabCut body part's likelihood from which it counts as labelled (a CSV of labels has none: all count).
+DLC_MIN_LIKELIHOOD = 0.5
+
+
+def load_dlc_csv(path: str | os.PathLike) -> tuple[tuple[int, Reference], ...]:
+    """A DeepLabCut CSV as ``(id, Reference)`` per individual: a network's output (``x, y, likelihood``) or
+    labelled data (``x, y``), single-animal (header rows ``scorer``, ``bodyparts``, ``coords``) or multi-animal
+    (with ``individuals``), what ``torchpose export format=dlc_csv`` writes.
+
+    Body parts are read by their COCO keypoint names (``nose``, ``left_shoulder``, ..., case and ``-``/space
+    aside; others are ignored) and give the COCO-17 sticks (the nose standing for the ear midpoint, as in
+    :func:`load_coco_keypoints`). A row's frame index is its first cell, or, for labelled data indexed by image
+    (``labeled-data/clip/img042.png``, in one cell or in three), the number in the image's name. A body part
+    counts when its coordinates are finite and its likelihood (where the file has one) is at least
+    :data:`DLC_MIN_LIKELIHOOD`. The ids of individuals named ``person<id>`` (the export's) are those numbers,
+    else their order.
+    """
+    import csv
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"truth file not found: {path}")
+    try:
+        rows = list(csv.reader(path.read_text(encoding="utf-8").splitlines()))
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise InputError(f"{path} is not a readable CSV ({e.__class__.__name__}: {e})") from None
+    head = {}
+    for i, r in enumerate(rows[:4]):
+        if r and r[0].strip().lower() in ("scorer", "individuals", "bodyparts", "coords"):
+            head[r[0].strip().lower()] = i
+    if not {"scorer", "bodyparts", "coords"} <= set(head):
+        raise InputError(f"{path} is not a DeepLabCut CSV (no scorer / bodyparts / coords header rows)")
+    body = rows[max(head.values()) + 1 :]
+    scorer = rows[head["scorer"]]
+    n_idx = 1
+    while n_idx < len(scorer) and not scorer[n_idx].strip():
+        n_idx += 1
+    width = len(scorer)
+    indiv = rows[head["individuals"]] if "individuals" in head else [""] * width
+    parts, coords = rows[head["bodyparts"]], rows[head["coords"]]
+    norm = lambda s: s.strip().lower().replace("-", "_").replace(" ", "_")
+    names = list(dict.fromkeys(indiv[n_idx:width]))
+    cols: dict[tuple[str, str], dict[str, int]] = {}
+    for c in range(n_idx, width):
+        cols.setdefault((indiv[c] if c < len(indiv) else "", norm(parts[c])), {})[coords[c].strip().lower()] = c
+    known = [j for j, n in enumerate(COCO_NAMES) if any((who, n) in cols for who in names)]
+    if not known:
+        raise InputError(f"{path}: no body part has a COCO keypoint name (nose, left_shoulder, ...)")
+    digits = [re.fullmatch(r"\D*(\d+)", n) for n in names]
+    ids = [int(m.group(1)) for m in digits] if all(digits) else None
+    if ids is not None and len(set(ids)) != len(ids):
+        ids = None
+    out = []
+    for r_num, r in enumerate(body):
+        if not r or not any(c.strip() for c in r):
+            continue
+        if len(r) < width:
+            raise InputError(f"{path}: row {r_num + 1} has {len(r)} cells, the header {width}")
+        frame = _dlc_frame(r[:n_idx])
+        if frame is None:
+            raise InputError(f"{path}: row {r_num + 1} has no frame index ({','.join(r[:n_idx])})")
+        for w, who in enumerate(names):
+            pt = np.zeros((len(COCO_NAMES), 2))
+            ok = np.zeros(len(COCO_NAMES), dtype=bool)
+            for j in known:
+                c = cols.get((who, COCO_NAMES[j]))
+                if not c or "x" not in c or "y" not in c:
+                    continue
+                try:
+                    x, y = float(r[c["x"]] or "nan"), float(r[c["y"]] or "nan")
+                    lk = float(r[c["likelihood"]] or "nan") if "likelihood" in c else 1.0
+                except ValueError:
+                    raise InputError(f"{path}: row {r_num + 1} has a value that is not a number") from None
+                pt[j] = (x, y)
+                ok[j] = math.isfinite(x) and math.isfinite(y) and lk >= DLC_MIN_LIKELIHOOD
+            if ok.any():
+                out.append((ids[w] if ids is not None else w, frame, pt, ok))
+    return _people_references(path, "coco", COCO_SPEC, out, label="dlc")
+
+
+def _dlc_frame(cells: Sequence[str]) -> int | None:
+    """A DeepLabCut row's frame index: its index cell as an integer, or the number in the image's name."""
+    last = cells[-1].strip()
+    if re.fullmatch(r"\d+", last):
+        return int(last)
+    m = re.findall(r"(\d+)", Path(last.replace("\\", "/")).stem)
+    return int(m[-1]) if m else None
+
+
+#: The names a truth of the input ``<stem>`` may have in a folder of truths (``track truth=FOLDER``), in order.
+TRUTH_NAMES: tuple[str, ...] = (
+    "{}.json",
+    "{}.poses.json",
+    "{}.coco.json",
+    "{}.csv",
+    "{}.dlc.csv",
+    "{}.mat",
+    "{}/truth.json",
+    "{}/joint_positions.mat",
+)
+
+
+def truth_file(truth: Any, video: str | os.PathLike) -> Path | None:
+    """The truth of ``video``: ``truth`` itself, or in a folder of truths the file named after the video's stem
+    (a clip folder: its name; :data:`TRUTH_NAMES`); ``None`` when ``truth`` is unset (``None``, ``""``, ``none``).
+
+    Raises:
+        InputError: ``truth`` does not exist, or the folder holds no truth of the video.
+    """
+    if truth is None or str(truth).strip().lower() in ("", "none", "null"):
+        return None
+    t = Path(str(truth))
+    if not t.exists():
+        raise InputError(f"truth file not found: {t}")
+    if t.is_dir() and not (t / "joint_positions.mat").is_file():
+        v = Path(str(video))
+        stem = v.name if v.is_dir() else v.stem
+        for name in TRUTH_NAMES:
+            if (t / name.format(stem)).is_file():
+                return t / name.format(stem)
+        raise InputError(f"no truth for {v.name} in {t} (looked for {stem}.json, {stem}.csv, ...)")
+    return t
+
+
+def read_truth(path: str | os.PathLike, video: str | os.PathLike, format: str = "auto") -> tuple:
+    """The truth people of ``path`` (:func:`load_references`) checked against ``video`` before anything is
+    tracked: its frames must be frames of the video, and its image size (where it gives one) the video's.
+
+    Raises:
+        InputError: one line, for a truth that cannot be read or does not fit the video.
+    """
+    from torchpose.io.video import VideoSource
+
+    truth = load_references(path, format)
+    source = VideoSource(video)
+    for _, ref in truth:
+        if ref.index.numel() and int(ref.index.max()) >= source.num_frames:
+            raise InputError(
+                f"truth {path} has frame {int(ref.index.max())}, the video {source.path} has {source.num_frames}"
+            )
+        if ref.index.numel() and int(ref.index.min()) < 0:
+            raise InputError(f"truth {path} has a negative frame index {int(ref.index.min())}")
+        if ref.width and ref.height and (int(ref.width), int(ref.height)) != (source.width, source.height):
+            raise InputError(
+                f"truth {path} is for {int(ref.width)}x{int(ref.height)} frames, the video {source.path} is "
+                f"{source.width}x{source.height}"
+            )
+    return truth
