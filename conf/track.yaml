@@ -9,3 +9,7 @@ defaults:
 hydra:
   job:
     name: track
+  # a --multirun writes summary.csv, summary.md and summary.png into the sweep folder (torchpose/io/summary.py)
+  callbacks:
+    summary:
+      _target_: torchpose.io.summary.SweepSummary

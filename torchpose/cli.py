@@ -36,37 +36,91 @@ def _is_multirun() -> bool:
         return False
 
 
+#: What the running job tells its job.json besides its status (a ``--multirun``; :mod:`torchpose.io.summary`).
+_JOB: dict = {}
+
+
+def _record(**kw) -> None:
+    _JOB.update(kw)
+
+
 def _guard(fn: Callable) -> Callable:
     """Run a command on its typed config (:func:`torchpose.core.config.validate`); turn user errors into one
-    line on stderr and an exit status; in a multirun, log them, write ``error.txt`` and go on."""
+    line on stderr and an exit status. In a multirun a failing job (any error) is logged, written to
+    ``error.txt`` and to its ``job.json`` (:func:`torchpose.io.summary.write_job`, in a ``finally``), and the
+    sweep goes on: the summary of the sweep lists it, and the command exits with status 2 at the end."""
 
     def wrapped(cfg):
-        if _is_multirun():
-            import torch
+        if not _is_multirun():
+            return _run(fn, cfg)
+        import time
 
-            torch.set_num_threads(1)  # joblib jobs are separate processes: one torch thread each
+        import torch
+
+        from torchpose.io.summary import hydra_job, one_line, write_job
+
+        torch.set_num_threads(1)  # joblib jobs are separate processes: one torch thread each
+        _JOB.clear()
+        t0, status, error, value = time.time(), "failed", None, None
         try:
-            typed_cfg = validate(cfg, fn.__name__.removeprefix("cmd_"))
-            if getattr(typed_cfg, "retain_freed_memory", False):
-                from torchpose.runtime import retain_freed_memory
-
-                retain_freed_memory()
-            return fn(typed_cfg)
-        except TorchposeError as e:
-            log.error("%s", e)
-            if _is_multirun():
-                out = Path(str(cfg.output_dir))
-                out.mkdir(parents=True, exist_ok=True)
-                (out / "error.txt").write_text(f"{e}\n")
-                return None
-            print(f"torchpose: error: {e}", file=sys.stderr)
-            sys.exit(e.exit_code)
-        except KeyboardInterrupt:
-            print("torchpose: interrupted", file=sys.stderr)
-            sys.exit(130)
+            value = _run(fn, cfg, multirun=True)
+            status = "completed" if "error" not in _JOB else "failed"
+            error = _JOB.get("error")
+            return value
+        except Exception as e:  # noqa: BLE001 - any failure of one job is reported, the sweep goes on
+            log.exception("job failed: %s", one_line(e))
+            error = one_line(e)
+            _error_txt(cfg, error)
+            return None
+        finally:
+            job = hydra_job()
+            if job.get("job_dir"):
+                write_job(
+                    job["job_dir"],
+                    {
+                        **job,
+                        "command": fn.__name__.removeprefix("cmd_"),
+                        "status": status,
+                        "error": error,
+                        "seconds": round(time.time() - t0, 3),
+                        "value": value if isinstance(value, (int, float)) and value == value else None,
+                        "output_dir": str(cfg.get("output_dir", "")) if hasattr(cfg, "get") else "",
+                        "metrics_file": _JOB.get("metrics_file"),
+                    },
+                )
 
     wrapped.__name__ = fn.__name__
     return wrapped
+
+
+def _error_txt(cfg, msg: str) -> None:
+    try:
+        out = Path(str(cfg.output_dir))
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "error.txt").write_text(f"{msg}\n")
+    except Exception:  # noqa: BLE001 - an output_dir that cannot be made: job.json still tells
+        pass
+
+
+def _run(fn: Callable, cfg, multirun: bool = False):
+    try:
+        typed_cfg = validate(cfg, fn.__name__.removeprefix("cmd_"))
+        if getattr(typed_cfg, "retain_freed_memory", False):
+            from torchpose.runtime import retain_freed_memory
+
+            retain_freed_memory()
+        return fn(typed_cfg)
+    except TorchposeError as e:
+        log.error("%s", e)
+        if multirun:
+            _error_txt(cfg, str(e))
+            _record(error=" ".join(str(e).split()))
+            return None
+        print(f"torchpose: error: {e}", file=sys.stderr)
+        sys.exit(e.exit_code)
+    except KeyboardInterrupt:
+        print("torchpose: interrupted", file=sys.stderr)
+        sys.exit(130)
 
 
 # -- commands ------------------------------------------------------------------------------------------------
@@ -87,6 +141,8 @@ def cmd_track(cfg) -> float | None:
         return score if score is not None else float(found) / max(frames, 1)
     res = run_batch(cfg, inputs, cfg.output_dir, _track_one, resume=cfg.batch.resume)
     log.info("%s", res.summary())
+    if res.failed:
+        _record(error="; ".join(f"{Path(v).name}: {m}" for v, m in res.failed))
     if res.failed and not _is_multirun():
         sys.exit(2)
     return float(len(res.tracked) + len(res.skipped)) / len(inputs)
@@ -112,6 +168,7 @@ def _track_one(cfg, output_dir: Path, stats: bool = False):
         metrics["prediction"], metrics["truth"] = str(files["poses"]), str(truth_path)
         files["metrics"] = Path(output_dir) / "metrics.json"
         write_text(files["metrics"], json.dumps(metrics, indent=2))
+        _record(metrics_file=str(files["metrics"]))
         score = metrics["strict"]["overall"]
         score = None if score is None or score != score else float(score)
         log.info("strict overall PCP against %s: %s", truth_path, "-" if score is None else f"{score:.3f}")
@@ -188,6 +245,7 @@ def cmd_build(cfg) -> float:
     )
     if truth is not None:
         score = _score_build(build, source, truth, truth_path, Path(cfg.output_dir))
+        _record(metrics_file=str(Path(cfg.output_dir) / "metrics.json"))
         return score if score is not None else float("nan")
     return float(min(r["fraction"] for r in build.frame_scores if r["found"]))
 
@@ -264,6 +322,7 @@ def cmd_demo(cfg) -> float:
     tracker.write(result, out)
     metrics = evaluate(read_poses(out / "poses.json"), read_poses(out / "truth.json"))
     write_text(out / "metrics.json", json.dumps(metrics, indent=2))
+    _record(metrics_file=str(out / "metrics.json"))
     _print_metrics(metrics)
     log.info("demo outputs in %s: clip.mp4, truth.json, poses.json, overlay.mp4, metrics.json", out)
     return float(metrics["strict"]["overall"])
@@ -429,6 +488,14 @@ def main(argv: list[str] | None = None) -> None:
     task = hydra.main(version_base="1.3", config_path=conf_dir(), config_name=cmd)(_guard(COMMANDS[cmd]))
     sys.argv = [f"torchpose-{cmd}"] + argv[1:]
     task()
+    from torchpose.io.summary import LAST
+
+    if LAST.get("failed"):
+        print(
+            f"torchpose: error: {LAST['failed']} of {LAST['jobs']} jobs failed; see {LAST['sweep_dir']}/summary.md",
+            file=sys.stderr,
+        )
+        sys.exit(2)
 
 
 if __name__ == "__main__":
