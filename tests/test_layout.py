@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "torchpose"
 #: What each sub-package may import besides itself: the layers of the pipeline, lowest first. Model building
 #: and detection are peers (neither imports the other); the evaluation tools stand beside the pipeline.
-APP = "app"  # tracker, batch, runtime, cli, bench and the package's __init__: the application on top
+APP = "app"  # tracker, batch, runtime, cli, tune, bench and the package's __init__: the application on top
 DEPENDS = {
     "core": set(),
     "io": {"core"},
@@ -22,7 +22,7 @@ DEPENDS = {
     "temporal": {"core", "io", "ops", "model", "stage2"},
     "eval": {"core", "io", "ops"},
 }
-APP_MODULES = ("tracker", "batch", "runtime", "bench", "cli", "__init__")
+APP_MODULES = ("tracker", "batch", "runtime", "bench", "cli", "tune", "__init__")
 
 
 def _module_name(path: Path) -> str:
@@ -122,7 +122,7 @@ def test_the_sub_packages_are_the_stages():
     subs = sorted(p.name for p in PACKAGE.iterdir() if (p / "__init__.py").is_file())
     assert subs == ["bench", "core", "eval", "io", "model", "ops", "stage1", "stage2", "temporal"]
     flat = sorted(p.stem for p in PACKAGE.glob("*.py"))
-    assert flat == ["__init__", "batch", "cli", "runtime", "tracker"]
+    assert flat == ["__init__", "batch", "cli", "runtime", "tracker", "tune"]
     for sub in subs:  # every sub-package says what it is
         doc = ast.get_docstring(ast.parse((PACKAGE / sub / "__init__.py").read_text()))
         assert doc and len(doc) > 40, sub

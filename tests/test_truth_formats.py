@@ -26,7 +26,7 @@ ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
 FAST = ["processing.input_person_height=80", "overlay=false", "device=cpu", "build.scale_factors=[1.0]"]
 
 
-def run(*args, cwd=None):
+def run(*args, cwd):
     return subprocess.run(
         [sys.executable, "-m", "torchpose.cli", *args], capture_output=True, text=True, cwd=cwd, env=ENV, timeout=300
     )
@@ -62,7 +62,7 @@ def _exact(ref, truth_path, limbs_tol=0.01, torso_tol=2.0):
 @pytest.mark.parametrize("fmt,suffix,kind", [("coco", "coco.json", "coco"), ("dlc_csv", "dlc.csv", "dlc")])
 def test_export_round_trip_reads_back_as_the_truth(clip, fmt, suffix, kind):
     video, truth = clip
-    p = run("export", f"prediction={truth}", f"format={fmt}")
+    p = run("export", f"prediction={truth}", f"format={fmt}", cwd=truth.parent)
     assert p.returncode == 0, p.stderr
     out = truth.with_name(f"truth.{suffix}")
     assert truth_kind(out)[0] == kind
@@ -221,14 +221,16 @@ def test_bad_truth_files_raise_one_line(tmp_path, clip):
 def test_track_and_build_score_against_a_coco_truth_and_refuse_bad_ones(clip, tmp_path):
     video, truth = clip
     coco = tmp_path / "walk.coco.json"
-    p = run("export", f"prediction={truth}", "format=coco", f"output={coco}")
+    p = run("export", f"prediction={truth}", "format=coco", f"output={coco}", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     # a folder of truths: matched by the video's stem (walk.coco.json)
-    p = run("track", f"video={video}", f"output_dir={tmp_path / 't'}", f"truth={tmp_path}", *FAST)
+    p = run("track", f"video={video}", f"output_dir={tmp_path / 't'}", f"truth={tmp_path}", *FAST, cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     m = json.loads((tmp_path / "t" / "metrics.json").read_text())
     assert m["truth"] == str(coco) and m["frames"] == 6 and m["strict"]["overall"] is not None
-    p = run("build", f"video={video}", f"output_dir={tmp_path / 'b'}", f"truth={coco}", *FAST[:1], FAST[-1])
+    p = run(
+        "build", f"video={video}", f"output_dir={tmp_path / 'b'}", f"truth={coco}", *FAST[:1], FAST[-1], cwd=tmp_path
+    )
     assert p.returncode == 0, p.stderr
     b = json.loads((tmp_path / "b" / "metrics.json").read_text())
     doc = json.loads((tmp_path / "b" / "model_building.json").read_text())
@@ -237,15 +239,30 @@ def test_track_and_build_score_against_a_coco_truth_and_refuse_bad_ones(clip, tm
     placed = sum(v is not None for v in doc["pose"]["parts"].values())
     assert 0 < b["correct"]["strict"]["overall"] <= placed < 10
     # wrong format, a truth with more frames than the video: one line, exit 2, nothing written
-    p = run("track", f"video={video}", f"output_dir={tmp_path / 'x'}", f"truth={coco}", "truth_format=dlc", *FAST)
+    p = run(
+        "track",
+        f"video={video}",
+        f"output_dir={tmp_path / 'x'}",
+        f"truth={coco}",
+        "truth_format=dlc",
+        *FAST,
+        cwd=tmp_path,
+    )
     _one_error_line(p)
     assert "is not a dlc truth file" in p.stderr and not (tmp_path / "x").exists()
     longer = json.loads(coco.read_text())
     longer.append({**longer[-1], "image_id": 6})
     (tmp_path / "long.json").write_text(json.dumps(longer))
-    p = run("build", f"video={video}", f"output_dir={tmp_path / 'y'}", f"truth={tmp_path / 'long.json'}", FAST[0])
+    p = run(
+        "build",
+        f"video={video}",
+        f"output_dir={tmp_path / 'y'}",
+        f"truth={tmp_path / 'long.json'}",
+        FAST[0],
+        cwd=tmp_path,
+    )
     _one_error_line(p)
     assert "has frame 6, the video" in p.stderr and not (tmp_path / "y").exists()
-    p = run("track", f"video={video}", f"output_dir={tmp_path / 'z'}", "truth_format=xml", *FAST)
+    p = run("track", f"video={video}", f"output_dir={tmp_path / 'z'}", "truth_format=xml", *FAST, cwd=tmp_path)
     _one_error_line(p)
     assert "truth_format must be one of auto, poses" in p.stderr

@@ -5,6 +5,7 @@
     torchpose build video=PATH output_dir=DIR              stage 1 (model building) alone
     torchpose evaluate prediction=PATH truth=PATH          per-part PCP table, metrics.json
     torchpose export prediction=PATH format=coco|dlc_csv   COCO keypoint results / DeepLabCut CSV [output=PATH]
+    torchpose tune tune.clips=[...] tune.truth=DIR         search detection / motion parameters -> a preset
 
 Every command takes Hydra overrides and ``--multirun``; ``--help`` shows the composed config. Errors a user
 can act on (bad input, bad config, nothing found) end in one line on stderr and a non-zero exit status.
@@ -189,32 +190,16 @@ def _truth_of(cfg) -> Path | None:
     return truth_file(cfg.truth, cfg.video)
 
 
-def _read_truth(path: Path, video, format: str = "auto") -> tuple:
+def _read_truth(path: Path, video, format: str) -> tuple:
     from torchpose.eval.datasets import read_truth
 
     return read_truth(path, video, format)
 
 
 def _check_frame_size(cfg) -> None:
-    """Frames smaller than half the person at the processing scale
-    (a 1x1 or 3x1000 video) end in one InputError instead of a crash of the FFT filter banks (conv.fft_size
-    gives a padded size below the kernel's when the image is less than about half the template)."""
-    from torchpose.core.errors import InputError
-    from torchpose.io.video import VideoSource
-    from torchpose.tracker import processing_scale
+    from torchpose.tracker import check_frame_size
 
-    source = VideoSource(cfg.video)
-    s = processing_scale(source, cfg.processing)
-    h, w = max(1, round(source.height * s)), max(1, round(source.width * s))
-    factors = max(float(f) for f in cfg.build.scale_factors) * max(float(f) for f in cfg.detect.scale_factors)
-    person = float(cfg.body.person_height) * factors
-    if min(h, w) < max(8.0, 0.5 * person):
-        raise InputError(
-            f"frames of {source.width}x{source.height} px ({w}x{h} at the processing scale) are too "
-            f"small for a person {person:.0f} px tall (at least half of it, and 8 px, on each side): "
-            f"{source.path}; set body.person_height / processing.input_person_height to the "
-            "person's real height"
-        )
+    check_frame_size(cfg, cfg.video)
 
 
 def _shared_multirun_output(cfg) -> bool:
@@ -344,6 +329,13 @@ def cmd_evaluate(cfg) -> float:
     return float(metrics["strict"]["overall"])
 
 
+def cmd_tune(cfg) -> float:
+    """``torchpose tune``: Optuna over ``tune.space`` on labelled clips (:mod:`torchpose.tune`)."""
+    from torchpose.tune import run_tune
+
+    return run_tune(cfg)
+
+
 def cmd_export(cfg) -> None:
     from torchpose.io.export import write_export
 
@@ -387,13 +379,63 @@ COMMANDS: dict[str, Callable] = {
     "evaluate": cmd_evaluate,
     "export": cmd_export,
     "bench": cmd_bench,
+    "tune": cmd_tune,
 }
+
+
+def _preset_files(argv: list[str]) -> list[str]:
+    """``preset=PATH`` / ``+preset=PATH`` (a preset file, such as ``torchpose tune`` writes) as ``preset=<stem>``
+    and ``hydra.searchpath=[file://ROOT]``, ``ROOT/preset/<stem>.yaml`` being the file: its own grandparent when it
+    lies in a folder named ``preset`` (as tune writes it: that path works on every launcher's machines), else a
+    copy in a temporary folder of this process (local launchers)."""
+    import atexit
+    import re
+    import shutil
+    import tempfile
+
+    from torchpose.core.errors import InputError
+
+    out = []
+    for arg in argv:
+        m = re.fullmatch(r"\+?preset=(.+)", arg)
+        value = m.group(1) if m else ""
+        if not m or not (value.endswith((".yaml", ".yml")) or "/" in value or "\\" in value):
+            out.append(arg)
+            continue
+        path = Path(value).expanduser().resolve()
+        if not path.is_file():
+            raise InputError(f"preset file not found: {path}")
+        shipped = (Path(conf_dir()) / "preset" / f"{path.stem}.yaml").is_file()
+        if path.parent.name == "preset" and path.suffix == ".yaml" and not shipped:
+            root = path.parent.parent
+        else:
+            root = Path(tempfile.mkdtemp(prefix="torchpose-preset-"))
+            atexit.register(shutil.rmtree, root, True)
+            (root / "preset").mkdir()
+            shutil.copyfile(path, root / "preset" / f"file_{path.stem}.yaml")
+            path = root / "preset" / f"file_{path.stem}.yaml"
+        out += [f"preset={path.stem}", f"hydra.searchpath=[file://{root}]"]
+    return out
+
+
+def _search_roots(overrides: list[str]) -> list[Path]:
+    """The config folders: the package's, then those of a ``hydra.searchpath=[file://...]`` override."""
+    roots = [Path(conf_dir())]
+    for arg in overrides:
+        if arg.startswith("hydra.searchpath="):
+            roots += [
+                Path(p.strip()[len("file://") :])
+                for p in arg.split("=", 1)[1].strip("[]").split(",")
+                if p.strip().startswith("file://")
+            ]
+    return roots
 
 
 def _unknown_group_option(overrides: list[str]) -> str | None:
     """The message for a config-group choice that does not exist (``motion=foo``), else None; Hydra's own
     message for it is a multi-line block."""
-    root = Path(conf_dir())
+    roots = _search_roots(overrides)
+    root = roots[0]
     for arg in overrides:
         if arg.startswith("-") or "=" not in arg:
             continue
@@ -403,7 +445,7 @@ def _unknown_group_option(overrides: list[str]) -> str | None:
         if "." in key or key.startswith("hydra") or not group.is_dir():
             continue
         for v in value.split(","):  # a --multirun sweep lists several
-            if v and not (group / f"{v}.yaml").is_file():
+            if v and not any((r / key / f"{v}.yaml").is_file() for r in roots):
                 opts = sorted(f.stem for f in group.glob("*.yaml"))
                 return f"unknown {key} {v!r}; choose one of {', '.join(opts)}"
     return None
@@ -452,6 +494,8 @@ def _config_error(cmd: str, argv: list[str]) -> str | None:
     ov = []
     for o in parsed:
         if o.is_hydra_override():
+            if o.get_key_element() == "hydra.searchpath":  # a preset file's folder
+                ov.append(o.input_line)
             continue
         if o.is_sweep_override():
             if not multirun:
@@ -478,6 +522,13 @@ def main(argv: list[str] | None = None) -> None:
     cmd = argv[0]
     if cmd not in COMMANDS:
         print(f"torchpose: error: unknown command {cmd!r}; choose one of {', '.join(COMMANDS)}", file=sys.stderr)
+        sys.exit(2)
+    from torchpose.core.errors import InputError
+
+    try:
+        argv = [cmd, *_preset_files(argv[1:])]
+    except InputError as e:
+        print(f"torchpose: error: {e}", file=sys.stderr)
         sys.exit(2)
     bad = _unknown_group_option(argv[1:]) or _config_error(cmd, argv[1:])
     if bad:

@@ -76,6 +76,26 @@ def processing_scale(source: VideoSource, p: ProcessingConfig) -> float:
     return min(scale, 4.0)
 
 
+def check_frame_size(cfg: PipelineConfig, video: str | os.PathLike) -> None:
+    """Frames smaller than half the person at the processing scale (a 1x1 or 3x1000 video) end in one
+    :class:`~torchpose.core.errors.InputError` instead of a crash of the FFT filter banks (conv.fft_size gives a
+    padded size below the kernel's when the image is less than about half the template)."""
+    from torchpose.core.errors import InputError
+
+    source = VideoSource(video)
+    s = processing_scale(source, cfg.processing)
+    h, w = max(1, round(source.height * s)), max(1, round(source.width * s))
+    factors = max(float(f) for f in cfg.build.scale_factors) * max(float(f) for f in cfg.detect.scale_factors)
+    person = float(cfg.body.person_height) * factors
+    if min(h, w) < max(8.0, 0.5 * person):
+        raise InputError(
+            f"frames of {source.width}x{source.height} px ({w}x{h} at the processing scale) are too "
+            f"small for a person {person:.0f} px tall (at least half of it, and 8 px, on each side): "
+            f"{source.path}; set body.person_height / processing.input_person_height to the "
+            "person's real height"
+        )
+
+
 @dataclass
 class TrackResult:
     """What :meth:`Tracker.track` returns.

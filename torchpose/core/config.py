@@ -1127,8 +1127,8 @@ class BenchConfig(PipelineConfig):
 
 @dataclass
 class EvaluateConfig:
-    """``torchpose evaluate prediction=PATH truth=PATH``: per-part PCP of a poses.json against a truth file (a
-    poses.json with ``_left``/``_right`` limbs, or a MediaPipe reference file)."""
+    """``torchpose evaluate prediction=PATH truth=PATH``: per-part PCP of a poses.json against a truth file (any
+    ``truth_format``: :func:`torchpose.eval.datasets.load_references`)."""
 
     prediction: Any = MISSING
     truth: Any = MISSING
@@ -1167,6 +1167,126 @@ class ExportConfig:
         _choice("format", self.format, EXPORT_FORMATS)
 
 
+#: ``tune.sampler``: Optuna's samplers (``random``: RandomSampler, ``tpe``: TPESampler), seeded by ``tune.seed``.
+TUNE_SAMPLERS: tuple[str, ...] = ("random", "tpe")
+#: The sections ``tune.space`` may search: stage 2 and the temporal model (model building runs once per clip).
+TUNE_SECTIONS: tuple[str, ...] = ("detect", "motion", "variant")
+
+
+def _default_space() -> dict[str, Any]:
+    """The search space of ``torchpose tune``: the detection thresholds, the second-mode fractions, the annealing
+    constant, the motion floor and the bounded-velocity motion (the ranges of ``experiments/tune.py``)."""
+    thr = [0.4, 1.0]
+    return {
+        "detect": {
+            "thresholds": {t: list(thr) for t in PART_TYPES},
+            "second_mode": {"arm": [0.02, 0.4], "leg": [0.02, 0.4]},
+            "k": [0.1, 2.0, "log"],
+            "motion_floor": [0.0, 0.9],
+        },
+        "motion": {"v_max": [2.0, 40.0, "log"], "epsilon": [1.0e-4, 0.3, "log"]},
+    }
+
+
+def space_leaves(space: Any, prefix: str = "") -> dict[str, dict[str, Any]]:
+    """``tune.space`` as ``{config key: {"low", "high", "log"} or {"choices"}}``: a leaf is ``[low, high]``
+    (uniform), ``[low, high, log]`` (log-uniform), ``{low, high, log: true|false}`` or ``{choices: [...]}``; one
+    :class:`ConfigError` line for a bad one."""
+    out: dict[str, dict[str, Any]] = {}
+    if not isinstance(space, Mapping):
+        raise ConfigError(
+            f"tune.space{'.' + prefix.rstrip('.') if prefix else ''} must be a mapping, got {_show(space)}"
+        )
+    for k, v in space.items():
+        key = f"{prefix}{k}"
+        where = f"tune.space.{key}"
+        if isinstance(v, Mapping) and ("low" in v or "high" in v or "choices" in v):
+            if "choices" in v:
+                ch = v["choices"]
+                _need(isinstance(ch, (list, tuple)) and len(ch) >= 1, where + ".choices", "a non-empty list", ch)
+                leaf: dict[str, Any] = {"choices": list(ch)}
+            else:
+                leaf = {"low": v.get("low"), "high": v.get("high"), "log": v.get("log", False)}
+                unknown = set(v) - {"low", "high", "log"}
+                _need(not unknown, where, "a mapping with keys low, high, log (or choices)", dict(v))
+        elif isinstance(v, Mapping):
+            out.update(space_leaves(v, f"{key}."))
+            continue
+        elif isinstance(v, (list, tuple)) and (len(v) == 2 or len(v) == 3 and v[2] == "log"):
+            leaf = {"low": v[0], "high": v[1], "log": len(v) == 3}
+        else:
+            raise ConfigError(f"{where} must be [low, high], [low, high, log] or {{choices: [...]}}, got {_show(v)}")
+        if "low" in leaf:
+            lo, hi = leaf["low"], leaf["high"]
+            _need(_finite(lo) and _finite(hi) and lo < hi, where, "a range low < high of finite numbers", [lo, hi])
+            _need(isinstance(leaf["log"], bool), where + ".log", "true or false", leaf["log"])
+            _need(not leaf["log"] or lo > 0, where, "a range of numbers > 0 (log: true)", [lo, hi])
+        section = key.split(".")[0]
+        _need(
+            section in TUNE_SECTIONS,
+            where,
+            f"a key of {', '.join(TUNE_SECTIONS)} (model building runs once per clip and is not searched)",
+            key,
+        )
+        hint = _optional(_hint_at(PipelineConfig, _path(key)))
+        if hint is None:
+            raise ConfigError(f"{where}: {key} is not a config key")
+        if "low" in leaf:
+            _need(hint in (float, int), where, f"a number key ({key} is {_describe(hint)})", key)
+        out[key] = leaf
+    return out
+
+
+@dataclass
+class TuneConfig:
+    """``tune``: what ``torchpose tune`` searches and on which clips (:mod:`torchpose.tune`)."""
+
+    #: the labelled clips: a list of videos / clip folders, or a folder of them
+    clips: Any = MISSING
+    #: their truths: a folder of ``<stem>.json`` (``.csv``, ...; matched by name as ``track truth=FOLDER``), or one
+    #: file for one clip
+    truth: Optional[str] = None
+    #: trials in all: a rerun into the same ``output_dir`` resumes the study and runs only the missing ones
+    trials: int = 40
+    #: random (draws that do not look at the scores: the leave-one-clip-out report is exact) or tpe
+    sampler: str = "tpe"
+    seed: int = 0
+    #: also report leave-one-clip-out: for each clip the trial best on the others, scored on it (folds.csv)
+    folds: bool = False
+    #: the preset's name: ``output_dir/preset/<name>.yaml``
+    name: str = "tuned"
+    #: the search space, by config key: ``[low, high]`` (uniform), ``[low, high, log]`` (log-uniform) or
+    #: ``{choices: [...]}``; ``tune.space.motion.v_max=[4,30]`` changes a range, ``+tune.space.detect.bandwidth=[..]``
+    #: adds a key
+    space: Dict[str, Any] = field(default_factory=_default_space)
+
+    def __post_init__(self):
+        _int_ge("tune.trials", self.trials, 1)
+        _choice("tune.sampler", self.sampler, TUNE_SAMPLERS)
+        _need(isinstance(self.seed, int) and not isinstance(self.seed, bool), "tune.seed", "an integer", self.seed)
+        _need(
+            isinstance(self.name, str) and re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]*", self.name) is not None,
+            "tune.name",
+            "a file name (letters, digits, _ . -)",
+            self.name,
+        )
+        _need(bool(space_leaves(self.space)), "tune.space", "a mapping with at least one key to search", self.space)
+
+
+@dataclass
+class TuneCommandConfig(PipelineConfig):
+    """``torchpose tune tune.clips=[...] tune.truth=FOLDER output_dir=DIR``: search detection and temporal
+    parameters on labelled clips with Optuna; writes the best setting as a preset."""
+
+    output_dir: Any = "${hydra:runtime.output_dir}"
+    truth_format: str = TrackConfig.truth_format
+    tune: TuneConfig = field(default_factory=TuneConfig)
+
+    def __post_init__(self):
+        super().__post_init__()
+        _choice("truth_format", self.truth_format, TRUTH_FORMATS)
+
+
 #: Each command's config.
 COMMANDS: dict[str, type] = {
     "track": TrackConfig,
@@ -1175,6 +1295,7 @@ COMMANDS: dict[str, type] = {
     "bench": BenchConfig,
     "evaluate": EvaluateConfig,
     "export": ExportConfig,
+    "tune": TuneCommandConfig,
 }
 #: The config of each section of :class:`PipelineConfig`.
 SECTIONS: dict[str, type] = {

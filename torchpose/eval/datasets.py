@@ -58,6 +58,7 @@ import torch
 from torch import Tensor
 
 from torchpose.core.body import DEFAULT_PROPORTIONS, PARTNER, PARTS, part_type
+from torchpose.core.config import TrackConfig
 from torchpose.core.errors import InputError
 from torchpose.core.types import Rects, Track
 from torchpose.io.export import COCO_KEYPOINTS
@@ -788,7 +789,9 @@ def load_reference(path: str | os.PathLike) -> Reference:
     )
 
 
-def load_references(path: str | os.PathLike, format: str = "auto") -> tuple[tuple[int, Reference], ...]:
+def load_references(
+    path: str | os.PathLike, format: str = TrackConfig.truth_format
+) -> tuple[tuple[int, Reference], ...]:
     """Every truth person of ``path`` as ``(id, Reference)``: what :func:`torchpose.eval.metrics.evaluate` matches
     predicted people to (``torchpose evaluate``, ``track truth=``). ``format`` is one of
     :data:`torchpose.core.config.TRUTH_FORMATS`; ``auto`` tells the format from the file:
@@ -1115,7 +1118,7 @@ def truth_file(truth: Any, video: str | os.PathLike) -> Path | None:
     return t
 
 
-def read_truth(path: str | os.PathLike, video: str | os.PathLike, format: str = "auto") -> tuple:
+def read_truth(path: str | os.PathLike, video: str | os.PathLike, format: str = TrackConfig.truth_format) -> tuple:
     """The truth people of ``path`` (:func:`load_references`) checked against ``video`` before anything is
     tracked: its frames must be frames of the video, and its image size (where it gives one) the video's.
 

@@ -1,0 +1,159 @@
+"""``torchpose tune``: Optuna on two synthetic clips with truths, a few trials; the preset it writes is one that
+``track`` loads; a rerun with more trials resumes the study (an interrupted trial is run anew, finished ones are
+not repeated); bad input is one error line."""
+
+import csv
+import os
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+pytest.importorskip("optuna")
+
+from torchpose.tune import loco  # noqa: E402
+
+pytestmark = pytest.mark.slow  # the command line in subprocesses
+
+ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
+FAST = ["processing.input_person_height=80", "build.scale_factors=[1.0]", "device=cpu"]
+
+
+def run(*args, cwd):
+    return subprocess.run(
+        [sys.executable, "-m", "torchpose.cli", *args], capture_output=True, text=True, cwd=cwd, env=ENV, timeout=300
+    )
+
+
+def _one_error_line(p, code=2):
+    assert p.returncode == code, p.stderr
+    lines = [l for l in p.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("torchpose: error:"), p.stderr
+    assert "Traceback" not in p.stdout + p.stderr
+
+
+@pytest.fixture(scope="module")
+def clips(tmp_path_factory):
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
+
+    d = tmp_path_factory.mktemp("tune")
+    for i, kw in enumerate([{"direction": 1}, {"direction": -1}]):
+        clip = render_clip(SynthConfig(num_frames=5, height=120, width=160, person_height=80.0, **kw))
+        write_clip(clip, d / "clips" / f"c{i}.mp4", truth_path=d / "truths" / f"c{i}.json")
+    return d
+
+
+def _trials(out):
+    return list(csv.DictReader((out / "trials.csv").open()))
+
+
+def test_tune_writes_a_preset_track_loads_and_resumes_without_repeating(clips, tmp_path):
+    out = tmp_path / "out"
+    args = ["tune", f"tune.clips={clips / 'clips'}", f"tune.truth={clips / 'truths'}", f"output_dir={out}"]
+    args += ["tune.sampler=random", "tune.seed=3", "tune.folds=true", *FAST]
+    p = run(*args, "tune.trials=2", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    for name in ("study.db", "trials.csv", "trials.png", "folds.csv", "preset/tuned.yaml"):
+        assert (out / name).is_file(), name
+    first = _trials(out)
+    assert [r["trial"] for r in first] == ["0", "1"] and all(r["state"] == "complete" for r in first)
+    # trial 0 is the base config itself
+    assert float(first[0]["detect.thresholds.torso"]) == 0.9424 and float(first[0]["motion.v_max"]) == 26.33
+    for r in first:
+        assert float(r["value"]) == pytest.approx((float(r["pcp_c0"]) + float(r["pcp_c1"])) / 2, abs=1e-4)
+    # the folds: each clip's trial is the best on the other clip, scored on the clip left out
+    folds = {r["clip"]: r for r in csv.DictReader((out / "folds.csv").open())}
+    for c, other in (("c0", "c1"), ("c1", "c0")):
+        best = max(first, key=lambda r: (float(r[f"pcp_{other}"]), -int(r["trial"])))
+        assert folds[c]["trial"] == best["trial"] and float(folds[c]["left_out"]) == float(best[f"pcp_{c}"])
+    # the preset is the best trial's values, and track loads it (a later override still wins)
+    preset = yaml.safe_load((out / "preset" / "tuned.yaml").read_text())
+    best = max(first, key=lambda r: (float(r["value"]), -int(r["trial"])))
+    assert preset["detect"]["thresholds"]["head"] == float(best["detect.thresholds.head"])
+    assert {"override /variant": "mode_parent"} in preset["defaults"]
+    c = run(
+        "track",
+        "video=x.mp4",
+        f"+preset={out / 'preset' / 'tuned.yaml'}",
+        "detect.k=0.77",
+        "--cfg",
+        "job",
+        cwd=tmp_path,
+    )
+    assert c.returncode == 0, c.stderr
+    job = yaml.safe_load(c.stdout)
+    assert job["detect"]["thresholds"] == preset["detect"]["thresholds"]
+    assert job["motion"]["v_max"] == preset["motion"]["v_max"] and job["detect"]["k"] == 0.77
+
+    # an interrupted trial (left running in the storage), then a rerun with 4 trials in all
+    import optuna
+
+    study = optuna.load_study(study_name="torchpose-tune", storage=f"sqlite:///{out / 'study.db'}")
+    study.ask()
+    p = run(*args, "tune.trials=4", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-3000:]
+    log = p.stdout + p.stderr
+    assert "2 of 4 trials done" in log and "; 2 to run" in log
+    assert log.count("] - trial ") == 2  # trials 3 and 4 ran, 0 and 1 did not again
+    again = _trials(out)
+    assert [r["state"] for r in again] == ["complete", "complete", "fail", "complete", "complete"]
+    assert again[:2] == first
+    assert again[3]["detect.k"] != first[1]["detect.k"]  # the sampler drew on
+
+
+def test_loco_rows():
+    scores = {0: {"a": 0.5, "b": 0.1}, 1: {"a": 0.2, "b": 0.6}, 2: {"a": 0.6, "b": 0.6}}
+    rows = {r["clip"]: r for r in loco(scores, ["a", "b"])}
+    # a: trials 1 and 2 tie on b, the first wins; b: trial 2 is the best on a
+    assert (rows["a"]["trial"], rows["a"]["left_out"], rows["b"]["trial"], rows["b"]["left_out"]) == (1, 0.2, 2, 0.6)
+    assert rows["mean"]["left_out"] == 0.4
+    rows = {r["clip"]: r for r in loco({0: {"a": 0.5, "b": 0.1}, 1: {"a": 0.2, "b": 0.6}}, ["a", "b"])}
+    assert (rows["a"]["trial"], rows["a"]["left_out"]) == (1, 0.2) and (rows["b"]["trial"], rows["b"]["left_out"]) == (
+        0,
+        0.1,
+    )
+    assert loco(scores, ["a"]) == []
+
+
+def test_tune_bad_inputs_are_one_line(clips, tmp_path):
+    base = [f"output_dir={tmp_path / 'o'}", *FAST]
+    p = run("tune", f"tune.clips=[{clips / 'clips' / 'c0.mp4'},{tmp_path / 'none.mp4'}]", *base, cwd=tmp_path)
+    _one_error_line(p)
+    assert "clip not found" in p.stderr
+    p = run("tune", f"tune.clips={clips / 'clips'}", *base, cwd=tmp_path)
+    _one_error_line(p)
+    assert "tune.truth" in p.stderr
+    (tmp_path / "few").mkdir()
+    p = run("tune", f"tune.clips={clips / 'clips'}", f"tune.truth={tmp_path / 'few'}", *base, cwd=tmp_path)
+    _one_error_line(p)
+    assert "no truth for c0.mp4" in p.stderr
+    p = run("tune", f"tune.clips={clips / 'clips'}", "+tune.space.build.k=[0.1,1]", *base, cwd=tmp_path)
+    _one_error_line(p)
+    assert "tune.space.build.k must be a key of detect, motion, variant" in p.stderr
+    p = run("tune", f"tune.clips={clips / 'clips'}", "tune.space.motion.v_max=[5,1]", *base, cwd=tmp_path)
+    _one_error_line(p)
+    assert "low < high" in p.stderr
+    assert not (tmp_path / "o").exists()
+    p = run("tune", f"tune.clips={clips / 'clips'}", "tune.sampler=grid", *base, cwd=tmp_path)
+    _one_error_line(p)
+    assert "tune.sampler must be one of random, tpe" in p.stderr
+    # another study in the output folder
+    out = tmp_path / "other"
+    out.mkdir()
+    import optuna
+
+    study = optuna.create_study(study_name="torchpose-tune", storage=f"sqlite:///{out / 'study.db'}")
+    study.set_user_attr("clips", ["/elsewhere.mp4"])
+    study.enqueue_trial({})
+    study.ask()
+    p = run(
+        "tune",
+        f"tune.clips={clips / 'clips'}",
+        f"tune.truth={clips / 'truths'}",
+        f"output_dir={out}",
+        *FAST,
+        cwd=tmp_path,
+    )
+    _one_error_line(p)
+    assert "holds a study of other clips" in p.stderr
