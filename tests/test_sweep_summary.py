@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -90,7 +91,12 @@ def test_summary_from_job_folders_ranks_and_keeps_failed_and_missing_jobs(tmp_pa
     _job(tmp_path, "1", ["motion.v_max=16"], {"status": "completed", "metrics": m(0.7), "seconds": 3.0})
     _job(tmp_path, "2", ["motion.v_max=x"], {"status": "failed", "error": "motion.v_max must be a number"})
     _job(tmp_path, "3", ["motion.v_max=32"], None)  # killed: no job.json
-    rows = write_summary(tmp_path)
+    old = tmp_path / "9" / ".hydra"  # a job an earlier sweep left in the folder
+    old.mkdir(parents=True)
+    (old / "overrides.yaml").write_text("- motion.v_max=64\n")
+    os.utime(old / "overrides.yaml", (time.time() - 3600, time.time() - 3600))
+    assert len(gather(tmp_path)) == 5 and len(gather(tmp_path, since=time.time())) == 4
+    rows = write_summary(tmp_path, since=time.time())
     assert [r["job"] for r in rows[:2]] == [1, 0]
     by = {r["folder"]: r for r in rows}
     assert by["2"]["error"] == "motion.v_max must be a number" and by["3"]["status"] == "missing"

@@ -104,14 +104,27 @@ def _overrides(items: Sequence[str]) -> dict[str, str]:
     return out
 
 
-def gather(sweep_dir: str | os.PathLike) -> list[dict[str, Any]]:
-    """One row per job folder of ``sweep_dir`` (a folder with Hydra's ``.hydra/``), from its ``job.json``."""
+#: Seconds of clock difference allowed between the launching machine and the file system of the job folders.
+CLOCK_SLACK = 120.0
+
+
+def gather(sweep_dir: str | os.PathLike, since: float | None = None) -> list[dict[str, Any]]:
+    """One row per job folder of ``sweep_dir`` (a folder with Hydra's ``.hydra/``), from its ``job.json``; with
+    ``since`` (a time), only the folders whose ``.hydra/`` was written since then (less :data:`CLOCK_SLACK`):
+    the jobs of this sweep, not those an earlier sweep left in the same folder."""
     import yaml
 
     root = Path(sweep_dir)
     rows = []
     for hydra_dir in sorted(root.rglob(".hydra")):
         folder = hydra_dir.parent
+        if since is not None:
+            try:
+                stamp = max(f.stat().st_mtime for f in hydra_dir.iterdir())
+            except (OSError, ValueError):
+                stamp = 0.0
+            if stamp < since - CLOCK_SLACK:
+                continue
         rec: dict[str, Any] = {}
         try:
             rec = json.loads((folder / JOB_FILE).read_text(encoding="utf-8"))
@@ -248,11 +261,13 @@ def plot(rows: list[dict[str, Any]], path: Path) -> Path | None:
     return path
 
 
-def write_summary(sweep_dir: str | os.PathLike, title: str | None = None) -> list[dict[str, Any]]:
-    """Gather the jobs of ``sweep_dir`` and write its ``summary.csv``, ``summary.md`` and ``summary.png``; the
-    ranked rows."""
+def write_summary(
+    sweep_dir: str | os.PathLike, title: str | None = None, since: float | None = None
+) -> list[dict[str, Any]]:
+    """Gather the jobs of ``sweep_dir`` (:func:`gather`) and write its ``summary.csv``, ``summary.md`` and
+    ``summary.png``; the ranked rows."""
     root = Path(sweep_dir)
-    rows = rank(gather(root))
+    rows = rank(gather(root, since))
     cols, flat = table(rows)
     failed = sum(r["status"] != "completed" for r in rows)
     by = "strict overall PCP" if "pcp" in cols else "job number"
@@ -280,6 +295,10 @@ class SweepSummary(_Callback):
 
     def __init__(self) -> None:
         self._start = time.time()
+        self._sweep_start: float | None = None
+
+    def on_multirun_start(self, config: Any, **kwargs: Any) -> None:
+        self._sweep_start = time.time()
 
     def on_job_start(self, config: Any, **kwargs: Any) -> None:
         self._start = time.time()
@@ -313,7 +332,7 @@ class SweepSummary(_Callback):
     def on_multirun_end(self, config: Any, **kwargs: Any) -> None:
         sweep = Path(str(config.hydra.sweep.dir))
         try:
-            rows = write_summary(sweep)
+            rows = write_summary(sweep, since=self._sweep_start)
         except Exception as e:  # noqa: BLE001 - the jobs' own outputs stand without a summary
             log.error("could not write the sweep summary in %s: %s", sweep, one_line(e))
             return
