@@ -27,7 +27,6 @@ Written into ``output_dir`` (each file atomically, again after every trial):
 from __future__ import annotations
 
 import csv
-import io
 import json
 import logging
 import math
@@ -39,6 +38,7 @@ from typing import Any
 from torchpose.core.config import PipelineConfig, space_leaves
 from torchpose.core.errors import ConfigError, InputError, NotFoundError
 from torchpose.io.atomic import atomic_path, write_text
+from torchpose.io.summary import to_csv
 
 log = logging.getLogger(__name__)
 
@@ -148,15 +148,6 @@ def loco(scores: Mapping[int, Mapping[str, float]], clips: Sequence[str]) -> lis
         {"clip": "mean", "trial": "", "train_mean": "", "left_out": round(_mean(r["left_out"] for r in rows), 4)}
     )
     return rows
-
-
-def _csv(cols: Sequence[str], rows: Sequence[Mapping[str, Any]]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(cols)
-    for r in rows:
-        w.writerow(["" if r.get(c) is None else r[c] for c in cols])
-    return buf.getvalue()
 
 
 def _nested(flat: Mapping[str, Any]) -> dict:
@@ -342,7 +333,7 @@ def write_outputs(study, out: Path, names: Sequence[str], leaves: Mapping[str, A
             }
         )
     cols = ["trial", "state", "value", *[f"pcp_{n}" for n in names], *leaves, "seconds"]
-    write_text(out / "trials.csv", _csv(cols, rows))
+    write_text(out / "trials.csv", to_csv(cols, rows))
     _plot(rows, out / "trials.png")
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     if not complete:
@@ -362,4 +353,4 @@ def write_outputs(study, out: Path, names: Sequence[str], leaves: Mapping[str, A
         scores = {t.number: t.user_attrs.get("pcp") or {} for t in complete}
         scores = {k: v for k, v in scores.items() if all(n in v for n in names)}
         fold_rows = loco(scores, names)
-        write_text(out / "folds.csv", _csv(["clip", "trial", "train_mean", "left_out"], fold_rows))
+        write_text(out / "folds.csv", to_csv(["clip", "trial", "train_mean", "left_out"], fold_rows))

@@ -193,7 +193,8 @@ def _cell(v: Any) -> str:
     return str(v)
 
 
-def to_csv(cols: list[str], flat: list[dict[str, Any]]) -> str:
+def to_csv(cols: Sequence[str], flat: Sequence[Mapping[str, Any]]) -> str:
+    """CSV text: a header of ``cols``, then a row per mapping (``None`` as an empty cell)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
