@@ -5,6 +5,7 @@
     torchpose build video=PATH output_dir=DIR              stage 1 (model building) alone
     torchpose evaluate prediction=PATH truth=PATH          per-part PCP table, metrics.json
     torchpose export prediction=PATH format=coco|dlc_csv   COCO keypoint results / DeepLabCut CSV [output=PATH]
+    torchpose tune tune.clips=[...] tune.truth=DIR         search detection / motion parameters -> a preset
 
 Every command takes Hydra overrides and ``--multirun``; ``--help`` shows the composed config. Errors a user
 can act on (bad input, bad config, nothing found) end in one line on stderr and a non-zero exit status.
@@ -36,37 +37,91 @@ def _is_multirun() -> bool:
         return False
 
 
+#: What the running job tells its job.json besides its status (a ``--multirun``; :mod:`torchpose.io.summary`).
+_JOB: dict = {}
+
+
+def _record(**kw) -> None:
+    _JOB.update(kw)
+
+
 def _guard(fn: Callable) -> Callable:
     """Run a command on its typed config (:func:`torchpose.core.config.validate`); turn user errors into one
-    line on stderr and an exit status; in a multirun, log them, write ``error.txt`` and go on."""
+    line on stderr and an exit status. In a multirun a failing job (any error) is logged, written to
+    ``error.txt`` and to its ``job.json`` (:func:`torchpose.io.summary.write_job`, in a ``finally``), and the
+    sweep goes on: the summary of the sweep lists it, and the command exits with status 2 at the end."""
 
     def wrapped(cfg):
-        if _is_multirun():
-            import torch
+        if not _is_multirun():
+            return _run(fn, cfg)
+        import time
 
-            torch.set_num_threads(1)  # joblib jobs are separate processes: one torch thread each
+        import torch
+
+        from torchpose.io.summary import hydra_job, one_line, write_job
+
+        torch.set_num_threads(1)  # joblib jobs are separate processes: one torch thread each
+        _JOB.clear()
+        t0, status, error, value = time.time(), "failed", None, None
         try:
-            typed_cfg = validate(cfg, fn.__name__.removeprefix("cmd_"))
-            if getattr(typed_cfg, "retain_freed_memory", False):
-                from torchpose.runtime import retain_freed_memory
-
-                retain_freed_memory()
-            return fn(typed_cfg)
-        except TorchposeError as e:
-            log.error("%s", e)
-            if _is_multirun():
-                out = Path(str(cfg.output_dir))
-                out.mkdir(parents=True, exist_ok=True)
-                (out / "error.txt").write_text(f"{e}\n")
-                return None
-            print(f"torchpose: error: {e}", file=sys.stderr)
-            sys.exit(e.exit_code)
-        except KeyboardInterrupt:
-            print("torchpose: interrupted", file=sys.stderr)
-            sys.exit(130)
+            value = _run(fn, cfg, multirun=True)
+            status = "completed" if "error" not in _JOB else "failed"
+            error = _JOB.get("error")
+            return value
+        except Exception as e:  # noqa: BLE001 - any failure of one job is reported, the sweep goes on
+            log.exception("job failed: %s", one_line(e))
+            error = one_line(e)
+            _error_txt(cfg, error)
+            return None
+        finally:
+            job = hydra_job()
+            if job.get("job_dir"):
+                write_job(
+                    job["job_dir"],
+                    {
+                        **job,
+                        "command": fn.__name__.removeprefix("cmd_"),
+                        "status": status,
+                        "error": error,
+                        "seconds": round(time.time() - t0, 3),
+                        "value": value if isinstance(value, (int, float)) and value == value else None,
+                        "output_dir": str(cfg.get("output_dir", "")) if hasattr(cfg, "get") else "",
+                        "metrics_file": _JOB.get("metrics_file"),
+                    },
+                )
 
     wrapped.__name__ = fn.__name__
     return wrapped
+
+
+def _error_txt(cfg, msg: str) -> None:
+    try:
+        out = Path(str(cfg.output_dir))
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "error.txt").write_text(f"{msg}\n")
+    except Exception:  # noqa: BLE001 - an output_dir that cannot be made: job.json still tells
+        pass
+
+
+def _run(fn: Callable, cfg, multirun: bool = False):
+    try:
+        typed_cfg = validate(cfg, fn.__name__.removeprefix("cmd_"))
+        if getattr(typed_cfg, "retain_freed_memory", False):
+            from torchpose.runtime import retain_freed_memory
+
+            retain_freed_memory()
+        return fn(typed_cfg)
+    except TorchposeError as e:
+        log.error("%s", e)
+        if multirun:
+            _error_txt(cfg, str(e))
+            _record(error=" ".join(str(e).split()))
+            return None
+        print(f"torchpose: error: {e}", file=sys.stderr)
+        sys.exit(e.exit_code)
+    except KeyboardInterrupt:
+        print("torchpose: interrupted", file=sys.stderr)
+        sys.exit(130)
 
 
 # -- commands ------------------------------------------------------------------------------------------------
@@ -87,6 +142,8 @@ def cmd_track(cfg) -> float | None:
         return score if score is not None else float(found) / max(frames, 1)
     res = run_batch(cfg, inputs, cfg.output_dir, _track_one, resume=cfg.batch.resume)
     log.info("%s", res.summary())
+    if res.failed:
+        _record(error="; ".join(f"{Path(v).name}: {m}" for v, m in res.failed))
     if res.failed and not _is_multirun():
         sys.exit(2)
     return float(len(res.tracked) + len(res.skipped)) / len(inputs)
@@ -102,7 +159,7 @@ def _track_one(cfg, output_dir: Path, stats: bool = False):
 
     _check_frame_size(cfg)
     truth_path = _truth_of(cfg)
-    truth = _read_truth(truth_path, cfg.video) if truth_path is not None else None
+    truth = _read_truth(truth_path, cfg.video, cfg.truth_format) if truth_path is not None else None
     tracker = Tracker(cfg)
     result = tracker.track(cfg.video)
     files = tracker.write(result, output_dir, overlay=cfg.overlay)
@@ -112,6 +169,7 @@ def _track_one(cfg, output_dir: Path, stats: bool = False):
         metrics["prediction"], metrics["truth"] = str(files["poses"]), str(truth_path)
         files["metrics"] = Path(output_dir) / "metrics.json"
         write_text(files["metrics"], json.dumps(metrics, indent=2))
+        _record(metrics_file=str(files["metrics"]))
         score = metrics["strict"]["overall"]
         score = None if score is None or score != score else float(score)
         log.info("strict overall PCP against %s: %s", truth_path, "-" if score is None else f"{score:.3f}")
@@ -126,68 +184,22 @@ def _track_one(cfg, output_dir: Path, stats: bool = False):
 
 
 def _truth_of(cfg) -> Path | None:
-    """The truth file of ``cfg.video``: ``cfg.truth``, or in a folder of truths the file ``<stem>.json`` named
-    after the video (a clip folder: its name); ``None`` without a truth."""
-    from torchpose.core.errors import InputError
+    """The truth file of ``cfg.video`` (:func:`~torchpose.eval.datasets.truth_file`), ``None`` without a truth."""
+    from torchpose.eval.datasets import truth_file
 
-    if cfg.truth is None or str(cfg.truth).strip() in ("", "none", "null"):
-        return None
-    t = Path(str(cfg.truth))
-    if not t.exists():
-        raise InputError(f"truth file not found: {t}")
-    if t.is_dir() and not (t / "joint_positions.mat").is_file():
-        video = Path(str(cfg.video))
-        stem = video.name if video.is_dir() else video.stem
-        for c in (t / f"{stem}.json", t / f"{stem}.poses.json", t / stem / "truth.json"):
-            if c.is_file():
-                return c
-        raise InputError(f"no truth for {video.name} in {t} (looked for {stem}.json)")
-    return t
+    return truth_file(cfg.truth, cfg.video)
 
 
-def _read_truth(path: Path, video) -> tuple:
-    """The truth people of ``path`` (:func:`~torchpose.eval.datasets.load_references`), checked against the video
-    before anything is tracked: its frames must be frames of the video, and its image size (when it gives one) the
-    video's."""
-    from torchpose.core.errors import InputError
-    from torchpose.eval.datasets import load_references
-    from torchpose.io.video import VideoSource
+def _read_truth(path: Path, video, format: str) -> tuple:
+    from torchpose.eval.datasets import read_truth
 
-    truth = load_references(path)
-    source = VideoSource(video)
-    for _, ref in truth:
-        if ref.index.numel() and int(ref.index.max()) >= source.num_frames:
-            raise InputError(
-                f"truth {path} has frame {int(ref.index.max())}, the video {source.path} has {source.num_frames}"
-            )
-        if ref.width and ref.height and (int(ref.width), int(ref.height)) != (source.width, source.height):
-            raise InputError(
-                f"truth {path} is for {int(ref.width)}x{int(ref.height)} frames, the video {source.path} is "
-                f"{source.width}x{source.height}"
-            )
-    return truth
+    return read_truth(path, video, format)
 
 
 def _check_frame_size(cfg) -> None:
-    """Frames smaller than half the person at the processing scale
-    (a 1x1 or 3x1000 video) end in one InputError instead of a crash of the FFT filter banks (conv.fft_size
-    gives a padded size below the kernel's when the image is less than about half the template)."""
-    from torchpose.core.errors import InputError
-    from torchpose.io.video import VideoSource
-    from torchpose.tracker import processing_scale
+    from torchpose.tracker import check_frame_size
 
-    source = VideoSource(cfg.video)
-    s = processing_scale(source, cfg.processing)
-    h, w = max(1, round(source.height * s)), max(1, round(source.width * s))
-    factors = max(float(f) for f in cfg.build.scale_factors) * max(float(f) for f in cfg.detect.scale_factors)
-    person = float(cfg.body.person_height) * factors
-    if min(h, w) < max(8.0, 0.5 * person):
-        raise InputError(
-            f"frames of {source.width}x{source.height} px ({w}x{h} at the processing scale) are too "
-            f"small for a person {person:.0f} px tall (at least half of it, and 8 px, on each side): "
-            f"{source.path}; set body.person_height / processing.input_person_height to the "
-            "person's real height"
-        )
+    check_frame_size(cfg, cfg.video)
 
 
 def _shared_multirun_output(cfg) -> bool:
@@ -200,8 +212,13 @@ def _shared_multirun_output(cfg) -> bool:
 
 
 def cmd_build(cfg) -> float:
+    """Stage 1 alone; with ``truth=``, the chosen stylised pose scored against the truth in its frame
+    (metrics.json beside model_building.json; the strict overall PCP is returned)."""
     from torchpose.tracker import Tracker, write_build
 
+    cfg.video = str(cfg.video)
+    truth_path = _truth_of(cfg)
+    truth = _read_truth(truth_path, cfg.video, cfg.truth_format) if truth_path is not None else None
     tracker = Tracker(cfg)
     source, build = tracker.build(cfg.video)
     files = write_build(build, source, cfg.output_dir)
@@ -211,7 +228,57 @@ def cmd_build(cfg) -> float:
         build.person_height / build.scale,
         ", ".join(str(p) for p in files.values()),
     )
+    if truth is not None:
+        score = _score_build(build, source, truth, truth_path, Path(cfg.output_dir))
+        _record(metrics_file=str(Path(cfg.output_dir) / "metrics.json"))
+        return score if score is not None else float("nan")
     return float(min(r["fraction"] for r in build.frame_scores if r["found"]))
+
+
+def _score_build(build, source, truth, truth_path: Path, out: Path) -> float | None:
+    """The chosen stylised pose (frame ``build.best_frame``) against each truth person's sticks in that frame,
+    into ``out/metrics.json``; the strict overall PCP (``None`` when the truth does not label that frame)."""
+    import dataclasses
+
+    import torch
+
+    from torchpose.core.config import EvaluateConfig
+    from torchpose.core.types import Track
+    from torchpose.eval.metrics import evaluate
+    from torchpose.io.atomic import write_text
+    from torchpose.io.poses import PosesFile
+
+    pose = Track.from_poses([build.pose]).to(device="cpu").scale(1.0 / build.scale)
+    pose = Track(pose.rects, pose.score, pose.present, torch.tensor([int(build.best_frame)]))
+    people = []
+    for k, ref in truth:
+        keep = ref.index == int(build.best_frame)
+        if bool(keep.any()):
+            people.append(
+                (
+                    k,
+                    dataclasses.replace(
+                        ref, ends=ref.ends[keep], visible=ref.visible[keep], index=ref.index[keep], frames=()
+                    ),
+                )
+            )
+    pred = PosesFile(pose, str(source.path), source.width, source.height, source.fps)
+    if people:
+        metrics = evaluate(pred, tuple(people), thresh=float(EvaluateConfig.pcp_threshold))
+    else:
+        log.warning("the truth %s does not label frame %d (the chosen pose)", truth_path, build.best_frame)
+        metrics = {"frames": 0, "strict": {"overall": None}, "loose": {"overall": None}}
+    metrics.update(prediction="model_building.json", truth=str(truth_path), frame=int(build.best_frame))
+    write_text(out / "metrics.json", json.dumps(metrics, indent=2))
+    score = metrics["strict"]["overall"]
+    score = None if score is None or score != score else float(score)
+    log.info(
+        "chosen pose (frame %d) against %s: strict PCP %s",
+        build.best_frame,
+        truth_path,
+        "-" if score is None else f"{score:.3f}",
+    )
+    return score
 
 
 def cmd_demo(cfg) -> float:
@@ -240,6 +307,7 @@ def cmd_demo(cfg) -> float:
     tracker.write(result, out)
     metrics = evaluate(read_poses(out / "poses.json"), read_poses(out / "truth.json"))
     write_text(out / "metrics.json", json.dumps(metrics, indent=2))
+    _record(metrics_file=str(out / "metrics.json"))
     _print_metrics(metrics)
     log.info("demo outputs in %s: clip.mp4, truth.json, poses.json, overlay.mp4, metrics.json", out)
     return float(metrics["strict"]["overall"])
@@ -252,13 +320,20 @@ def cmd_evaluate(cfg) -> float:
     from torchpose.io.poses import read_poses
 
     pred = read_poses(cfg.prediction)
-    truth = load_references(cfg.truth)
+    truth = load_references(cfg.truth, cfg.truth_format)
     metrics = evaluate(pred, truth, thresh=float(cfg.pcp_threshold))
     metrics["prediction"], metrics["truth"] = str(cfg.prediction), str(cfg.truth)
     out = Path(cfg.output_dir)
     write_text(out / "metrics.json", json.dumps(metrics, indent=2))
     _print_metrics(metrics)
     return float(metrics["strict"]["overall"])
+
+
+def cmd_tune(cfg) -> float:
+    """``torchpose tune``: Optuna over ``tune.space`` on labelled clips (:mod:`torchpose.tune`)."""
+    from torchpose.tune import run_tune
+
+    return run_tune(cfg)
 
 
 def cmd_export(cfg) -> None:
@@ -304,13 +379,63 @@ COMMANDS: dict[str, Callable] = {
     "evaluate": cmd_evaluate,
     "export": cmd_export,
     "bench": cmd_bench,
+    "tune": cmd_tune,
 }
+
+
+def _preset_files(argv: list[str]) -> list[str]:
+    """``preset=PATH`` / ``+preset=PATH`` (a preset file, such as ``torchpose tune`` writes) as ``preset=<stem>``
+    and ``hydra.searchpath=[file://ROOT]``, ``ROOT/preset/<stem>.yaml`` being the file: its own grandparent when it
+    lies in a folder named ``preset`` (as tune writes it: that path works on every launcher's machines), else a
+    copy in a temporary folder of this process (local launchers)."""
+    import atexit
+    import re
+    import shutil
+    import tempfile
+
+    from torchpose.core.errors import InputError
+
+    out = []
+    for arg in argv:
+        m = re.fullmatch(r"\+?preset=(.+)", arg)
+        value = m.group(1) if m else ""
+        if not m or not (value.endswith((".yaml", ".yml")) or "/" in value or "\\" in value):
+            out.append(arg)
+            continue
+        path = Path(value).expanduser().resolve()
+        if not path.is_file():
+            raise InputError(f"preset file not found: {path}")
+        shipped = (Path(conf_dir()) / "preset" / f"{path.stem}.yaml").is_file()
+        if path.parent.name == "preset" and path.suffix == ".yaml" and not shipped:
+            root = path.parent.parent
+        else:
+            root = Path(tempfile.mkdtemp(prefix="torchpose-preset-"))
+            atexit.register(shutil.rmtree, root, True)
+            (root / "preset").mkdir()
+            shutil.copyfile(path, root / "preset" / f"file_{path.stem}.yaml")
+            path = root / "preset" / f"file_{path.stem}.yaml"
+        out += [f"preset={path.stem}", f"hydra.searchpath=[file://{root}]"]
+    return out
+
+
+def _search_roots(overrides: list[str]) -> list[Path]:
+    """The config folders: the package's, then those of a ``hydra.searchpath=[file://...]`` override."""
+    roots = [Path(conf_dir())]
+    for arg in overrides:
+        if arg.startswith("hydra.searchpath="):
+            roots += [
+                Path(p.strip()[len("file://") :])
+                for p in arg.split("=", 1)[1].strip("[]").split(",")
+                if p.strip().startswith("file://")
+            ]
+    return roots
 
 
 def _unknown_group_option(overrides: list[str]) -> str | None:
     """The message for a config-group choice that does not exist (``motion=foo``), else None; Hydra's own
     message for it is a multi-line block."""
-    root = Path(conf_dir())
+    roots = _search_roots(overrides)
+    root = roots[0]
     for arg in overrides:
         if arg.startswith("-") or "=" not in arg:
             continue
@@ -320,7 +445,7 @@ def _unknown_group_option(overrides: list[str]) -> str | None:
         if "." in key or key.startswith("hydra") or not group.is_dir():
             continue
         for v in value.split(","):  # a --multirun sweep lists several
-            if v and not (group / f"{v}.yaml").is_file():
+            if v and not any((r / key / f"{v}.yaml").is_file() for r in roots):
                 opts = sorted(f.stem for f in group.glob("*.yaml"))
                 return f"unknown {key} {v!r}; choose one of {', '.join(opts)}"
     return None
@@ -369,6 +494,8 @@ def _config_error(cmd: str, argv: list[str]) -> str | None:
     ov = []
     for o in parsed:
         if o.is_hydra_override():
+            if o.get_key_element() == "hydra.searchpath":  # a preset file's folder
+                ov.append(o.input_line)
             continue
         if o.is_sweep_override():
             if not multirun:
@@ -396,6 +523,13 @@ def main(argv: list[str] | None = None) -> None:
     if cmd not in COMMANDS:
         print(f"torchpose: error: unknown command {cmd!r}; choose one of {', '.join(COMMANDS)}", file=sys.stderr)
         sys.exit(2)
+    from torchpose.core.errors import InputError
+
+    try:
+        argv = [cmd, *_preset_files(argv[1:])]
+    except InputError as e:
+        print(f"torchpose: error: {e}", file=sys.stderr)
+        sys.exit(2)
     bad = _unknown_group_option(argv[1:]) or _config_error(cmd, argv[1:])
     if bad:
         print(f"torchpose: error: {bad}", file=sys.stderr)
@@ -405,6 +539,14 @@ def main(argv: list[str] | None = None) -> None:
     task = hydra.main(version_base="1.3", config_path=conf_dir(), config_name=cmd)(_guard(COMMANDS[cmd]))
     sys.argv = [f"torchpose-{cmd}"] + argv[1:]
     task()
+    from torchpose.io.summary import LAST
+
+    if LAST.get("failed"):
+        print(
+            f"torchpose: error: {LAST['failed']} of {LAST['jobs']} jobs failed; see {LAST['sweep_dir']}/summary.md",
+            file=sys.stderr,
+        )
+        sys.exit(2)
 
 
 if __name__ == "__main__":
