@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -48,7 +47,6 @@ from experiments.common import (
     mean,
     publish,
     real_clips,
-    results_dir,
     run_jobs,
     save_figure,
     scores,
@@ -266,7 +264,6 @@ def main(argv=None) -> None:
                 }
             )
         publish(f"{args.name}_training", rows, keys, docs=())
-        (results_dir() / f"{args.name}_training.json").write_text(json.dumps(metas, indent=1, default=str))
         plot_training(metas, args.name)
     if "evaluate" not in args.stages:
         return
