@@ -139,15 +139,16 @@ def pixel_job(job: tuple[str, bool]) -> dict:
     return {"clip": name, **evaluate_pixels(net, [examples(name)])}
 
 
-def track_job(job: tuple[str, str, str, str | None]) -> dict:
-    """One clip tracked with ``maps`` and ``variant`` (and the fold's weights): its row."""
-    name, maps, variant, weights = job
+def track_job(job: tuple[str, str, str, str | None, list[str]]) -> dict:
+    """One clip tracked with ``maps`` and ``variant`` (and the fold's weights, with the ``extra`` overrides): its
+    row."""
+    name, maps, variant, weights, extra = job
     from torchpose.core.errors import TorchposeError
     from torchpose.tracker import Tracker
 
     over = [f"variant={variant}", f"detect.part_maps={maps}"]
     if weights:
-        over.append(f"detect.learned.weights={weights}")
+        over += [f"detect.learned.weights={weights}", *extra]
     cfg = track_config(over)
     row: dict = {"clip": name, "maps": maps, "variant": variant}
     with tempfile.TemporaryDirectory() as tmp:
@@ -224,6 +225,7 @@ def main(argv=None) -> None:
     ap.add_argument("--maps", nargs="*", default=list(MAPS))
     ap.add_argument("--variants", nargs="*", default=list(VARIANTS))
     ap.add_argument("--name", default="learned_maps")
+    ap.add_argument("--extra", nargs="*", default=[], help="overrides of the learned and fused rows")
     args = ap.parse_args(argv)
     clips = available(args.clips if args.clips is not None else real_clips())
     reals = available(real_clips())
@@ -269,7 +271,7 @@ def main(argv=None) -> None:
         return
     pix = list(run_jobs(pixel_job, [(c, args.quick) for c in clips], args.jobs))
     jobs = [
-        (c, maps, var, None if maps == "colour" else str(weights_path(c, args.quick)))
+        (c, maps, var, None if maps == "colour" else str(weights_path(c, args.quick)), list(args.extra))
         for c in clips
         for var in args.variants
         for maps in args.maps
@@ -299,7 +301,10 @@ def main(argv=None) -> None:
         "seconds",
         "error",
     ]
-    notes = floors(rows, args.variants[0]) + [f"Whole study: {time.perf_counter() - t0:.0f} s with --jobs {args.jobs}."]
+    notes = floors(rows, args.variants[0]) + [f"Overrides of the learned and fused rows: {args.extra}."] * bool(
+        args.extra
+    )
+    notes += [f"Whole study: {time.perf_counter() - t0:.0f} s with --jobs {args.jobs}."]
     publish(args.name, rows + summary, keys, notes="\n".join(notes), docs=("docs/results.md",))
 
 

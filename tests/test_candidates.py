@@ -282,6 +282,21 @@ def test_find_peaks_against_pixel_loop(scale):
     assert list(zip(*(g.tolist() for g in find_peaks(one, thr, scale=scale)))) == want
 
 
+def test_find_peaks_with_a_threshold_per_frame():
+    """A (t, P) threshold: each frame's peaks are those of that frame's row of thresholds alone."""
+    from torchpose.ops.candidates import find_peaks
+
+    score, _, thr, _, _ = _sparse_inputs(4)
+    t = score.shape[0]
+    per = torch.stack([thr + 0.3 * f for f in range(t)])  # a stricter threshold in each later frame
+    got = list(zip(*(g.tolist() for g in find_peaks(score, per))))
+    want = []
+    for f in range(t):
+        rows = list(zip(*(g.tolist() for g in find_peaks(score[f : f + 1], per[f]))))
+        want += [(f, *r[1:]) for r in rows]
+    assert got == want and len({r[0] for r in got}) == t
+
+
 def test_sparse_candidates_scale_equals_scaled_copy():
     """Costs passed as they are with ``scale = -1 / k`` give what the negated, divided copy gives (stage 1)."""
     from torchpose.ops.candidates import sparse_candidates

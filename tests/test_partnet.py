@@ -300,3 +300,32 @@ def test_track_with_the_shipped_weights(tmp_path, small_video, maps):
     assert p.returncode == 0, p.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert m["strict"]["overall"] is not None
+
+
+def test_keep_best_gives_every_part_type_a_candidate_in_every_frame():
+    """With learned maps and detect.learned.keep_best, a frame whose maps miss a part type still gets candidates
+    of it (its best local maximum), so the tree still has a pose; without it, that frame has none."""
+    from torchpose.core.config import DetectConfig, LearnedMapsConfig
+    from torchpose.stage2.detect import Detector
+
+    _, frames, ends, seen = _clip(T=2)
+    body = Body.from_height(60.0)
+    tgt, _ = part_targets(ends, seen, body, 120, 160)
+    prob = 0.02 + 0.96 * tgt
+    prob[1, PART_TYPES.index("lower_leg")] = 0.02  # frame 1: no lower leg anywhere
+    counts = {}
+    for keep in (False, True):
+        cfg = DetectConfig(part_maps="learned", learned=LearnedMapsConfig(keep_best=keep), num_samples=100)
+        det = Detector.__new__(Detector)  # the pieces only: no appearance needed for given maps
+        det.cfg, det.log_thresholds = (
+            cfg,
+            torch.tensor([-float(getattr(cfg.thresholds, t)) / cfg.k for t in PART_TYPES]),
+        )
+        pf = PartFilters(body, (120, 160), stride=2)
+        pot = pf(prob, divide=pf.constant.clamp_min(1e-12) * cfg.k)
+        thr = det.frame_thresholds(pot)
+        c = candidates_from_potentials(pot, pf.angles, body, thr, 50, stride=2)
+        counts[keep] = c["lower_leg"].valid.sum(1).tolist()
+        assert thr.shape == ((2, 6) if keep else (6,))
+    assert counts[False][0] > 0 and counts[False][1] == 0
+    assert counts[True][0] == counts[False][0] and counts[True][1] > 0

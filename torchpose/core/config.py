@@ -672,6 +672,9 @@ class LearnedMapsConfig:
     weights: Optional[str] = None
     #: fused: the weight of the learned maps' log-odds, ``logit p = w logit p_learned + (1 - w) logit p_colour``
     fuse_weight: float = 0.5
+    #: a part type with no candidate above its threshold in a frame keeps its best one there (the learned maps
+    #: are confident: without it a frame where one part type is missed gets no pose at all)
+    keep_best: bool = False
     #: frames per batch of the network (memory)
     chunk: int = 8
 

@@ -207,7 +207,7 @@ def sparse_candidates(
     stride: int = 1,
 ) -> dict[str, Candidates] | list[dict[str, Candidates]]:
     """Candidates of every part type and orientation from scores ``scale * score`` ``(t, P, O, H, W)`` (higher
-    is better; ``threshold`` ``(P,)`` is in the same units as ``scale * score``).
+    is better; ``threshold`` ``(P,)``, or ``(t, P)`` per frame, is in the same units as ``scale * score``).
 
     A candidate is a local maximum in position (3x3, ties broken in raster order as
     :func:`~torchpose.ops.candidates.local_maxima`) within its orientation's map whose score passes the part's
@@ -281,8 +281,8 @@ def sample_peak_blocks(
 
 def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Tensor, ...]:
     """The local maxima of :func:`sparse_candidates` in ``scale * score`` ``(t, P, O, H, W)`` that pass
-    ``threshold`` ``(P,)``: ``(frame, part, orientation, y, x, scale * score)`` index and value tensors, in
-    the flat order of ``score``.
+    ``threshold`` ``(P,)`` (or ``(t, P)``: one per frame and part): ``(frame, part, orientation, y, x, scale *
+    score)`` index and value tensors, in the flat order of ``score``.
 
     ``score`` may be a view with gaps between its rows and planes (e.g. the crop of a padded FFT output,
     :meth:`~torchpose.ops.chamfer.ChamferMatcher.orientation_costs`): it is read in place, never copied; other
@@ -293,6 +293,7 @@ def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Te
         raise ValueError(f"find_peaks: scale must be finite and non-zero, got {scale}")
     # scale * v >= thr  <=>  v >= thr / scale (scale > 0), v <= thr / scale (scale < 0); s below is in score units
     thr_raw = threshold.to(score) / scale
+    per_frame = thr_raw.dim() == 2  # (t, P): a threshold per frame and part
     if score.numel() == 0:
         z = torch.zeros(0, dtype=torch.long, device=score.device)
         return z, z, z, z, z, score.new_zeros(0)
@@ -306,7 +307,7 @@ def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Te
     # (a row reduction reads the array once, 4x faster than the broadcast compare; on stage-2 potentials
     # about 1 row in 8 passes). Rows holding a NaN are kept, so a NaN is compared as in the full scan.
     best = score.amax(-1) if scale > 0 else score.amin(-1)  # (t, P, O, H)
-    row_thr = thr_raw.view(1, P, 1, 1)
+    row_thr = thr_raw.view(t, P, 1, 1) if per_frame else thr_raw.view(1, P, 1, 1)
     keep = (best >= row_thr) if scale > 0 else (best <= row_thr)
     r = (keep | best.isnan()).nonzero()  # (rows, 4), in flat order
     roff = (r * torch.tensor(st[:4], device=r.device)).sum(
@@ -315,7 +316,7 @@ def find_peaks(score: Tensor, threshold: Tensor, scale: float = 1.0) -> tuple[Te
     # the row offsets are multiples of st[3] (the outer strides are), so the kept rows are copied whole
     rows = score.as_strided(((span + st[3] - 1) // st[3], W), (st[3], 1), score.storage_offset())
     sel = rows.index_select(0, roff // st[3])  # (rows, W)
-    rt = thr_raw[r[:, 1], None]
+    rt = thr_raw[r[:, 0], r[:, 1], None] if per_frame else thr_raw[r[:, 1], None]
     ok = (sel >= rt) if scale > 0 else (sel <= rt)
     ri, xs = ok.nonzero(as_tuple=True)
     lin = roff[ri] + xs  # storage offsets, increasing in the flat order of score

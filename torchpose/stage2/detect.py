@@ -229,6 +229,17 @@ class Detector:
             d = pf.constant.to(prob).clamp_min(1e-12) * self.k  # (6, O)
         return pf(prob, divide=d)
 
+    def frame_thresholds(self, pot: Tensor) -> Tensor:
+        """The candidates' log-thresholds of potentials ``pot`` ``(T, 6, O, H, W)``: ``(6,)`` (``detect.thresholds``),
+        or with learned or fused maps and ``detect.learned.keep_best`` ``(T, 6)``, each lowered to the frame's best
+        value of the part type where nothing reaches it, so that every part type keeps a candidate."""
+        thr = self.log_thresholds.to(pot)
+        if self.cfg.part_maps == "colour" or not self.cfg.learned.keep_best or pot.shape[0] == 0:
+            return thr
+        best = pot.amax(dim=(2, 3, 4))  # (T, 6)
+        best = torch.where(torch.isfinite(best), best, thr[None].expand_as(best))
+        return torch.minimum(thr[None], best)
+
     def begin(
         self,
         frames: Tensor,
@@ -306,7 +317,7 @@ class Detector:
                     pot,
                     self.filters[i].angles,
                     body,
-                    self.log_thresholds,
+                    self.frame_thresholds(pot),
                     int(cfg.max_candidates),
                     generator,
                     stride=self.filters[i].stride,

@@ -540,7 +540,7 @@ def candidates_from_potentials(
         angles: ``(O,)`` radians (``PartFilters.angles``).
         body: part sizes of the rectangles (:func:`type_sizes`).
         thresholds: ``(6,)`` log-thresholds ``log(thresh_i)`` in PART_TYPES order (Table 6.1's ``exp(-3.0)`` is
-            ``-3.0``).
+            ``-3.0``), or ``(T, 6)``: one per frame.
         max_candidates: at most this many per frame and type (before the limbs' direction doubling).
         generator: random generator of the sampling.
         head_angle: angle of head candidates (radians).
@@ -558,9 +558,10 @@ def candidates_from_potentials(
     angles = torch.as_tensor(angles, device=pot.device, dtype=pot.dtype).reshape(-1)
     if angles.shape[0] != O:
         raise ValueError(f"candidates_from_potentials: {O} orientations but {angles.shape[0]} angles")
-    thr = torch.as_tensor(thresholds, device=pot.device, dtype=pot.dtype).reshape(-1)
-    if thr.shape[0] != P:
-        raise ValueError(f"candidates_from_potentials: thresholds must be (6,), got {tuple(thr.shape)}")
+    thr = torch.as_tensor(thresholds, device=pot.device, dtype=pot.dtype)
+    thr = thr if thr.dim() == 2 else thr.reshape(-1)
+    if tuple(thr.shape) not in ((P,), (T, P)):
+        raise ValueError(f"candidates_from_potentials: thresholds must be (6,) or (T, 6), got {tuple(thr.shape)}")
     if int(max_candidates) < 1:
         raise ValueError(f"candidates_from_potentials: max_candidates must be >= 1, got {max_candidates}")
     if O > 1 and not bool(torch.isneginf(pot[:, _HEAD, 1:]).all()):
