@@ -277,6 +277,14 @@ LITERAL_DEFAULTS_ALLOWED = {
             "temporal/sequential.py",
         )
     },
+    # the part-map network's own: a convolution's stride, its channels, and the training run's settings
+    # (torchpose.train.partmaps.TrainConfig: windows per step, channels, its random seed)
+    ("model/partnet.py", "stride"): "a convolution's stride",
+    ("model/partnet.py", "width"): "channels",
+    ("model/partnet.py", "device"): "cpu",
+    ("train/partmaps.py", "batch"): "windows per training step",
+    ("train/partmaps.py", "width"): "channels",
+    ("train/partmaps.py", "seed"): "the training's random seed",
     # metadata of files and records, names in messages
     **{("io/poses.py", k): "file metadata" for k in ("width", "height", "fps", "truth", "name")},
     **{("eval/datasets.py", k): "file metadata" for k in ("width", "height", "fps", "name")},

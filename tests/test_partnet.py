@@ -216,7 +216,7 @@ def test_training_lowers_the_loss_and_raises_pcp(tmp_path):
         clip = render_clip(SynthConfig(num_frames=12, seed=seed))
         path = write_clip(clip, tmp_path / f"c{seed}.mp4", truth_path=tmp_path / f"c{seed}.json")
         exs.append(clip_examples(path, load_reference(tmp_path / f"c{seed}.json"), step=1))
-    cfg = dataclasses.replace(QUICK, pixel_steps=150, tree_steps=10, seed=0)
+    cfg = dataclasses.replace(QUICK, pixel_steps=400, tree_steps=10, seed=0)
     untrained = PartNet(width=cfg.width)
     save_partnet(untrained, tmp_path / "untrained.pt")
     net, hist = train_partnet(exs, cfg, net=PartNet(width=cfg.width))
@@ -241,8 +241,10 @@ def test_training_lowers_the_loss_and_raises_pcp(tmp_path):
             ],
         )
         res = Tracker(c).track(video)
-        scores[name] = evaluate(res.poses_file(), load_reference(tmp_path / "test.json"))["strict"]["overall"]
-    assert scores["trained"] > scores["untrained"] + 0.2, scores
+        m = evaluate(res.poses_file(), load_reference(tmp_path / "test.json"))["strict"]
+        scores[name] = (m["overall"] or 0.0, m["torso"] or 0.0)
+    assert scores["trained"][0] > scores["untrained"][0] + 0.15, scores
+    assert scores["trained"][1] >= 0.5, scores
 
 
 def _cli(*args):

@@ -35,6 +35,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from torchpose.core.body import PART_TYPES, PARTS, Body, part_type
+from torchpose.core.config import LearnedMapsConfig
 from torchpose.core.errors import InputError
 from torchpose.core.types import Rects
 from torchpose.ops.raster import rect_masks
@@ -112,7 +113,7 @@ class PartNet(nn.Module):
         return sum(p.numel() for p in self.parameters())
 
 
-def part_probabilities(net: PartNet, frames: Tensor, chunk: int = 8) -> Tensor:
+def part_probabilities(net: PartNet, frames: Tensor, chunk: int = LearnedMapsConfig.chunk) -> Tensor:
     """``(T, 6, H, W)`` probabilities of ``frames`` ``(T, 3, H, W)`` in [0, 1], ``chunk`` frames at a time, in the
     frames' dtype (the network runs in its own dtype and on its own device, without autograd)."""
     p = next(net.parameters())

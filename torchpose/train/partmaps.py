@@ -41,7 +41,7 @@ import torch
 from torch import Tensor
 
 from torchpose.core.body import PART_TYPES, PARTS, Body, part_type
-from torchpose.core.config import DetectConfig
+from torchpose.core.config import DetectConfig, ProcessingConfig
 from torchpose.eval.datasets import Reference
 from torchpose.io.video import VideoSource
 from torchpose.model.learn import correct_candidates, potential_at, set_log_likelihood
@@ -109,7 +109,7 @@ class TrainConfig:
     #: network width
     width: int = 24
     #: the person height of the examples (``processing.person_height``)
-    person_height: float = 120.0
+    person_height: float = ProcessingConfig.person_height
     seed: int = 0
     #: stop after this many seconds (None: no limit)
     max_seconds: float | None = None
