@@ -671,7 +671,7 @@ class LearnedMapsConfig:
     #: the network's weights file; null = the file shipped in the package (torchpose/weights/partnet.pt)
     weights: Optional[str] = None
     #: fused: the weight of the learned maps' log-odds, ``logit p = w logit p_learned + (1 - w) logit p_colour``
-    fuse_weight: float = 0.5
+    fuse_weight: float = 0.25
     #: a part type with no candidate above its threshold in a frame keeps its best one there (the learned maps
     #: are confident: without it a frame where one part type is missed gets no pose at all)
     keep_best: bool = False
