@@ -48,6 +48,7 @@ import shlex
 import subprocess
 import sys
 import tempfile
+import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -251,6 +252,23 @@ def scores(res, ref) -> dict:
         if own and own[0]["overall"] is not None:
             out["primary_overall"] = round(float(own[0]["overall"]), 4)
     return out
+
+
+def track_scored(name: str, path, ref, cfg, build_cfg=None) -> tuple[dict, Any]:
+    """Track clip ``name`` (``path``, reference ``ref``) whole under ``cfg``, with model building cached under
+    ``build_cfg`` (default ``cfg``): ``(row, result)`` with the row's ``seconds`` (detection), ``frames`` and
+    :func:`scores`, or ``({"error": ...}, None)`` when a stage found no one."""
+    from torchpose.core.errors import TorchposeError
+    from torchpose.tracker import Tracker
+
+    try:
+        build = cached_build(path, cfg if build_cfg is None else build_cfg, name)
+        t0 = time.perf_counter()
+        res = Tracker(cfg).track(path, build=build)
+    except TorchposeError as e:
+        return {"error": str(e)}, None
+    row = {"seconds": round(time.perf_counter() - t0, 1), "frames": len(res.track)}
+    return {**row, **scores(res, ref)}, res
 
 
 def sub_reference(ref, frame_index):

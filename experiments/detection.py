@@ -29,7 +29,6 @@ import argparse
 import json
 import logging
 import tempfile
-import time
 from pathlib import Path
 
 from experiments.common import (
@@ -37,13 +36,12 @@ from experiments.common import (
     TYPES,
     all_clips,
     available,
-    cached_build,
     clip_input,
     command_line,
     publish,
     run_jobs,
-    scores,
     track_config,
+    track_scored,
     write_still,
 )
 
@@ -80,23 +78,15 @@ def preset_overrides(preset: str, overrides=()) -> list[str]:
 def run(job: tuple[str, str, list[str], str | None]) -> dict:
     """One clip under one preset: the row of the table (and the overlay still ``job[3]``, a figure name)."""
     name, preset, overrides, still = job
-    from torchpose.core.errors import TorchposeError
-    from torchpose.tracker import Tracker
 
     cfg = track_config(preset_overrides(preset, overrides))
     with tempfile.TemporaryDirectory() as tmp:
         path, ref, ph = clip_input(name, Path(tmp))
         cfg.processing.input_person_height = ph
-        row: dict = {"clip": name, "preset": preset}
-        try:
-            build = cached_build(path, cfg, name)
-            t0 = time.perf_counter()
-            res = Tracker(cfg).track(path, build=build)
-        except TorchposeError as e:
-            return {**row, "error": str(e)}
-        row["seconds"] = round(time.perf_counter() - t0, 1)
-        row["frames"] = len(res.track)
-        row.update(scores(res, ref))
+        got, res = track_scored(name, path, ref, cfg)
+        row: dict = {"clip": name, "preset": preset, **got}
+        if res is None:
+            return row
         if name == "sports2d_walk_wall.mp4":
             import torch
 

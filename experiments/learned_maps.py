@@ -41,7 +41,6 @@ from experiments.common import (
     TYPES,
     available,
     cache_dir,
-    cached_build,
     clip_input,
     command_line,
     mean,
@@ -49,8 +48,8 @@ from experiments.common import (
     real_clips,
     run_jobs,
     save_figure,
-    scores,
     track_config,
+    track_scored,
 )
 
 #: The synthetic clips every network also trains on.
@@ -143,31 +142,22 @@ def track_job(job: tuple[str, str, str, str | None, list[str]]) -> dict:
     """One clip tracked with ``maps`` and ``variant`` (and the fold's weights, with the ``extra`` overrides): its
     row."""
     name, maps, variant, weights, extra = job
-    from torchpose.core.errors import TorchposeError
-    from torchpose.tracker import Tracker
 
     over = [f"variant={variant}", f"detect.part_maps={maps}"]
     if weights:
         over += [f"detect.learned.weights={weights}", *extra]
     cfg = track_config(over)
-    row: dict = {"clip": name, "maps": maps, "variant": variant}
     with tempfile.TemporaryDirectory() as tmp:
         path, ref, ph = clip_input(name, Path(tmp))
         cfg.processing.input_person_height = ph
-        try:
-            build = cached_build(path, track_config(), name)  # model building does not see the part maps
-            t0 = time.perf_counter()
-            res = Tracker(cfg).track(path, build=build)
-        except TorchposeError as e:
-            return {**row, "error": str(e)}
-        row["seconds"] = round(time.perf_counter() - t0, 1)
-        row["frames"] = len(res.track)
-        row.update(scores(res, ref))
-    return row
+        # model building does not see the part maps: one cached build for every row of a clip
+        got, _ = track_scored(name, path, ref, cfg, build_cfg=track_config())
+    return {"clip": name, "maps": maps, "variant": variant, **got}
 
 
 def floors(rows: list[dict], variant: str) -> list[str]:
-    """The issue's floors for ``fused`` against ``colour`` under ``variant``, as Markdown lines."""
+    """How ``fused`` compares with ``colour`` under ``variant`` (means, arms, the per-clip differences), as Markdown
+    lines."""
     by = {(r["clip"], r["maps"]): r for r in rows if r["variant"] == variant and not r.get("error")}
     clips = sorted({c for c, m in by if m == "colour"})
     out = []

@@ -8,6 +8,7 @@ import math
 
 import pytest
 import torch
+from cli_run import one_error_line, run
 
 from torchpose.core.body import PART_TYPES, PARTS, Body, part_type
 from torchpose.core.config import SynthConfig
@@ -247,17 +248,6 @@ def test_training_lowers_the_loss_and_raises_pcp(tmp_path):
     assert scores["trained"][1] >= 0.5, scores
 
 
-def _cli(*args):
-    import os
-    import subprocess
-    import sys
-
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    return subprocess.run(
-        [sys.executable, "-m", "torchpose.cli", *args], capture_output=True, text=True, env=env, timeout=300
-    )
-
-
 @pytest.fixture(scope="module")
 def small_video(tmp_path_factory):
     from torchpose.eval.synth import write_clip
@@ -274,12 +264,11 @@ def test_bad_weights_file_is_one_error_line_and_nothing_written(tmp_path, small_
     if kind == "corrupt":
         w.write_bytes(b"\x00garbage")
     out = tmp_path / "o"
-    p = _cli(
+    p = run(
         "track", f"video={small_video}", f"output_dir={out}", "detect.part_maps=fused", f"detect.learned.weights={w}"
     )
-    lines = [line for line in p.stderr.splitlines() if line.strip()]
-    assert p.returncode == 2 and len(lines) == 1 and lines[0].startswith("torchpose: error:"), p.stderr
-    assert "part-map weights" in lines[0] and "Traceback" not in p.stdout + p.stderr
+    one_error_line(p)
+    assert "part-map weights" in p.stderr
     assert not (out / "poses.json").exists()
 
 
@@ -290,7 +279,7 @@ def test_track_with_the_shipped_weights(tmp_path, small_video, maps):
     import json
 
     out = tmp_path / "o"
-    p = _cli(
+    p = run(
         "track",
         f"video={small_video}",
         f"output_dir={out}",

@@ -3,13 +3,11 @@ COCO and DeepLabCut by a round trip through ``torchpose export``, PoseTrack and 
 synthetic clip's exact truth; ``track truth=`` and ``build truth=`` with them, and bad truths as one error line."""
 
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import torch
+from cli_run import one_error_line, run  # noqa: E402
 
 from torchpose.core.errors import InputError
 from torchpose.eval.datasets import (
@@ -22,21 +20,7 @@ from torchpose.eval.metrics import evaluate
 from torchpose.io.export import coco_keypoints
 from torchpose.io.poses import read_poses
 
-ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
 FAST = ["processing.input_person_height=80", "overlay=false", "device=cpu", "build.scale_factors=[1.0]"]
-
-
-def run(*args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "torchpose.cli", *args], capture_output=True, text=True, cwd=cwd, env=ENV, timeout=300
-    )
-
-
-def _one_error_line(p):
-    assert p.returncode == 2, p.stderr
-    lines = [l for l in p.stderr.splitlines() if l.strip()]
-    assert len(lines) == 1 and lines[0].startswith("torchpose: error:"), p.stderr
-    assert "Traceback" not in p.stdout + p.stderr
 
 
 @pytest.fixture(scope="module")
@@ -248,7 +232,7 @@ def test_track_and_build_score_against_a_coco_truth_and_refuse_bad_ones(clip, tm
         *FAST,
         cwd=tmp_path,
     )
-    _one_error_line(p)
+    one_error_line(p)
     assert "is not a dlc truth file" in p.stderr and not (tmp_path / "x").exists()
     longer = json.loads(coco.read_text())
     longer.append({**longer[-1], "image_id": 6})
@@ -261,8 +245,8 @@ def test_track_and_build_score_against_a_coco_truth_and_refuse_bad_ones(clip, tm
         FAST[0],
         cwd=tmp_path,
     )
-    _one_error_line(p)
+    one_error_line(p)
     assert "has frame 6, the video" in p.stderr and not (tmp_path / "y").exists()
     p = run("track", f"video={video}", f"output_dir={tmp_path / 'z'}", "truth_format=xml", *FAST, cwd=tmp_path)
-    _one_error_line(p)
+    one_error_line(p)
     assert "truth_format must be one of auto, poses" in p.stderr

@@ -3,9 +3,6 @@
 not repeated); bad input is one error line."""
 
 import csv
-import os
-import subprocess
-import sys
 
 import pytest
 import yaml
@@ -16,21 +13,9 @@ from torchpose.tune import loco  # noqa: E402
 
 pytestmark = pytest.mark.slow  # the command line in subprocesses
 
-ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
+from cli_run import one_error_line, run  # noqa: E402
+
 FAST = ["processing.input_person_height=80", "build.scale_factors=[1.0]", "device=cpu"]
-
-
-def run(*args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "torchpose.cli", *args], capture_output=True, text=True, cwd=cwd, env=ENV, timeout=300
-    )
-
-
-def _one_error_line(p, code=2):
-    assert p.returncode == code, p.stderr
-    lines = [l for l in p.stderr.splitlines() if l.strip()]
-    assert len(lines) == 1 and lines[0].startswith("torchpose: error:"), p.stderr
-    assert "Traceback" not in p.stdout + p.stderr
 
 
 @pytest.fixture(scope="module")
@@ -119,24 +104,24 @@ def test_loco_rows():
 def test_tune_bad_inputs_are_one_line(clips, tmp_path):
     base = [f"output_dir={tmp_path / 'o'}", *FAST]
     p = run("tune", f"tune.clips=[{clips / 'clips' / 'c0.mp4'},{tmp_path / 'none.mp4'}]", *base, cwd=tmp_path)
-    _one_error_line(p)
+    one_error_line(p)
     assert "clip not found" in p.stderr
     p = run("tune", f"tune.clips={clips / 'clips'}", *base, cwd=tmp_path)
-    _one_error_line(p)
+    one_error_line(p)
     assert "tune.truth" in p.stderr
     (tmp_path / "few").mkdir()
     p = run("tune", f"tune.clips={clips / 'clips'}", f"tune.truth={tmp_path / 'few'}", *base, cwd=tmp_path)
-    _one_error_line(p)
+    one_error_line(p)
     assert "no truth for c0.mp4" in p.stderr
     p = run("tune", f"tune.clips={clips / 'clips'}", "+tune.space.build.k=[0.1,1]", *base, cwd=tmp_path)
-    _one_error_line(p)
+    one_error_line(p)
     assert "tune.space.build.k must be a key of detect, motion, variant" in p.stderr
     p = run("tune", f"tune.clips={clips / 'clips'}", "tune.space.motion.v_max=[5,1]", *base, cwd=tmp_path)
-    _one_error_line(p)
+    one_error_line(p)
     assert "low < high" in p.stderr
     assert not (tmp_path / "o").exists()
     p = run("tune", f"tune.clips={clips / 'clips'}", "tune.sampler=grid", *base, cwd=tmp_path)
-    _one_error_line(p)
+    one_error_line(p)
     assert "tune.sampler must be one of random, tpe" in p.stderr
     # another study in the output folder
     out = tmp_path / "other"
@@ -155,5 +140,5 @@ def test_tune_bad_inputs_are_one_line(clips, tmp_path):
         *FAST,
         cwd=tmp_path,
     )
-    _one_error_line(p)
+    one_error_line(p)
     assert "holds a study of other clips" in p.stderr

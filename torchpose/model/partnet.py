@@ -246,11 +246,6 @@ def pixel_loss(logits: Tensor, target: Tensor, weight: Tensor) -> Tensor:
     return per[has].sum() / has.sum().clamp_min(1) if bool(has.any()) else per.sum() * 0.0
 
 
-def mean_logit(p: Tensor) -> float:
-    """Mean log-odds of a probability map (a diagnostic of calibration)."""
-    return float(torch.logit(p.clamp(_EPS, 1 - _EPS)).mean())
-
-
 __all__ = [
     "PartNet",
     "SHIPPED",

@@ -51,7 +51,6 @@ from torchpose.stage2.detect import detect_unary
 from torchpose.stage2.filters import PartFilters, candidates_from_potentials
 
 _TORSO = PARTS.index("torso")
-# mirrored limbs: left <-> right (the targets are per part type, so a mirror needs no relabelling)
 
 
 @dataclass
