@@ -57,6 +57,7 @@ from typing import Any
 
 from torchpose.core.config import DemoConfig, SynthConfig
 from torchpose.io.atomic import atomic_path, write_text
+from torchpose.tune import choose_frames  # noqa: F401 - the studies pick their frames as torchpose tune does
 
 REPO = Path(__file__).resolve().parents[1]
 #: ../shared/data (``TORCHPOSE_DATA`` moves it, as for the tests).
@@ -312,30 +313,6 @@ class Clip:
     runs: list = dataclasses.field(default_factory=list)
     foreground: Any = None
     size: tuple = (0, 0, 0.0)
-
-
-def choose_frames(ref, num_frames: int, frames: int = 32, runs: int = 4) -> list[list[int]]:
-    """Runs of consecutive frame indices: ``runs`` runs of ``frames // runs`` frames spread evenly over the span
-    from the first to the last frame where the reference sees any part (the whole span when it is shorter
-    than ``frames``); overlapping runs are merged. Pure function of the reference's ``index``/``visible``."""
-    seen = [int(i) for i, v in zip(ref.index.tolist(), ref.visible.any(1).tolist()) if v and 0 <= int(i) < num_frames]
-    if not seen:
-        return []
-    lo, hi = min(seen), max(seen)
-    if hi - lo + 1 <= frames:
-        return [list(range(lo, hi + 1))]
-    L = max(1, frames // max(1, runs))
-    starts = [round(lo + k * (hi - L + 1 - lo) / max(1, runs - 1)) for k in range(runs)] if runs > 1 else [lo]
-    idx = sorted({s + j for s in starts for j in range(L)})
-    out, cur = [], [idx[0]]
-    for i in idx[1:]:
-        if i == cur[-1] + 1:
-            cur.append(i)
-        else:
-            out.append(cur)
-            cur = [i]
-    out.append(cur)
-    return out
 
 
 def load_clip(name: str, tmp: Path, frames: int = 32, runs: int = 4, cfg=None) -> Clip:

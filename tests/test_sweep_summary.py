@@ -2,6 +2,7 @@
 jobs that fail, and the gathering from job folders as any launcher leaves them."""
 
 import csv
+import importlib.util
 import json
 import os
 import subprocess
@@ -37,8 +38,8 @@ def test_track_sweep_with_truth_summarises_every_job_ranked_by_pcp(tmp_path):
             "overlay=false",
             "device=cpu",
             "build.scale_factors=[1.0]",
-            "detect.thresholds.torso=0.6,0.9,-1",  # -1 is out of range: those jobs fail, the others go on
-            "motion.v_max=8,26",
+            "detect.thresholds.torso=0.6,0.8,1.0,-1",  # -1 is out of range: those jobs fail, the others go on
+            "motion.v_max=8,16,26",
             f"hydra.sweep.dir={sweep}",
         ],
         capture_output=True,
@@ -50,20 +51,20 @@ def test_track_sweep_with_truth_summarises_every_job_ranked_by_pcp(tmp_path):
     assert "Traceback" not in p.stdout + p.stderr, p.stderr[-3000:]
     # the sweep ends with one line naming the failed jobs and exit status 2, after the summary
     assert p.returncode == 2 and p.stderr.splitlines()[-1] == (
-        f"torchpose: error: 2 of 6 jobs failed; see {sweep}/summary.md"
+        f"torchpose: error: 3 of 12 jobs failed; see {sweep}/summary.md"
     ), p.stderr[-3000:]
     for name in ("summary.csv", "summary.md", "summary.png"):
         assert (sweep / name).is_file() and (sweep / name).stat().st_size > 0, name
     rows = list(csv.DictReader((sweep / "summary.csv").open()))
-    assert len(rows) == 6
+    assert len(rows) == 12
     metrics = {}
     for f in sweep.glob("*/metrics.json"):
         metrics[f.parent.name] = json.loads(f.read_text())["strict"]["overall"]
-    assert len(metrics) == 4
+    assert len(metrics) == 9  # the nine-job sweep, each job scored
     best = max(metrics, key=lambda k: (metrics[k], -int(k)))
     assert rows[0]["folder"] == best and float(rows[0]["pcp"]) == pytest.approx(metrics[best])
     pcps = [float(r["pcp"]) for r in rows if r["pcp"]]
-    assert pcps == sorted(pcps, reverse=True) and len(pcps) == 4
+    assert pcps == sorted(pcps, reverse=True) and len(pcps) == 9
     for r in rows:
         job = json.loads((sweep / r["folder"] / JOB_FILE).read_text())
         assert f"detect.thresholds.torso={r['detect.thresholds.torso']}" in job["overrides"]
@@ -74,7 +75,7 @@ def test_track_sweep_with_truth_summarises_every_job_ranked_by_pcp(tmp_path):
             assert r["status"] == "completed" and not r["error"] and float(r["seconds"]) > 0
             assert float(r["torso"]) >= 0 and r["video"] == str(video)
     md = (sweep / "summary.md").read_text()
-    assert "6 jobs, 2 failed, ranked by strict overall PCP" in md and f"`video={video}`" in md
+    assert "12 jobs, 3 failed, ranked by strict overall PCP" in md and f"`video={video}`" in md
 
 
 def _job(root: Path, name: str, overrides: list[str], record: dict | None):
@@ -137,3 +138,51 @@ def test_callback_records_a_job_that_raised_and_summarises_at_the_end(tmp_path):
     rows = gather(tmp_path)
     assert {r["folder"]: r["status"] for r in rows} == {"0": "completed", "1": "failed"}
     assert (tmp_path / "summary.png").is_file()  # a=1,2 is a numeric sweep with a value
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
+    reason="hydra-submitit-launcher not installed (pip install hydra-submitit-launcher)",
+)
+def test_submitit_sweep_summarises_scores_and_errors(tmp_path):
+    """submitit runs each job in its own process from a pickled task: the job still records its error and its
+    metrics file, so the summary ranks by PCP and the failed job carries its error."""
+    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
+
+    clip = render_clip(SynthConfig(num_frames=6, height=160, width=200, person_height=80.0))
+    video = write_clip(clip, tmp_path / "w.mp4", truth_path=tmp_path / "w.json")
+    sweep = tmp_path / "sweep"
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torchpose.cli",
+            "track",
+            "--multirun",
+            "hydra/launcher=submitit_local",
+            f"video={video}",
+            f"truth={tmp_path / 'w.json'}",
+            "processing.input_person_height=80",
+            "overlay=false",
+            "device=cpu",
+            "build.scale_factors=[1.0]",
+            "detect.thresholds.torso=0.8,-1",
+            f"hydra.sweep.dir={sweep}",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=ENV,
+        timeout=600,
+    )
+    assert p.returncode == 2 and p.stderr.splitlines()[-1] == (
+        f"torchpose: error: 1 of 2 jobs failed; see {sweep}/summary.md"
+    ), p.stderr[-3000:]
+    rows = {r["detect.thresholds.torso"]: r for r in csv.DictReader((sweep / "summary.csv").open())}
+    good, bad = rows["0.8"], rows["-1"]
+    metrics = json.loads((sweep / good["folder"] / "metrics.json").read_text())["strict"]
+    assert good["status"] == "completed" and float(good["pcp"]) == pytest.approx(metrics["overall"])
+    assert float(good["torso"]) == pytest.approx(metrics["torso"])
+    assert bad["status"] == "failed" and "detect.thresholds.torso must be > 0" in bad["error"]
+    assert "ranked by strict overall PCP" in (sweep / "summary.md").read_text()

@@ -9,7 +9,7 @@ import yaml
 
 pytest.importorskip("optuna")
 
-from torchpose.tune import loco  # noqa: E402
+from torchpose.tune import clip_name, list_clips, loco, synthetic_config  # noqa: E402
 
 pytestmark = pytest.mark.slow  # the command line in subprocesses
 
@@ -87,6 +87,93 @@ def test_tune_writes_a_preset_track_loads_and_resumes_without_repeating(clips, t
     assert again[3]["detect.k"] != first[1]["detect.k"]  # the sampler drew on
 
 
+SMALL_SYNTH = [
+    "tune.synth.num_frames=5",
+    "tune.synth.height=120",
+    "tune.synth.width=160",
+    "tune.synth.person_height=80",
+]
+
+
+def test_tune_on_a_synthetic_clip_needs_no_truth_file(clips, tmp_path):
+    out = tmp_path / "out"
+    args = [
+        "tune",
+        f"tune.clips=[{clips / 'clips' / 'c0.mp4'},synthetic:walk:none:2]",
+        f"tune.truth={clips / 'truths'}",
+    ]
+    p = run(
+        *args, f"output_dir={out}", "tune.trials=1", "tune.frames=4", "tune.runs=2", *SMALL_SYNTH, *FAST, cwd=tmp_path
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    # 4 frames in 2 runs, spread over the frames the truth sees
+    assert "synthetic_walk_none_2: scored on frames 0-1, 3-4" in p.stdout + p.stderr
+    video, truth = out / "synthetic" / "synthetic_walk_none_2.mp4", out / "synthetic" / "synthetic_walk_none_2.json"
+    assert video.is_file() and truth.is_file()
+    from torchpose.io.poses import read_poses
+    from torchpose.io.video import VideoSource
+
+    assert VideoSource(video).num_frames == 5 and len(read_poses(truth).track.index) == 5
+    (row,) = _trials(out)
+    assert row["state"] == "complete" and 0.0 <= float(row["pcp_synthetic_walk_none_2"]) <= 1.0
+    assert float(row["value"]) == pytest.approx(
+        (float(row["pcp_c0"]) + float(row["pcp_synthetic_walk_none_2"])) / 2, abs=1e-4
+    )
+
+
+def test_list_clips_expands_folders_and_checks_synthetic_names(clips):
+    from torchpose.core.config import scored_synth
+    from torchpose.core.errors import ConfigError
+
+    got = list_clips([str(clips / "clips"), "synthetic:mixed:puppet"])
+    assert got == [clips / "clips" / "c0.mp4", clips / "clips" / "c1.mp4", "synthetic:mixed:puppet"]
+    assert [clip_name(c) for c in got] == ["c0", "c1", "synthetic_mixed_puppet"]
+    s = synthetic_config("synthetic:walk:lookalike:7", scored_synth())
+    assert (s.motion, s.distractor, s.seed, s.min_visible) == ("walk", "lookalike", 7, 0.5)
+    assert synthetic_config("synthetic:jump", scored_synth()).distractor == "none"
+    for bad in (
+        "synthetic:",
+        "synthetic:run",
+        "synthetic:walk:ghost",
+        "synthetic:walk:none:x",
+        "synthetic:walk:none:1:2",
+    ):
+        with pytest.raises(ConfigError, match="is not synthetic:<motion>"):
+            list_clips([bad])
+
+
+def test_runs_score_as_evaluate_does(clips):
+    """A trial's score over runs: each run tracked on its own and scored on its frames, the parts summed; one run
+    of every frame is exactly ``evaluate``'s strict overall PCP."""
+    import torch
+
+    from torchpose.eval.datasets import read_truth
+    from torchpose.eval.metrics import evaluate
+    from torchpose.tracker import Tracker
+    from torchpose.tune import run_score, truth_in, truth_runs
+
+    video, truth_path = clips / "clips" / "c0.mp4", clips / "truths" / "c0.json"
+    truth = read_truth(truth_path, video)
+    assert truth_runs(truth, 5, None, 4) == [(0, None)]
+    assert truth_runs(truth, 5, 4, 2) == [(0, 2), (3, 5)] and truth_runs(truth, 5, 10, 2) == [(0, 5)]
+    part = truth_in(truth, 1, 3)[0][1]
+    assert part.index.tolist() == [1, 2] and torch.equal(part.ends, truth[0][1].ends[1:3])
+    tracker = Tracker(overrides=["processing.input_person_height=80", "build.scale_factors=[1.0]", "device=cpu"])
+    build = tracker.build(video)[1]
+    whole = evaluate(tracker.track(video, build=build).poses_file(), truth)
+    assert run_score(tracker, video, build, truth, [(0, None)]) == pytest.approx(whole["strict"]["overall"])
+    correct = counted = 0
+    for a, b in [(0, 2), (3, 5)]:
+        res = tracker.track(video, build=build, frames=(a, b))
+        assert res.track.index.tolist() == list(range(a, b))
+        m = evaluate(res.poses_file(), truth_in(truth, a, b))
+        correct, counted = correct + m["correct"]["strict"]["overall"], counted + m["counts"]["overall"]
+    assert counted > 0
+    assert run_score(tracker, video, build, truth, [(0, 2), (3, 5)]) == pytest.approx(correct / counted)
+    with pytest.raises(ValueError, match="start < stop"):
+        tracker.track(video, build=build, frames=(3, 3))
+
+
 def test_loco_rows():
     scores = {0: {"a": 0.5, "b": 0.1}, 1: {"a": 0.2, "b": 0.6}, 2: {"a": 0.6, "b": 0.6}}
     rows = {r["clip"]: r for r in loco(scores, ["a", "b"])}
@@ -120,6 +207,9 @@ def test_tune_bad_inputs_are_one_line(clips, tmp_path):
     one_error_line(p)
     assert "low < high" in p.stderr
     assert not (tmp_path / "o").exists()
+    p = run("tune", "tune.clips=[synthetic:moonwalk]", *base, cwd=tmp_path)
+    one_error_line(p)
+    assert "synthetic:moonwalk is not synthetic:<motion>" in p.stderr
     p = run("tune", f"tune.clips={clips / 'clips'}", "tune.sampler=grid", *base, cwd=tmp_path)
     one_error_line(p)
     assert "tune.sampler must be one of random, tpe" in p.stderr

@@ -52,46 +52,51 @@ def _guard(fn: Callable) -> Callable:
     sweep goes on: the summary of the sweep lists it, and the command exits with status 2 at the end."""
 
     def wrapped(cfg):
-        if not _is_multirun():
-            return _run(fn, cfg)
-        import time
-
-        import torch
-
-        from torchpose.io.summary import hydra_job, one_line, write_job
-
-        torch.set_num_threads(1)  # joblib jobs are separate processes: one torch thread each
-        _JOB.clear()
-        t0, status, error, value = time.time(), "failed", None, None
-        try:
-            value = _run(fn, cfg, multirun=True)
-            status = "completed" if "error" not in _JOB else "failed"
-            error = _JOB.get("error")
-            return value
-        except Exception as e:  # noqa: BLE001 - any failure of one job is reported, the sweep goes on
-            log.exception("job failed: %s", one_line(e))
-            error = one_line(e)
-            _error_txt(cfg, error)
-            return None
-        finally:
-            job = hydra_job()
-            if job.get("job_dir"):
-                write_job(
-                    job["job_dir"],
-                    {
-                        **job,
-                        "command": fn.__name__.removeprefix("cmd_"),
-                        "status": status,
-                        "error": error,
-                        "seconds": round(time.time() - t0, 3),
-                        "value": value if isinstance(value, (int, float)) and value == value else None,
-                        "output_dir": str(cfg.get("output_dir", "")) if hasattr(cfg, "get") else "",
-                        "metrics_file": _JOB.get("metrics_file"),
-                    },
-                )
+        # module-level functions only: a launcher that pickles this closure by value (submitit, Ray) must still
+        # reach this module's _JOB in the job's process
+        return _multirun_job(fn, cfg) if _is_multirun() else _run(fn, cfg)
 
     wrapped.__name__ = fn.__name__
     return wrapped
+
+
+def _multirun_job(fn: Callable, cfg):
+    """One job of a multirun: ``fn`` on ``cfg``, with its job.json written whatever happens."""
+    import time
+
+    import torch
+
+    from torchpose.io.summary import hydra_job, one_line, write_job
+
+    torch.set_num_threads(1)  # joblib jobs are separate processes: one torch thread each
+    _JOB.clear()
+    t0, status, error, value = time.time(), "failed", None, None
+    try:
+        value = _run(fn, cfg, multirun=True)
+        status = "completed" if "error" not in _JOB else "failed"
+        error = _JOB.get("error")
+        return value
+    except Exception as e:  # noqa: BLE001 - any failure of one job is reported, the sweep goes on
+        log.exception("job failed: %s", one_line(e))
+        error = one_line(e)
+        _error_txt(cfg, error)
+        return None
+    finally:
+        job = hydra_job()
+        if job.get("job_dir"):
+            write_job(
+                job["job_dir"],
+                {
+                    **job,
+                    "command": fn.__name__.removeprefix("cmd_"),
+                    "status": status,
+                    "error": error,
+                    "seconds": round(time.time() - t0, 3),
+                    "value": value if isinstance(value, (int, float)) and value == value else None,
+                    "output_dir": str(cfg.get("output_dir", "")) if hasattr(cfg, "get") else "",
+                    "metrics_file": _JOB.get("metrics_file"),
+                },
+            )
 
 
 def _error_txt(cfg, msg: str) -> None:

@@ -187,6 +187,7 @@ class Tracker:
         keep_samples: bool = False,
         keep_potentials: bool = False,
         build: BuildResult | None = None,
+        frames: tuple[int, int] | None = None,
     ) -> TrackResult:
         """Model building, then detection (colour part filters, single-arm single-leg tree, samples, modes) on
         every frame of ``video``.
@@ -196,16 +197,27 @@ class Tracker:
                 root posterior; on the CPU) in ``result.stages["detect"]`` (the first person's, ``build.people[0]``).
             keep_potentials: also keep the ``(T, 6, O, H, W)`` potentials (large: ~3.5 MB per frame at 240x320).
             build: a model-building result of this video to reuse (e.g. to compare detection settings).
+            frames: ``(start, stop)``: detect in frames ``start`` to ``stop - 1`` only (one run of the temporal
+                chain; the track has those frames' rows), e.g. to score settings on parts of a long video.
         """
+        if frames is not None and not 0 <= int(frames[0]) < int(frames[1]):
+            raise ValueError(f"Tracker.track: frames must be (start, stop) with 0 <= start < stop, got {frames}")
         if build is None:
             source, build = self.build(video)
         else:
             source = VideoSource(video)
         with torch.inference_mode():  # see plain_tensors
-            res = self._track(source, build, keep_samples, keep_potentials)
+            res = self._track(source, build, keep_samples, keep_potentials, frames)
         return plain_tensors(res)
 
-    def _track(self, source: VideoSource, build: BuildResult, keep_samples: bool, keep_potentials: bool) -> TrackResult:
+    def _track(
+        self,
+        source: VideoSource,
+        build: BuildResult,
+        keep_samples: bool,
+        keep_potentials: bool,
+        frames: tuple[int, int] | None = None,
+    ) -> TrackResult:
         scale = build.scale
         gen = torch.Generator(device=self.device).manual_seed(self.cfg.seed + 1)
         people = build.people or [None]
@@ -217,7 +229,9 @@ class Tracker:
         if d.fuse_foreground == "off" or not d.fuse_moving_foreground:
             g = None
         offsets = [int(o) for o in g.local_offsets] if g is not None else [0]
-        windows = windowed(source.chunks(self.cfg.chunk_size, scale), max(0, -min(offsets)), max(0, max(offsets)))
+        start, stop = (0, None) if frames is None else (int(frames[0]), int(frames[1]))
+        chunks = source.chunks(self.cfg.chunk_size, scale, start, stop)
+        windows = windowed(chunks, max(0, -min(offsets)), max(0, max(offsets)))
         cache: dict = {}
         detectors: list = []
         indices: list[Tensor] = []
@@ -245,7 +259,8 @@ class Tracker:
                 bar.update(len(chunk.index))
                 yield frames, fg
 
-        with tqdm(total=source.num_frames, desc="frames", unit="frame", disable=None, leave=False) as bar:
+        total = source.num_frames if frames is None else max(0, min(source.num_frames, stop) - start)
+        with tqdm(total=total, desc="frames", unit="frame", disable=None, leave=False) as bar:
             for c, dets in enumerate(detect_people(detectors, inputs(), gen, keep_potentials)):
                 for k, det in enumerate(dets):  # the track, and the first person's detection on the CPU when asked
                     t = det.track

@@ -2,6 +2,11 @@
 
     torchpose tune tune.clips=[a.mp4,b.mp4] tune.truth=truths/ output_dir=tune/ [tune.trials=40]
                    [tune.sampler=tpe|random] [tune.seed=0] [tune.folds=true] [tune.space.motion.v_max=[4,30]]
+    torchpose tune "tune.clips=[clips/,synthetic:walk,synthetic:walk:puppet]" tune.truth=truths/ output_dir=tune/
+
+A folder in ``tune.clips`` stands for the clips in it; ``synthetic:<motion>[:<distractor>[:<seed>]]`` is a built-in
+synthetic clip (``tune.synth`` with that motion, distractor and seed), rendered into ``output_dir/synthetic/`` with
+its exact truth and built at its known person height.
 
 Model building (stage 1) runs once per clip, before the first trial (the searched keys, ``tune.space`` of
 :class:`~torchpose.core.config.TuneConfig`, are all of ``detect``, ``motion`` and ``variant``: they do not change
@@ -26,16 +31,26 @@ Written into ``output_dir`` (each file atomically, again after every trial):
 
 from __future__ import annotations
 
+import copy
 import csv
+import dataclasses
 import json
 import logging
 import math
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
-from torchpose.core.config import PipelineConfig, space_leaves
+from torchpose.core.config import (
+    SYNTH_DISTRACTORS,
+    SYNTH_MOTIONS,
+    PipelineConfig,
+    SynthConfig,
+    scored_synth,
+    space_leaves,
+)
 from torchpose.core.errors import ConfigError, InputError, NotFoundError
 from torchpose.io.atomic import atomic_path, write_text
 from torchpose.io.summary import to_csv
@@ -46,28 +61,151 @@ STUDY = "torchpose-tune"
 STORAGE = "study.db"
 
 
-def list_clips(clips: Any) -> list[Path]:
-    """The clips of ``tune.clips``: a list of videos / clip folders, or a folder of them (a batch folder, or one
-    clip folder)."""
+SYNTHETIC = "synthetic:"
+
+
+def clip_name(clip: Path | str) -> str:
+    """A clip's name in the scores and the truth folder: a file's stem, a folder's name, a synthetic clip's name
+    with ``_`` for ``:`` (``synthetic_walk_puppet``)."""
+    if isinstance(clip, str):
+        return clip.replace(":", "_")
+    return clip.name if clip.is_dir() else clip.stem
+
+
+def synthetic_config(name: str, base: SynthConfig) -> SynthConfig:
+    """The settings of a ``synthetic:<motion>[:<distractor>[:<seed>]]`` clip: ``base`` with the name's motion,
+    distractor (default ``none``) and seed (default ``base.seed``); one :class:`ConfigError` line for a bad name."""
+    parts = name[len(SYNTHETIC) :].split(":")
+    ok = 1 <= len(parts) <= 3 and parts[0] in SYNTH_MOTIONS
+    ok = ok and (len(parts) < 2 or parts[1] in SYNTH_DISTRACTORS) and (len(parts) < 3 or parts[2].isdigit())
+    if not ok:
+        raise ConfigError(
+            f"tune.clips: {name} is not synthetic:<motion>[:<distractor>[:<seed>]] with a motion of "
+            f"{', '.join(SYNTH_MOTIONS)} and a distractor of {', '.join(SYNTH_DISTRACTORS)}"
+        )
+    kw: dict[str, Any] = {"motion": parts[0]}
+    if len(parts) > 1:
+        kw["distractor"] = parts[1]
+    if len(parts) > 2:
+        kw["seed"] = int(parts[2])
+    return dataclasses.replace(base, **kw)
+
+
+def list_clips(clips: Any, synth: SynthConfig | None = None) -> list[Path | str]:
+    """The clips of ``tune.clips``: videos and clip folders as paths (a folder of clips stands for the clips in
+    it), built-in synthetic clips as their ``synthetic:...`` names (checked against ``synth``, default
+    :func:`~torchpose.core.config.scored_synth`)."""
     from torchpose.batch import list_batch
 
     if isinstance(clips, (list, tuple)) or hasattr(clips, "__iter__") and not isinstance(clips, str):
-        paths = [Path(str(c)) for c in clips]
+        entries = [str(c) for c in clips]
     elif clips is None or not str(clips).strip():
-        paths = []
+        entries = []
     else:
-        folder = Path(str(clips))
-        paths = list_batch(folder) or [folder]
-    if not paths:
-        raise InputError("tune.clips is empty: give a list of clips or a folder of them")
-    for p in paths:
+        entries = [str(clips)]
+    out: list[Path | str] = []
+    for e in entries:
+        if e.startswith(SYNTHETIC):
+            synthetic_config(e, synth or scored_synth())
+            out.append(e)
+            continue
+        p = Path(e)
         if not p.exists():
             raise InputError(f"clip not found: {p}")
-    stems = [p.name if p.is_dir() else p.stem for p in paths]
+        out.extend(list_batch(p) or [p])
+    if not out:
+        raise InputError("tune.clips is empty: give a list of clips or a folder of them")
+    stems = [clip_name(c) for c in out]
     dup = sorted({s for s in stems if stems.count(s) > 1})
     if dup:
         raise InputError(f"two clips are named {dup[0]}: the truths and the scores go by name")
-    return paths
+    return out
+
+
+def render_synthetic(name: str, synth: SynthConfig, folder: Path) -> tuple[Path, Path]:
+    """Render the synthetic clip ``name`` into ``folder/<clip_name>.mp4`` and its exact truth beside it (``.json``);
+    the same name and settings give the same clip."""
+    from torchpose.eval.synth import render_clip, write_clip
+
+    stem = clip_name(name)
+    truth = folder / f"{stem}.json"
+    video = write_clip(render_clip(synthetic_config(name, synth)), folder / f"{stem}.mp4", truth_path=truth)
+    return video, truth
+
+
+def choose_frames(ref: Any, num_frames: int, frames: int = 32, runs: int = 4) -> list[list[int]]:
+    """Runs of consecutive frame indices: ``runs`` runs of ``frames // runs`` frames spread evenly over the span
+    from the first to the last frame where ``ref`` (``index`` ``(T,)``, ``visible`` ``(T, 10)``) sees any part
+    (the whole span when it is shorter than ``frames``); overlapping runs are merged. ``[]`` when it sees
+    nothing."""
+    seen = [int(i) for i, v in zip(ref.index.tolist(), ref.visible.any(1).tolist()) if v and 0 <= int(i) < num_frames]
+    if not seen:
+        return []
+    lo, hi = min(seen), max(seen)
+    if hi - lo + 1 <= frames:
+        return [list(range(lo, hi + 1))]
+    L = max(1, frames // max(1, runs))
+    starts = [round(lo + k * (hi - L + 1 - lo) / max(1, runs - 1)) for k in range(runs)] if runs > 1 else [lo]
+    idx = sorted({s + j for s in starts for j in range(L)})
+    out, cur = [], [idx[0]]
+    for i in idx[1:]:
+        if i == cur[-1] + 1:
+            cur.append(i)
+        else:
+            out.append(cur)
+            cur = [i]
+    out.append(cur)
+    return out
+
+
+def truth_runs(
+    truth: Sequence[tuple[int, Any]], num_frames: int, frames: int | None, runs: int
+) -> list[tuple[int, int | None]]:
+    """The ``(start, stop)`` runs a trial tracks of a clip with ``num_frames`` frames and truth people ``truth``
+    (``(id, Reference)``): ``[(0, None)]`` (every frame) when ``frames`` is None, else :func:`choose_frames` over
+    the frames where any truth person is seen."""
+    import torch
+
+    if frames is None:
+        return [(0, None)]
+    seen = SimpleNamespace(
+        index=torch.cat([r.index for _, r in truth]), visible=torch.cat([r.visible for _, r in truth])
+    )
+    return [(r[0], r[-1] + 1) for r in choose_frames(seen, num_frames, frames, runs)]
+
+
+def truth_in(truth: Sequence[tuple[int, Any]], start: int, stop: int | None) -> tuple[tuple[int, Any], ...]:
+    """The truth people restricted to frames ``start`` to ``stop - 1`` (``None``: to the end)."""
+    out = []
+    for pid, r in truth:
+        keep = r.index >= start
+        if stop is not None:
+            keep = keep & (r.index < stop)
+        names = tuple(n for n, k in zip(r.frames, keep.tolist()) if k) if len(r.frames) == len(keep) else r.frames
+        out.append(
+            (pid, dataclasses.replace(r, ends=r.ends[keep], visible=r.visible[keep], index=r.index[keep], frames=names))
+        )
+    return tuple(out)
+
+
+def run_score(
+    tracker: Any, clip: Path, build: Any, truth: Sequence[tuple[int, Any]], runs: Sequence[tuple[int, int | None]]
+) -> float:
+    """Strict overall PCP (side-agnostic, as ``torchpose evaluate``) of ``tracker`` on ``clip`` over ``runs``: one
+    run is scored as ``evaluate`` scores it; several are each tracked on their own and scored against the truth of
+    their frames, the correct and the counted parts summed over the runs. 0 when nothing is counted."""
+    from torchpose.eval.metrics import evaluate
+
+    correct = counted = 0
+    for a, b in runs:
+        res = tracker.track(clip, build=build, frames=None if b is None else (a, b))
+        m = evaluate(res.poses_file(), truth_in(truth, a, b))
+        if len(runs) == 1:
+            s = m["strict"]["overall"]
+            return float(s) if s is not None and s == s else 0.0
+        correct += m["correct"]["strict"]["overall"]
+        counted += m["counts"]["overall"]
+    return correct / counted if counted else 0.0
 
 
 def suggest(trial, leaves: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
@@ -224,38 +362,63 @@ def run_tune(cfg: Any) -> float:
         raise InputError("torchpose tune needs Optuna: pip install 'torchpose[tune]' (or pip install optuna)") from None
 
     from torchpose.eval.datasets import read_truth, truth_file
-    from torchpose.eval.metrics import evaluate
+    from torchpose.io.video import VideoSource
     from torchpose.tracker import Tracker, check_frame_size
 
     t_cfg = cfg.tune
     leaves = space_leaves(t_cfg.space)
     out = Path(str(cfg.output_dir))
-    clips = list_clips(t_cfg.clips)
-    if t_cfg.truth is None or not str(t_cfg.truth).strip():
+    entries = list_clips(t_cfg.clips, t_cfg.synth)
+    real = [c for c in entries if isinstance(c, Path)]
+    if real and (t_cfg.truth is None or not str(t_cfg.truth).strip()):
         raise InputError("tune needs the clips' truths: tune.truth=FOLDER (or a file for one clip)")
-    if Path(str(t_cfg.truth)).is_file() and len(clips) > 1:
-        raise InputError(f"tune.truth is one file for {len(clips)} clips: give a folder of <clip name>.json truths")
-    names = [c.name if c.is_dir() else c.stem for c in clips]
+    if real and Path(str(t_cfg.truth)).is_file() and len(real) > 1:
+        raise InputError(f"tune.truth is one file for {len(real)} clips: give a folder of <clip name>.json truths")
+    names = [clip_name(c) for c in entries]
     truths = {}
-    for name, clip in zip(names, clips):
-        check_frame_size(cfg, clip)
-        path = truth_file(t_cfg.truth, clip)
-        truths[name] = read_truth(path, clip, cfg.truth_format)
+    for name, clip in zip(names, entries):
+        if isinstance(clip, Path):
+            check_frame_size(cfg, clip)
+            truths[name] = read_truth(truth_file(t_cfg.truth, clip), clip, cfg.truth_format)
     base = cfg
     trial_config(base, base_values(base, leaves))  # the space fits the config's types
-    builds = {}  # stage 1 once per clip, before anything is written
+    clips: list[Path] = []
+    bases = {}  # each clip's config for model building: a synthetic person's height is known
+    for name, clip in zip(names, entries):
+        bases[name] = base
+        if isinstance(clip, str):
+            video, truth = render_synthetic(clip, t_cfg.synth, out / "synthetic")
+            bases[name] = copy.deepcopy(base)
+            bases[name].processing.input_person_height = float(t_cfg.synth.person_height)
+            check_frame_size(bases[name], video)
+            truths[name] = read_truth(truth, video, "poses")
+            clip = video
+        clips.append(clip)
+    builds = {}  # stage 1 once per clip
     for name, clip in zip(names, clips):
         t0 = time.perf_counter()
         try:
-            builds[name] = Tracker(base).build(clip)[1]
+            builds[name] = Tracker(bases[name]).build(clip)[1]
         except NotFoundError as e:
             raise NotFoundError(f"{clip}: {e}") from None
         log.info("model building of %s: %.1f s", clip, time.perf_counter() - t0)
+    runs = {}  # the frames each trial tracks and scores
+    for name, clip in zip(names, clips):
+        n = VideoSource(clip).num_frames
+        runs[name] = truth_runs(truths[name], n, t_cfg.frames, t_cfg.runs)
+        if not runs[name]:
+            raise InputError(f"the truth of {clip} sees no one in its frames: nothing to score")
+        if t_cfg.frames is not None:
+            log.info("%s: scored on frames %s", name, ", ".join(f"{a}-{b - 1}" for a, b in runs[name]))
     out.mkdir(parents=True, exist_ok=True)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = f"sqlite:///{(out / STORAGE).resolve()}"
     study = optuna.create_study(study_name=STUDY, storage=storage, direction="maximize", load_if_exists=True)
-    made_for = {"clips": [str(c.resolve()) for c in clips], "space": json.loads(json.dumps(leaves))}
+    made_for = {
+        "clips": [str(c.resolve()) for c in clips],
+        "space": json.loads(json.dumps(leaves)),
+        "frames": [t_cfg.frames, t_cfg.runs],
+    }
     if not study.trials:
         for k, v in made_for.items():
             study.set_user_attr(k, v)
@@ -281,11 +444,10 @@ def run_tune(cfg: Any) -> float:
         values = suggest(trial, leaves)
         c = trial_config(base, values)
         t0 = time.perf_counter()
-        scores = {}
-        for name, clip in zip(names, clips):
-            res = Tracker(c).track(clip, build=builds[name])
-            s = evaluate(res.poses_file(), truths[name])["strict"]["overall"]
-            scores[name] = float(s) if s is not None and s == s else 0.0
+        tracker = Tracker(c)
+        scores = {
+            name: run_score(tracker, clip, builds[name], truths[name], runs[name]) for name, clip in zip(names, clips)
+        }
         trial.set_user_attr("pcp", scores)
         trial.set_user_attr("seconds", round(time.perf_counter() - t0, 2))
         value = _mean(scores.values())

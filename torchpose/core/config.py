@@ -1096,13 +1096,19 @@ class SynthConfig:
         return self
 
 
+def scored_synth() -> SynthConfig:
+    """The synthetic clip of ``demo`` and ``tune``: the truth scores only what a camera sees (a part hidden more
+    than half is not in it)."""
+    return SynthConfig(min_visible=0.5)
+
+
 @dataclass
 class DemoConfig(PipelineConfig):
     """``torchpose demo``: render the built-in synthetic clip, track it, evaluate against its exact truth."""
 
     output_dir: Any = "${hydra:runtime.output_dir}"
-    #: the clip; the truth scores only what a camera sees (a part hidden more than half is not in it)
-    synth: SynthConfig = field(default_factory=lambda: SynthConfig(min_visible=0.5))
+    #: the clip (:func:`scored_synth`)
+    synth: SynthConfig = field(default_factory=scored_synth)
 
 
 @dataclass
@@ -1266,10 +1272,12 @@ def space_leaves(space: Any, prefix: str = "") -> dict[str, dict[str, Any]]:
 class TuneConfig:
     """``tune``: what ``torchpose tune`` searches and on which clips (:mod:`torchpose.tune`)."""
 
-    #: the labelled clips: a list of videos / clip folders, or a folder of them
+    #: the labelled clips: a list of videos, clip folders, folders of them and built-in synthetic clips
+    #: ``synthetic:<motion>[:<distractor>[:<seed>]]`` (rendered into ``output_dir/synthetic/`` from ``tune.synth``
+    #: with their exact truths), or one folder
     clips: Any = MISSING
-    #: their truths: a folder of ``<stem>.json`` (``.csv``, ...; matched by name as ``track truth=FOLDER``), or one
-    #: file for one clip
+    #: the truths of the other clips: a folder of ``<stem>.json`` (``.csv``, ...; matched by name as
+    #: ``track truth=FOLDER``), or one file for one clip
     truth: Optional[str] = None
     #: trials in all: a rerun into the same ``output_dir`` resumes the study and runs only the missing ones
     trials: int = 40
@@ -1284,9 +1292,20 @@ class TuneConfig:
     #: ``{choices: [...]}``; ``tune.space.motion.v_max=[4,30]`` changes a range, ``+tune.space.detect.bandwidth=[..]``
     #: adds a key
     space: Dict[str, Any] = field(default_factory=_default_space)
+    #: the synthetic clips' settings (a ``synthetic:`` name sets the motion, distractor and seed; the person height
+    #: is their ``processing.input_person_height``)
+    synth: SynthConfig = field(default_factory=scored_synth)
+    #: score each clip on at most this many frames per trial: ``tune.runs`` runs of consecutive frames spread evenly
+    #: over the frames where its truth sees someone, each tracked on its own (model building still sees the whole
+    #: clip); null = every frame, one run
+    frames: Optional[int] = None
+    runs: int = 4
 
     def __post_init__(self):
         _int_ge("tune.trials", self.trials, 1)
+        if self.frames is not None:
+            _int_ge("tune.frames", self.frames, 1)
+        _int_ge("tune.runs", self.runs, 1)
         _choice("tune.sampler", self.sampler, TUNE_SAMPLERS)
         _need(isinstance(self.seed, int) and not isinstance(self.seed, bool), "tune.seed", "an integer", self.seed)
         _need(
