@@ -20,7 +20,8 @@ has its own), so ``seconds`` is the detection stage.
 
 Publishes docs/results/<name>.{csv,md} (every row; markers ``<name>``, default ``detection``) and, for the main
 table (``--name detection``) when the default preset ran, the default preset's rows as docs/results/accuracy.{csv,md}
-(markers ``accuracy``), into docs/results.md and README.md where they hold the markers.
+(markers ``accuracy``; also for another ``--name`` with ``--accuracy``), into docs/results.md and README.md where
+they hold the markers.
 """
 
 from __future__ import annotations
@@ -146,12 +147,12 @@ def still_name(clip: str) -> str:
     return f"detection_{Path(clip).stem.replace(':', '_')}.jpg"
 
 
-def write_tables(rows: list[dict], name: str = "detection", command: str | None = None) -> None:
-    """Publish the full table as ``name`` and, for the main table (``detection``), the default preset's rows as
-    the ``accuracy`` table."""
+def write_tables(rows: list[dict], name: str = "detection", command: str | None = None, accuracy: bool = False) -> None:
+    """Publish the full table as ``name`` and, for the main table (``detection``) or with ``accuracy``, the
+    default preset's rows as the ``accuracy`` table."""
     publish(name, rows, KEYS, command, docs=DOCS)
     default = [r for r in rows if r.get("preset") == "default"]
-    if default and name == "detection":
+    if default and (name == "detection" or accuracy):
         publish("accuracy", default, ACCURACY, command, docs=DOCS)
 
 
@@ -162,6 +163,7 @@ def main(argv=None):
     ap.add_argument("--jobs", type=int, default=1, help="clips run in parallel (one torch thread each)")
     ap.add_argument("--name", default="detection", help="the table's name in docs/results")
     ap.add_argument("--stills", nargs="*", default=[], help="clips to save an overlay still of (default preset)")
+    ap.add_argument("--accuracy", action="store_true", help="also publish the default rows as the accuracy table")
     ap.add_argument("overrides", nargs="*")
     a = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING)
@@ -177,7 +179,7 @@ def main(argv=None):
     for row in run_jobs(run, jobs, a.jobs):
         print(json.dumps(row), flush=True)
         rows.append(row)
-    write_tables(rows, a.name, command_line("detection", argv))
+    write_tables(rows, a.name, command_line("detection", argv), a.accuracy)
 
 
 if __name__ == "__main__":

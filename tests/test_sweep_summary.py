@@ -140,14 +140,38 @@ def test_callback_records_a_job_that_raised_and_summarises_at_the_end(tmp_path):
     assert (tmp_path / "summary.png").is_file()  # a=1,2 is a numeric sweep with a value
 
 
+def _installed(*modules: str) -> bool:
+    try:
+        return all(importlib.util.find_spec(m) is not None for m in modules)
+    except ModuleNotFoundError:
+        return False
+
+
+LAUNCHERS = [
+    pytest.param(
+        ["hydra/launcher=submitit_local"],
+        marks=pytest.mark.skipif(
+            not _installed("hydra_plugins.hydra_submitit_launcher"),
+            reason="hydra-submitit-launcher not installed (pip install hydra-submitit-launcher)",
+        ),
+        id="submitit_local",
+    ),
+    pytest.param(
+        ["hydra/launcher=ray_torchpose", "hydra.launcher.ray.init.num_cpus=2"],
+        marks=pytest.mark.skipif(
+            not _installed("ray", "hydra_plugins.hydra_ray_launcher"),
+            reason="ray / hydra-ray-launcher not installed (pip install hydra-ray-launcher)",
+        ),
+        id="ray",
+    ),
+]
+
+
 @pytest.mark.slow
-@pytest.mark.skipif(
-    importlib.util.find_spec("hydra_plugins.hydra_submitit_launcher") is None,
-    reason="hydra-submitit-launcher not installed (pip install hydra-submitit-launcher)",
-)
-def test_submitit_sweep_summarises_scores_and_errors(tmp_path):
-    """submitit runs each job in its own process from a pickled task: the job still records its error and its
-    metrics file, so the summary ranks by PCP and the failed job carries its error."""
+@pytest.mark.parametrize("launcher", LAUNCHERS)
+def test_launcher_sweep_summarises_scores_and_errors(tmp_path, launcher):
+    """submitit and Ray run each job in another process from a pickled task: the job still records its error and
+    its metrics file, so the summary ranks by PCP and the failed job carries its error."""
     from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
     clip = render_clip(SynthConfig(num_frames=6, height=160, width=200, person_height=80.0))
@@ -160,7 +184,7 @@ def test_submitit_sweep_summarises_scores_and_errors(tmp_path):
             "torchpose.cli",
             "track",
             "--multirun",
-            "hydra/launcher=submitit_local",
+            *launcher,
             f"video={video}",
             f"truth={tmp_path / 'w.json'}",
             "processing.input_person_height=80",

@@ -44,7 +44,10 @@ def test_tune_writes_a_preset_track_loads_and_resumes_without_repeating(clips, t
     first = _trials(out)
     assert [r["trial"] for r in first] == ["0", "1"] and all(r["state"] == "complete" for r in first)
     # trial 0 is the base config itself
-    assert float(first[0]["detect.thresholds.torso"]) == 0.9424 and float(first[0]["motion.v_max"]) == 26.33
+    from torchpose.core.config import DetectThresholds, MotionConfig
+
+    assert float(first[0]["detect.thresholds.torso"]) == float(f"{DetectThresholds.torso:.4g}")
+    assert float(first[0]["motion.v_max"]) == float(f"{MotionConfig.v_max:.4g}")
     for r in first:
         assert float(r["value"]) == pytest.approx((float(r["pcp_c0"]) + float(r["pcp_c1"])) / 2, abs=1e-4)
     # the folds: each clip's trial is the best on the other clip, scored on the clip left out

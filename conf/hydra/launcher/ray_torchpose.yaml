@@ -2,7 +2,9 @@
 # on a local Ray instance (the default: started and stopped by the launcher) or an existing cluster. A preset
 # over `ray` of the hydra-ray-launcher plugin, which is not installed by default:
 #
-#   pip install hydra-ray-launcher               # brings ray[default]
+#   pip install hydra-ray-launcher               # brings ray[default]; tested with ray 2.61.0, plugin 1.2.2
+#   # the plugin asks for cloudpickle<3, which joblib 1.6 (the joblib launcher) does not accept: give Ray
+#   # its own environment if you use both launchers
 #   torchpose track --multirun hydra/launcher=ray_torchpose video=a.mp4,b.mp4 output_dir=tracks
 #   # on a running cluster (`ray start --head` on the head node, `ray start --address=HEAD:6379` on workers):
 #   torchpose track --multirun hydra/launcher=ray_torchpose hydra.launcher.ray.init.address=auto ...

@@ -1,0 +1,128 @@
+"""The shipped ``preset=default``: what ``torchpose tune`` chooses on the real clips of ../shared/data plus three
+synthetic clips, and how it scores per clip.
+
+    python -m experiments.tune_default --out tune/default [--trials 80]   # the study (resumable), then publish
+    python -m experiments.tune_default --out tune/default --report-only   # publish an existing study
+
+**The study** is one ``torchpose tune`` command (:func:`tune_command`): the eight clips of ../shared/data/clips
+with their MediaPipe references, ``synthetic:walk``, ``synthetic:mixed`` and ``synthetic:walk:puppet`` (exact
+truths), the default search space and sampler (TPE, seed 0), each trial scored on 32 frames per clip in 4 runs
+(``tune.frames=32 tune.runs=4``), ``tune.folds=true``. Trial 0 is the defaults the study started from. Its best
+trial is ``OUT/preset/tuned.yaml``; the defaults of torchpose/core/config.py are that trial's values
+(``tests/test_config.py`` checks them against the published copy, docs/results/tune_default.yaml).
+
+Publishes docs/results/tune_default.{csv,md} (per clip: trial 0, the best trial, and with the folds the trial
+picked without the clip and its score there; marker ``tune_default`` in docs/results.md),
+docs/results/tune_default_trials.csv (every trial), docs/results/tune_default.yaml (the preset) and
+docs/figures/tune_default.png (the trials).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import shlex
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from experiments.common import DATA, figure_path, mean, publish, results_dir
+
+SYNTHETIC = ("synthetic:walk", "synthetic:mixed", "synthetic:walk:puppet")
+FRAMES, RUNS = 32, 4
+
+
+def tune_command(out: Path, trials: int) -> list[str]:
+    """The ``torchpose tune`` arguments of the study."""
+    clips = ",".join([str(DATA / "clips"), *SYNTHETIC])
+    return [
+        "tune",
+        f"tune.clips=[{clips}]",
+        f"tune.truth={DATA / 'reference' / 'mediapipe'}",
+        f"output_dir={out}",
+        f"tune.frames={FRAMES}",
+        f"tune.runs={RUNS}",
+        f"tune.trials={trials}",
+        "tune.folds=true",
+        f"hydra.run.dir={out / 'hydra'}",
+    ]
+
+
+def shown(args: list[str]) -> str:
+    """The command as a user types it from the repository root (../shared for the data)."""
+    text = " ".join(["torchpose", *(shlex.quote(a) for a in args if not a.startswith("hydra.run.dir="))])
+    return text.replace(str(DATA), "../shared/data")
+
+
+def _float(v):
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
+
+
+def report(out: Path, trials: int) -> None:
+    rows = list(csv.DictReader((out / "trials.csv").open(encoding="utf-8")))
+    done = [r for r in rows if r["state"] == "complete"]
+    if not done:
+        sys.exit(f"no complete trial in {out / 'trials.csv'}")
+    clips = [k[4:] for k in rows[0] if k.startswith("pcp_")]
+    base = next(r for r in done if r["trial"] == "0")
+    best = max(done, key=lambda r: (float(r["value"]), -int(r["trial"])))
+    folds = {}
+    if (out / "folds.csv").is_file():
+        folds = {r["clip"]: r for r in csv.DictReader((out / "folds.csv").open(encoding="utf-8"))}
+    table = []
+    for c in clips:
+        f = folds.get(c, {})
+        table.append(
+            {
+                "clip": c,
+                "defaults_before (trial 0)": _float(base[f"pcp_{c}"]),
+                f"best (trial {best['trial']})": _float(best[f"pcp_{c}"]),
+                "left_out_trial": f.get("trial"),
+                "left_out": _float(f.get("left_out")),
+            }
+        )
+    keys = list(table[0])
+    table.append(
+        {
+            "clip": "mean",
+            keys[1]: mean([r[keys[1]] for r in table], 4),
+            keys[2]: mean([r[keys[2]] for r in table], 4),
+            "left_out": _float(folds.get("mean", {}).get("left_out")),
+        }
+    )
+    real = [r for r in table[:-1] if not r["clip"].startswith("synthetic_")]
+    params = [k for k in rows[0] if "." in k]
+    changed = ", ".join(f"`{k}` {base[k]} -> {best[k]}" for k in params if base[k] != best[k]) or "none"
+    seconds = sum(float(r["seconds"]) for r in done if r["seconds"])
+    notes = (
+        f"{len(done)} complete trials of {trials} asked ({seconds / 60:.0f} min of trials on this machine); "
+        f"the real clips' mean: {mean([r[keys[1]] for r in real], 4)} at trial 0, "
+        f"{mean([r[keys[2]] for r in real], 4)} at trial {best['trial']}. "
+        f"The best trial's changes: {changed}."
+    )
+    args = tune_command(out, trials)
+    publish("tune_default", table, keys, command=shown(args), notes=notes)
+    shutil.copyfile(out / "trials.csv", results_dir() / "tune_default_trials.csv")
+    shutil.copyfile(out / "preset" / "tuned.yaml", results_dir() / "tune_default.yaml")
+    shutil.copyfile(out / "trials.png", figure_path("tune_default.png"))
+    print(notes)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("tune/default"), help="the study's output_dir")
+    ap.add_argument("--trials", type=int, default=80)
+    ap.add_argument("--report-only", action="store_true", help="publish the study in --out without running it")
+    a = ap.parse_args(argv)
+    out = a.out.resolve()
+    if not a.report_only:
+        subprocess.run([sys.executable, "-m", "torchpose.cli", *tune_command(out, a.trials)], check=True)
+    report(out, a.trials)
+
+
+if __name__ == "__main__":
+    main()
