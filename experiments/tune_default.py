@@ -79,7 +79,7 @@ def report(out: Path, trials: int) -> None:
         table.append(
             {
                 "clip": c,
-                "defaults_before (trial 0)": _float(base[f"pcp_{c}"]),
+                "start (trial 0)": _float(base[f"pcp_{c}"]),
                 f"best (trial {best['trial']})": _float(best[f"pcp_{c}"]),
                 "left_out_trial": f.get("trial"),
                 "left_out": _float(f.get("left_out")),
