@@ -1,5 +1,5 @@
-"""The shipped ``preset=default``: what ``torchpose tune`` chooses on the real clips of ../shared/data plus three
-synthetic clips, and how it scores per clip.
+"""``torchpose tune`` as a way to regenerate ``preset=default``: the study on the real clips of ../shared/data plus
+three synthetic clips, and how its best trial scores per clip.
 
     python -m experiments.tune_default --out tune/default [--trials 80]   # the study (resumable), then publish
     python -m experiments.tune_default --out tune/default --report-only   # publish an existing study
@@ -7,13 +7,13 @@ synthetic clips, and how it scores per clip.
 **The study** is one ``torchpose tune`` command (:func:`tune_command`): the eight clips of ../shared/data/clips
 with their MediaPipe references, ``synthetic:walk``, ``synthetic:mixed`` and ``synthetic:walk:puppet`` (exact
 truths), the default search space and sampler (TPE, seed 0), each trial scored on 32 frames per clip in 4 runs
-(``tune.frames=32 tune.runs=4``), ``tune.folds=true``. Trial 0 is the defaults the study started from. Its best
-trial is ``OUT/preset/tuned.yaml``; the defaults of torchpose/core/config.py are that trial's values
-(``tests/test_config.py`` checks them against the published copy, docs/results/tune_default.yaml).
+(``tune.frames=32 tune.runs=4``), ``tune.folds=true``. Trial 0 is the defaults the study starts from; its best
+trial is ``OUT/preset/tuned.yaml``. Whether that trial carries over to whole clips is a run of
+``experiments.detection`` with its values (docs/results.md, "torchpose tune on runs of frames").
 
 Publishes docs/results/tune_default.{csv,md} (per clip: trial 0, the best trial, and with the folds the trial
 picked without the clip and its score there; marker ``tune_default`` in docs/results.md),
-docs/results/tune_default_trials.csv (every trial), docs/results/tune_default.yaml (the preset) and
+docs/results/tune_default_trials.csv (every trial), docs/results/tune_default.yaml (the best trial's preset) and
 docs/figures/tune_default.png (the trials).
 """
 

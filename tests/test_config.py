@@ -108,29 +108,6 @@ def test_the_group_options_set_only_schema_keys():
     assert not default  # preset=default: the dataclasses' values as they are
 
 
-def test_defaults_are_the_shipped_tune_study():
-    """preset=default (the dataclasses' values) is what ``torchpose tune`` chose: every value of the preset that
-    the shipped study wrote (docs/results/tune_default.yaml, by experiments/tune_default.py) is the default."""
-    import yaml
-
-    preset = yaml.safe_load((Path(__file__).resolve().parents[1] / "docs/results/tune_default.yaml").read_text())
-    cfg = load("track", REQUIRED["track"])
-    assert {"override /variant": cfg.variant.name} in preset["defaults"]
-    assert {"override /motion": cfg.motion.model} in preset["defaults"]
-
-    def leaves(d, prefix=""):
-        for k, v in d.items():
-            yield from leaves(v, f"{prefix}{k}.") if isinstance(v, dict) else [(f"{prefix}{k}", v)]
-
-    values = [(k, v) for k, v in leaves(preset) if k != "defaults"]
-    assert len(values) >= 12  # the thresholds, the second modes, k, the motion floor, v_max and epsilon
-    for key, value in values:
-        node = cfg
-        for part in key.split("."):
-            node = getattr(node, part)
-        assert node == value, key
-
-
 def test_presets_change_what_they_say():
     hand = load("track", [*REQUIRED["track"], "preset=hand_set"])
     thesis = load("track", [*REQUIRED["track"], "preset=thesis"])

@@ -68,11 +68,11 @@ def test_choose_frames_runs():
     assert [len(r) for r in runs] == [8, 8, 8, 8]
     assert runs[0][0] == 10 and runs[-1][-1] == 109
     assert all(r == list(range(r[0], r[0] + 8)) for r in runs)
-    short = choose_frames(_Ref([True] * 20), 20, frames=32)
+    short = choose_frames(_Ref([True] * 20), 20, frames=32, runs=4)
     assert short == [list(range(20))]
     merged = choose_frames(_Ref([True] * 34), 34, frames=32, runs=4)  # overlapping runs merge
     assert sum(len(r) for r in merged) <= 32 and len(merged) < 4 and merged[0][0] == 0 and merged[-1][-1] == 33
-    assert choose_frames(_Ref([False] * 5), 5) == []
+    assert choose_frames(_Ref([False] * 5), 5, frames=32, runs=4) == []
 
 
 def test_report_only_rewrites_from_the_trials_table(tmp_path, monkeypatch):

@@ -133,7 +133,7 @@ def render_synthetic(name: str, synth: SynthConfig, folder: Path) -> tuple[Path,
     return video, truth
 
 
-def choose_frames(ref: Any, num_frames: int, frames: int = 32, runs: int = 4) -> list[list[int]]:
+def choose_frames(ref: Any, num_frames: int, frames: int, runs: int) -> list[list[int]]:
     """Runs of consecutive frame indices: ``runs`` runs of ``frames // runs`` frames spread evenly over the span
     from the first to the last frame where ``ref`` (``index`` ``(T,)``, ``visible`` ``(T, 10)``) sees any part
     (the whole span when it is shorter than ``frames``); overlapping runs are merged. ``[]`` when it sees

@@ -620,24 +620,22 @@ class BuildConfig:
 class DetectThresholds:
     """``detect.thresholds``: a candidate of a part type needs ``score >= -threshold`` (``detect.units=relative``:
     a fraction of an empty part's cost) or ``log Phi >= threshold`` (``thesis``: ``log(thresh_i)`` of Table 6.1).
-    Defaults: the best trial of the shipped ``torchpose tune`` study (``experiments/tune_default.py``,
-    docs/results.md "The shipped defaults"), as are those of ``second_mode``, ``k``, ``motion_floor`` and the
-    bounded-velocity motion."""
+    Defaults: the cross-validated setting of ``experiments/tune.py`` (docs/results.md)."""
 
-    torso: float = 0.8667
-    head: float = 0.843
-    upper_arm: float = 0.8104
-    lower_arm: float = 0.9118
-    upper_leg: float = 0.8204
-    lower_leg: float = 0.6837
+    torso: float = 0.9424
+    head: float = 0.8140
+    upper_arm: float = 0.8198
+    lower_arm: float = 0.5966
+    upper_leg: float = 0.8541
+    lower_leg: float = 0.7816
 
 
 @dataclass
 class SecondMode:
     """``detect.second_mode``: the fraction of the samples a second mode (the second arm / leg) needs."""
 
-    arm: float = 0.05372
-    leg: float = 0.04245
+    arm: float = 0.1112
+    leg: float = 0.0810
 
 
 @dataclass
@@ -694,7 +692,7 @@ class DetectConfig:
     #: thesis: log Phi of eq. 5.1.3 as written (thresholds = log(thresh_i), Table 6.1)
     units: str = "relative"
     #: annealing: the tree's image likelihood is softmax(score / k) over each frame's candidates
-    k: float = 1.775
+    k: float = 0.5
     #: the part maps the filters see: colour (the video's own colour models, thesis 5.1), learned (the part-map
     #: network of ``detect.learned``) or fused (both, as a product of experts)
     part_maps: str = "colour"
@@ -725,7 +723,7 @@ class DetectConfig:
     #: temporal variants: each candidate's motion prior is clamped at ``log(motion_floor)`` below the best
     #: candidate's, so a limb the previous frame missed can still be found on image evidence (0 = the thesis's
     #: prior as is: a limb lost once stays suppressed)
-    motion_floor: float = 0.3799
+    motion_floor: float = 0.5319
     #: pool the previous, current and next frames' samples into mode finding (single_frame only)
     temporal_smoothing: bool = False
     #: several people: a later person may not take a torso within this many torso lengths of one an earlier
@@ -824,11 +822,11 @@ class MotionConfig:
     #: eqs. 3.2.6-3.2.9)
     model: str = "bounded_velocity"
     #: bounded velocity: largest centre displacement with potential 1 (the thesis used 8 and found it activity
-    #: specific); the default is the shipped ``torchpose tune`` study's (``experiments/tune_default.py``)
-    v_max: float = 10.81
+    #: specific); the default is the cross-validated one of ``experiments/tune.py``
+    v_max: float = 26.334
     #: bounded velocity: the potential outside ``v_max``, in (0, 1] (a small number instead of 0, so that a too
     #: small ``v_max`` never discards every candidate)
-    epsilon: float = 0.0002153
+    epsilon: float = 0.01
     #: Gaussian: standard deviations of the centre displacement (the thesis tried 7 to 14)
     sigma_x: float = 10.0
     sigma_y: float = 10.0
