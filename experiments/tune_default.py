@@ -11,10 +11,10 @@ truths), the default search space and sampler (TPE, seed 0), each trial scored o
 trial is ``OUT/preset/tuned.yaml``. Whether that trial carries over to whole clips is a run of
 ``experiments.detection`` with its values (docs/results.md, "torchpose tune on runs of frames").
 
-Publishes docs/results/tune_default.{csv,md} (per clip: trial 0, the best trial, and with the folds the trial
-picked without the clip and its score there; marker ``tune_default`` in docs/results.md),
-docs/results/tune_default_trials.csv (every trial), docs/results/tune_default.yaml (the best trial's preset) and
-docs/figures/tune_default.png (the trials).
+``--frames 0`` tracks whole clips instead. Publishes, under ``--name`` (default ``tune_default``):
+docs/results/<name>.{csv,md} (per clip: trial 0, the best trial, and with the folds the trial picked without the
+clip and its score there; marker ``<name>`` in docs/results.md), docs/results/<name>_trials.csv (every trial),
+docs/results/<name>.yaml (the best trial's preset) and docs/figures/<name>.png (the trials).
 """
 
 from __future__ import annotations
@@ -33,16 +33,15 @@ SYNTHETIC = ("synthetic:walk", "synthetic:mixed", "synthetic:walk:puppet")
 FRAMES, RUNS = 32, 4
 
 
-def tune_command(out: Path, trials: int) -> list[str]:
-    """The ``torchpose tune`` arguments of the study."""
+def tune_command(out: Path, trials: int, frames: int = FRAMES, runs: int = RUNS) -> list[str]:
+    """The ``torchpose tune`` arguments of the study (``frames`` 0: every frame of every clip)."""
     clips = ",".join([str(DATA / "clips"), *SYNTHETIC])
     return [
         "tune",
         f"tune.clips=[{clips}]",
         f"tune.truth={DATA / 'reference' / 'mediapipe'}",
         f"output_dir={out}",
-        f"tune.frames={FRAMES}",
-        f"tune.runs={RUNS}",
+        *([f"tune.frames={frames}", f"tune.runs={runs}"] if frames else []),
         f"tune.trials={trials}",
         "tune.folds=true",
         f"hydra.run.dir={out / 'hydra'}",
@@ -62,7 +61,7 @@ def _float(v):
         return None
 
 
-def report(out: Path, trials: int) -> None:
+def report(out: Path, trials: int, frames: int = FRAMES, runs: int = RUNS, name: str = "tune_default") -> None:
     rows = list(csv.DictReader((out / "trials.csv").open(encoding="utf-8")))
     done = [r for r in rows if r["state"] == "complete"]
     if not done:
@@ -104,11 +103,11 @@ def report(out: Path, trials: int) -> None:
         f"{mean([r[keys[2]] for r in real], 4)} at trial {best['trial']}. "
         f"The best trial's changes: {changed}."
     )
-    args = tune_command(out, trials)
-    publish("tune_default", table, keys, command=shown(args), notes=notes)
-    shutil.copyfile(out / "trials.csv", results_dir() / "tune_default_trials.csv")
-    shutil.copyfile(out / "preset" / "tuned.yaml", results_dir() / "tune_default.yaml")
-    shutil.copyfile(out / "trials.png", figure_path("tune_default.png"))
+    args = tune_command(out, trials, frames, runs)
+    publish(name, table, keys, command=shown(args), notes=notes)
+    shutil.copyfile(out / "trials.csv", results_dir() / f"{name}_trials.csv")
+    shutil.copyfile(out / "preset" / "tuned.yaml", results_dir() / f"{name}.yaml")
+    shutil.copyfile(out / "trials.png", figure_path(f"{name}.png"))
     print(notes)
 
 
@@ -116,12 +115,16 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("tune/default"), help="the study's output_dir")
     ap.add_argument("--trials", type=int, default=80)
+    ap.add_argument("--frames", type=int, default=FRAMES, help="frames scored per clip and trial (0: every frame)")
+    ap.add_argument("--runs", type=int, default=RUNS)
+    ap.add_argument("--name", default="tune_default", help="the published table's name")
     ap.add_argument("--report-only", action="store_true", help="publish the study in --out without running it")
     a = ap.parse_args(argv)
     out = a.out.resolve()
     if not a.report_only:
-        subprocess.run([sys.executable, "-m", "torchpose.cli", *tune_command(out, a.trials)], check=True)
-    report(out, a.trials)
+        cmd = tune_command(out, a.trials, a.frames, a.runs)
+        subprocess.run([sys.executable, "-m", "torchpose.cli", *cmd], check=True)
+    report(out, a.trials, a.frames, a.runs, a.name)
 
 
 if __name__ == "__main__":
