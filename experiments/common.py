@@ -57,7 +57,7 @@ from typing import Any
 
 from torchpose.core.config import DemoConfig, SynthConfig
 from torchpose.io.atomic import atomic_path, write_text
-from torchpose.tune import choose_frames  # noqa: F401 - the studies pick their frames as torchpose tune does
+from torchpose.tune import choose_frames  # the studies pick their frames as torchpose tune does
 
 REPO = Path(__file__).resolve().parents[1]
 #: ../shared/data (``TORCHPOSE_DATA`` moves it, as for the tests).

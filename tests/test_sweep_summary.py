@@ -5,48 +5,35 @@ import csv
 import importlib.util
 import json
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from cli_run import run
 from omegaconf import OmegaConf
 
 from torchpose.io.summary import JOB_FILE, SweepSummary, gather, write_summary
 
-ENV = dict(os.environ, HYDRA_FULL_ERROR="0")
 
-
-@pytest.mark.slow
-def test_track_sweep_with_truth_summarises_every_job_ranked_by_pcp(tmp_path):
+def _track_sweep(tmp_path, *overrides):
+    """A ``track --multirun`` with ``overrides`` over a 6-frame synthetic walk with its truth: ``(video, sweep
+    folder, finished process)``."""
     from torchpose.eval.synth import SynthConfig, render_clip, write_clip
 
     clip = render_clip(SynthConfig(num_frames=6, height=160, width=200, person_height=80.0))
     video = write_clip(clip, tmp_path / "w.mp4", truth_path=tmp_path / "w.json")
     sweep = tmp_path / "sweep"
-    p = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "torchpose.cli",
-            "track",
-            "--multirun",
-            f"video={video}",
-            f"truth={tmp_path / 'w.json'}",
-            "processing.input_person_height=80",
-            "overlay=false",
-            "device=cpu",
-            "build.scale_factors=[1.0]",
-            "detect.thresholds.torso=0.6,0.8,1.0,-1",  # -1 is out of range: those jobs fail, the others go on
-            "motion.v_max=8,16,26",
-            f"hydra.sweep.dir={sweep}",
-        ],
-        capture_output=True,
-        text=True,
-        cwd=tmp_path,
-        env=ENV,
-        timeout=600,
+    fixed = ["processing.input_person_height=80", "overlay=false", "device=cpu", "build.scale_factors=[1.0]"]
+    args = ["track", "--multirun", f"video={video}", f"truth={tmp_path / 'w.json'}", *fixed, *overrides]
+    return video, sweep, run(*args, f"hydra.sweep.dir={sweep}", cwd=tmp_path, timeout=600)
+
+
+@pytest.mark.slow
+def test_track_sweep_with_truth_summarises_every_job_ranked_by_pcp(tmp_path):
+    video, sweep, p = _track_sweep(
+        tmp_path,
+        "detect.thresholds.torso=0.6,0.8,1.0,-1",  # -1 is out of range: those jobs fail, the others go on
+        "motion.v_max=8,16,26",
     )
     assert "Traceback" not in p.stdout + p.stderr, p.stderr[-3000:]
     # the sweep ends with one line naming the failed jobs and exit status 2, after the summary
@@ -172,34 +159,7 @@ LAUNCHERS = [
 def test_launcher_sweep_summarises_scores_and_errors(tmp_path, launcher):
     """submitit and Ray run each job in another process from a pickled task: the job still records its error and
     its metrics file, so the summary ranks by PCP and the failed job carries its error."""
-    from torchpose.eval.synth import SynthConfig, render_clip, write_clip
-
-    clip = render_clip(SynthConfig(num_frames=6, height=160, width=200, person_height=80.0))
-    video = write_clip(clip, tmp_path / "w.mp4", truth_path=tmp_path / "w.json")
-    sweep = tmp_path / "sweep"
-    p = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "torchpose.cli",
-            "track",
-            "--multirun",
-            *launcher,
-            f"video={video}",
-            f"truth={tmp_path / 'w.json'}",
-            "processing.input_person_height=80",
-            "overlay=false",
-            "device=cpu",
-            "build.scale_factors=[1.0]",
-            "detect.thresholds.torso=0.8,-1",
-            f"hydra.sweep.dir={sweep}",
-        ],
-        capture_output=True,
-        text=True,
-        cwd=tmp_path,
-        env=ENV,
-        timeout=600,
-    )
+    _, sweep, p = _track_sweep(tmp_path, *launcher, "detect.thresholds.torso=0.8,-1")
     assert p.returncode == 2 and p.stderr.splitlines()[-1] == (
         f"torchpose: error: 1 of 2 jobs failed; see {sweep}/summary.md"
     ), p.stderr[-3000:]

@@ -1,12 +1,12 @@
 """The leave-one-clip-out selection of experiments/tune.py on hand-made per-clip score tables, and the frame
-choice of experiments/common.py."""
+choice the studies and ``torchpose tune tune.frames=N`` share (torchpose.tune.choose_frames)."""
 
 import math
 
 import torch
 
-from experiments.common import choose_frames
 from experiments.tune import best_trial, loco_select, main, majority_choice, report
+from torchpose.tune import choose_frames
 
 # trial -> clip -> PCP. Over all clips, B is best (mean 0.5); without x, C wins (0.6 on y, z); without y or z,
 # B still wins; A is good on x only.

@@ -196,16 +196,13 @@ def run_score(
     their frames, the correct and the counted parts summed over the runs. 0 when nothing is counted."""
     from torchpose.eval.metrics import evaluate
 
-    correct = counted = 0
-    for a, b in runs:
-        res = tracker.track(clip, build=build, frames=None if b is None else (a, b))
-        m = evaluate(res.poses_file(), truth_in(truth, a, b))
-        if len(runs) == 1:
-            s = m["strict"]["overall"]
-            return float(s) if s is not None and s == s else 0.0
-        correct += m["correct"]["strict"]["overall"]
-        counted += m["counts"]["overall"]
-    return correct / counted if counted else 0.0
+    tracked = [tracker.track(clip, build=build, frames=None if b is None else (a, b)) for a, b in runs]
+    scored = [evaluate(res.poses_file(), truth_in(truth, a, b)) for res, (a, b) in zip(tracked, runs)]
+    if len(scored) == 1:
+        s = scored[0]["strict"]["overall"]
+        return float(s) if s is not None and s == s else 0.0
+    counted = sum(m["counts"]["overall"] for m in scored)
+    return sum(m["correct"]["strict"]["overall"] for m in scored) / counted if counted else 0.0
 
 
 def suggest(trial, leaves: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
